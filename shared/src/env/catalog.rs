@@ -94,12 +94,12 @@ impl FromStr for EnvName {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{BoxGeom, Cell};
+    use crate::env::{Cell, CellBox};
 
     // Facts below are typed in from SPEC.md §1, independently of the layout strings above.
 
-    fn centers(boxes: &[BoxGeom]) -> Vec<[f64; 3]> {
-        let mut c: Vec<[f64; 3]> = boxes.iter().map(|b| b.center).collect();
+    fn centers(boxes: &[CellBox]) -> Vec<[f64; 3]> {
+        let mut c: Vec<[f64; 3]> = boxes.iter().map(|b| b.geom.center).collect();
         c.sort_by(|a, b| a.partial_cmp(b).unwrap());
         c
     }
@@ -125,8 +125,9 @@ mod tests {
         let walls = s.walls();
         assert_eq!(walls.len(), 18);
         for w in &walls {
-            assert_eq!(w.half, [4.0, 4.0, 2.0]);
-            assert_eq!(w.center[2], 2.0);
+            assert_eq!(w.geom.half, [4.0, 4.0, 2.0]);
+            assert_eq!(w.geom.center[2], 2.0);
+            assert_eq!(s.layout.cell(w.cell.0, w.cell.1), Cell::Wall);
         }
         // The inner wall of the U: cells (2,1) and (2,2) at y = 8.
         let inner: Vec<[f64; 3]> = centers(&walls).into_iter().filter(|c| c[1] == 8.0).collect();
@@ -144,7 +145,8 @@ mod tests {
         assert_ne!(s.layout.cell(goal_row, goal_col), Cell::Wall);
         let blocks = s.movable_blocks();
         assert_eq!(blocks.len(), 1);
-        let (geom, block) = blocks[0];
+        let (CellBox { cell, geom }, block) = blocks[0];
+        assert_eq!(cell, (2, 2));
         assert_eq!(geom.center, [0.0, 8.0, 2.0]);
         assert_eq!(geom.half, [4.0, 4.0, 2.0]);
         assert_eq!(block.mass, 0.0002);
@@ -152,7 +154,7 @@ mod tests {
         // Free cells: (1,1) (1,2)=r (2,1) (2,3) (3,2), plus B at (2,2).
         assert_eq!(s.walls().len(), 25 - 6);
         let free = [[-8.0, 0.0], [0.0, 0.0], [-8.0, 8.0], [8.0, 8.0], [0.0, 16.0], [0.0, 8.0]];
-        assert!(s.walls().iter().all(|w| !free.iter().any(|f| w.contains_xy(f[0], f[1]))));
+        assert!(s.walls().iter().all(|w| !free.iter().any(|f| w.geom.contains_xy(f[0], f[1]))));
     }
 
     #[test]
@@ -168,12 +170,12 @@ mod tests {
         let platforms = s.platforms();
         assert_eq!(platforms.len(), 24 - 2);
         for p in &platforms {
-            assert_eq!(p.center[2], 2.0);
-            assert_eq!(p.top(), 4.0);
-            assert!(!chasms.iter().any(|c| p.center[..2] == c[..]));
+            assert_eq!(p.geom.center[2], 2.0);
+            assert_eq!(p.geom.top(), 4.0);
+            assert!(!chasms.iter().any(|c| p.geom.center[..2] == c[..]));
         }
-        assert!(s.walls().iter().all(|w| w.center[2] == 6.0));
-        let (geom, block) = s.movable_blocks()[0];
+        assert!(s.walls().iter().all(|w| w.geom.center[2] == 6.0));
+        let (CellBox { geom, .. }, block) = s.movable_blocks()[0];
         assert_eq!(geom.center, [8.0, 8.0, 6.0]);
         assert!((geom.half[0] - 3.96).abs() < 1e-12 && (geom.half[1] - 3.96).abs() < 1e-12 && geom.half[2] == 2.0);
         assert_eq!(block.mass, 0.001);

@@ -8,7 +8,7 @@ mod spec;
 
 pub use catalog::EnvName;
 pub use layout::{Cell, Layout, LayoutError};
-pub use spec::{AxisFreedom, BoxGeom, EnvSpec, MovableBlock};
+pub use spec::{AxisFreedom, BoxGeom, CellBox, EnvSpec, MovableBlock, TORSO_REST_Z};
 
 /// Observation length: qpos[0..15], qvel[0..14], t * 0.001.
 pub const OBS_DIM: usize = 30;

@@ -45,6 +45,14 @@ impl BoxGeom {
     }
 }
 
+/// A box standing on one maze cell.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellBox {
+    /// (row, column) in the layout.
+    pub cell: (usize, usize),
+    pub geom: BoxGeom,
+}
+
 /// One environment, fully specified: what `sim-pool` builds and what the goal is.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EnvSpec {
@@ -96,10 +104,11 @@ impl EnvSpec {
         TORSO_REST_Z + self.floor_height()
     }
 
-    fn cell_box(&self, row: usize, col: usize, base_z: f64, shrink: f64) -> BoxGeom {
+    fn cell_box(&self, (row, col): (usize, usize), base_z: f64, shrink: f64) -> CellBox {
         let [x, y] = self.cell_center(row, col);
         let half = 0.5 * self.cell_size * shrink;
-        BoxGeom { center: [x, y, base_z + 0.5 * self.block_height], half: [half, half, 0.5 * self.block_height] }
+        let geom = BoxGeom { center: [x, y, base_z + 0.5 * self.block_height], half: [half, half, 0.5 * self.block_height] };
+        CellBox { cell: (row, col), geom }
     }
 
     fn cells_of(&self, kind: Cell) -> impl Iterator<Item = (usize, usize)> + '_ {
@@ -107,26 +116,26 @@ impl EnvSpec {
     }
 
     /// Fixed wall boxes, standing on the floor or platform.
-    pub fn walls(&self) -> Vec<BoxGeom> {
-        self.cells_of(Cell::Wall).map(|(i, j)| self.cell_box(i, j, self.floor_height(), 1.0)).collect()
+    pub fn walls(&self) -> Vec<CellBox> {
+        self.cells_of(Cell::Wall).map(|rc| self.cell_box(rc, self.floor_height(), 1.0)).collect()
     }
 
     /// Platform boxes under every non-chasm cell (none unless elevated).
-    pub fn platforms(&self) -> Vec<BoxGeom> {
+    pub fn platforms(&self) -> Vec<CellBox> {
         if !self.elevated {
             return Vec::new();
         }
         self.layout
             .iter()
             .filter(|&(_, c)| c != Cell::Chasm)
-            .map(|((i, j), _)| self.cell_box(i, j, 0.0, 1.0))
+            .map(|(rc, _)| self.cell_box(rc, 0.0, 1.0))
             .collect()
     }
 
     /// Movable blocks at rest, with their freedom.
-    pub fn movable_blocks(&self) -> Vec<(BoxGeom, MovableBlock)> {
+    pub fn movable_blocks(&self) -> Vec<(CellBox, MovableBlock)> {
         let Some(block) = self.block else { return Vec::new() };
-        self.cells_of(Cell::Block).map(|(i, j)| (self.cell_box(i, j, self.floor_height(), block.shrink), block)).collect()
+        self.cells_of(Cell::Block).map(|rc| (self.cell_box(rc, self.floor_height(), block.shrink), block)).collect()
     }
 
     /// Chasm cells' centres.
