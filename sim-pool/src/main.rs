@@ -1,1 +1,135 @@
-fn main() {}
+//! `sim-pool`: the simulator process and its tools.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
+use shared::policy::Policy;
+use sim_pool::{bench, mjcf, rollout};
+
+/// Exit code for bad input (command line, files).
+const EXIT_BAD_INPUT: u8 = 2;
+
+#[derive(Parser)]
+#[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print an env's MuJoCo model XML (open it in MuJoCo's viewer with `simulate FILE`).
+    Mjcf {
+        #[command(flatten)]
+        env: EnvArg,
+    },
+    /// Run one episode and write its trajectory as CSV.
+    Rollout(RolloutArgs),
+    /// Measure the env + policy path against a bare mj_step loop; prints JSON lines.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct EnvArg {
+    /// Environment: ant-maze, ant-push or ant-fall.
+    #[arg(long, value_parser = parse_env)]
+    env: EnvName,
+}
+
+#[derive(Args)]
+#[command(group = clap::ArgGroup::new("controller").required(true).args(["random", "policy"]))]
+struct RolloutArgs {
+    #[command(flatten)]
+    env: EnvArg,
+    /// Episode seed: reset noise (and random actions) come from it.
+    #[arg(long)]
+    seed: u64,
+    /// Uniform random actions in [-30, 30]^8, drawn from the seed.
+    #[arg(long)]
+    random: bool,
+    /// Policy file: 6664 raw little-endian f32 (26656 bytes), or safetensors with one
+    /// F32 tensor `policy` [6664] or tensors w1 [30,64] b1 [64] w2 [64,64] b2 [64] w3 [64,8] b3 [8].
+    #[arg(long, value_name = "FILE")]
+    policy: Option<PathBuf>,
+    /// Output CSV: header t,obs_0..obs_29,act_0..act_7; 501 rows, the last with empty actions.
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Success when the final distance to the goal is below this.
+    #[arg(long, default_value_t = DEFAULT_SUCCESS_THRESHOLD, value_parser = parse_positive)]
+    success_threshold: f64,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Environments to measure (repeat the flag); all three when omitted.
+    #[arg(long, value_parser = parse_env)]
+    env: Vec<EnvName>,
+    /// Seconds of measurement per env (split between the two paths).
+    #[arg(long, default_value_t = 10.0, value_parser = parse_positive)]
+    seconds: f64,
+}
+
+fn parse_env(s: &str) -> Result<EnvName, String> {
+    s.parse().map_err(|e: shared::env::UnknownEnv| e.to_string())
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("expected a positive number, got {s:?}")),
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Mjcf { env } => print!("{}", mjcf::model_xml(&env.env.spec())),
+        Command::Rollout(args) => {
+            let controller = match &args.policy {
+                Some(path) => rollout::Controller::Policy(Policy::load(path)?),
+                None => rollout::Controller::Random,
+            };
+            let spec = args.env.env.spec().with_success_threshold(args.success_threshold);
+            let traj = rollout::rollout(spec, args.seed, &controller)?;
+            rollout::write_csv_file(&args.out, &traj)?;
+            eprintln!(
+                "final torso ({:.3}, {:.3}, {:.3}), distance to goal {:.3}, success {}",
+                traj.end.torso[0], traj.end.torso[1], traj.end.torso[2], traj.end.goal_distance, traj.end.success
+            );
+        }
+        Command::Bench(args) => {
+            let envs = if args.env.is_empty() { EnvName::ALL.to_vec() } else { args.env };
+            for env in envs {
+                let result = bench::physics(env.spec(), args.seconds)?;
+                println!("{}", serde_json::to_string(&result).context("serialise bench result")?);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => {
+            // --help and --version.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("error: bad arguments");
+            eprintln!("{first} (see 'sim-pool --help')");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}

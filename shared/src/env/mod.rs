@@ -6,7 +6,7 @@ mod catalog;
 mod layout;
 mod spec;
 
-pub use catalog::EnvName;
+pub use catalog::{EnvName, UnknownEnv};
 pub use layout::{Cell, Layout, LayoutError};
 pub use spec::{AxisFreedom, BoxGeom, CellBox, EnvSpec, MovableBlock, TORSO_REST_Z};
 
