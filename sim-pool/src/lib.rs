@@ -5,3 +5,4 @@ pub mod bench;
 pub mod env;
 pub mod mjcf;
 pub mod rollout;
+pub mod worker;

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
 use shared::policy::Policy;
-use sim_pool::{bench, mjcf, rollout};
+use sim_pool::{bench, mjcf, rollout, worker};
 
 /// Exit code for bad input (command line, files).
 const EXIT_BAD_INPUT: u8 = 2;
@@ -30,6 +30,18 @@ enum Command {
     Rollout(RolloutArgs),
     /// Measure the env + policy path against a bare mj_step loop; prints JSON lines.
     Bench(BenchArgs),
+    /// Join a run as one simulator process and evaluate the jobs it is given.
+    Serve(ServeArgs),
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// The run directory (holds config.toml and iceoryx2.toml).
+    #[arg(long, value_name = "DIR")]
+    run_dir: PathBuf,
+    /// This sim's id within the run; defaults to the process id.
+    #[arg(long)]
+    sim_id: Option<u32>,
 }
 
 #[derive(Args)]
@@ -98,6 +110,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "final torso ({:.3}, {:.3}, {:.3}), distance to goal {:.3}, success {}",
                 traj.end.torso[0], traj.end.torso[1], traj.end.torso[2], traj.end.goal_distance, traj.end.success
             );
+        }
+        Command::Serve(args) => {
+            let sim_id = args.sim_id.unwrap_or_else(std::process::id);
+            let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
+            let exit = worker.serve()?;
+            eprintln!("sim {sim_id}: {exit:?}");
         }
         Command::Bench(args) => {
             let envs = if args.env.is_empty() { EnvName::ALL.to_vec() } else { args.env };

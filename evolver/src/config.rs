@@ -1,0 +1,269 @@
+//! Typed settings of the novelty archive and the GA (SPEC.md §3, §4).
+//!
+//! Where the paper and the authors' code disagree there is one [`Preset`] each;
+//! `paper` is the default. Every number the evolver's operators use is a field
+//! here, so a run's config file records the whole experiment.
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+/// Which reading of the GA to run (SPEC.md §4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's Algorithm 1: each non-elite mutated with probability alpha,
+    /// additive Gaussian mutation.
+    #[default]
+    Paper,
+    /// The authors' published code: every non-elite mutated, multiplicative mutation.
+    AuthorsCode,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::AuthorsCode => "authors-code",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A preset name that is not one of [`Preset::ALL`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnknownPreset(pub String);
+
+impl fmt::Display for UnknownPreset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let valid: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+        write!(f, "unknown preset {:?}; valid presets: {}", self.0, valid.join(", "))
+    }
+}
+
+impl std::error::Error for UnknownPreset {}
+
+impl FromStr for Preset {
+    type Err = UnknownPreset;
+
+    fn from_str(s: &str) -> Result<Preset, UnknownPreset> {
+        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| UnknownPreset(s.to_string()))
+    }
+}
+
+/// How a selected child's genes are perturbed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Mutation {
+    /// The authors' code: each gene, with probability `gene_prob`, is multiplied by
+    /// N(1, std^2). With std 0.1 a gene practically never changes sign (a negative
+    /// factor is a 10-sigma draw), which is why the `paper` preset is additive.
+    Multiplicative { gene_prob: f64, std: f64 },
+    /// The `paper` preset's psi: theta + sigma * N(0, 1) on every gene.
+    Additive { sigma: f64 },
+}
+
+/// The GA of SPEC.md §4 (no crossover).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaConfig {
+    /// Individuals per generation (N).
+    pub population: usize,
+    /// The E most novel individuals, copied unchanged into the next generation.
+    pub elites: usize,
+    /// Individuals drawn (with replacement) per tournament; the most novel wins.
+    pub tournament_size: usize,
+    /// Probability that a non-elite child is mutated at all (Algorithm 1's alpha);
+    /// an unmutated child is an exact copy of its parent.
+    pub mutation_prob: f64,
+    pub mutation: Mutation,
+}
+
+/// Algorithm 1 names a "mutation rate alpha" but never gives its value, and says the
+/// hyperparameters are in the code. The code's GA has exactly one mutation rate,
+/// `mut_rate = 0.9` (applied per gene there); the paper's text applies alpha per
+/// individual. Taking the code's number for the paper's reading keeps the two presets
+/// apart only where the sources really differ, and leaves 1 in 10 tournament winners
+/// unmutated, re-measured under new reset noise, which elitism alone does not give.
+pub const PAPER_MUTATION_PROB: f64 = 0.9;
+
+/// SPEC.md §4: a reasonable start for genes initialised N(0, 0.3^2).
+pub const PAPER_MUTATION_SIGMA: f64 = 0.05;
+
+impl GaConfig {
+    pub fn for_preset(preset: Preset) -> GaConfig {
+        let shared = GaConfig {
+            population: 50,
+            elites: 5,
+            tournament_size: 2,
+            mutation_prob: PAPER_MUTATION_PROB,
+            mutation: Mutation::Additive { sigma: PAPER_MUTATION_SIGMA },
+        };
+        match preset {
+            Preset::Paper => shared,
+            Preset::AuthorsCode => GaConfig {
+                mutation_prob: 1.0,
+                mutation: Mutation::Multiplicative { gene_prob: 0.9, std: 0.1 },
+                ..shared
+            },
+        }
+    }
+
+    /// Children per generation that come from tournaments (N - E).
+    pub fn children(&self) -> usize {
+        self.population - self.elites
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.population >= 1, "ga.population must be at least 1, got {}", self.population);
+        anyhow::ensure!(
+            self.elites <= self.population,
+            "ga.elites ({}) cannot exceed ga.population ({})",
+            self.elites,
+            self.population
+        );
+        let size = self.tournament_size;
+        anyhow::ensure!(size >= 1, "ga.tournament_size must be at least 1, got {size}");
+        check_prob("ga.mutation_prob", self.mutation_prob)?;
+        match self.mutation {
+            Mutation::Multiplicative { gene_prob, std } => {
+                check_prob("ga.mutation.gene_prob", gene_prob)?;
+                check_scale("ga.mutation.std", std)?;
+            }
+            Mutation::Additive { sigma } => check_scale("ga.mutation.sigma", sigma)?,
+        }
+        Ok(())
+    }
+}
+
+impl Default for GaConfig {
+    fn default() -> GaConfig {
+        GaConfig::for_preset(Preset::default())
+    }
+}
+
+/// Novelty = mean distance to the `k` nearest archive BCs (SPEC.md §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoveltyConfig {
+    pub k: usize,
+}
+
+impl NoveltyConfig {
+    /// Both sources use K = 15; the preset argument keeps call sites uniform.
+    pub fn for_preset(_preset: Preset) -> NoveltyConfig {
+        NoveltyConfig { k: 15 }
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.k >= 1, "novelty.k must be at least 1, got {}", self.k);
+        Ok(())
+    }
+}
+
+impl Default for NoveltyConfig {
+    fn default() -> NoveltyConfig {
+        NoveltyConfig::for_preset(Preset::default())
+    }
+}
+
+fn check_prob(name: &str, p: f64) -> anyhow::Result<()> {
+    anyhow::ensure!((0.0..=1.0).contains(&p), "{name} must be a probability in [0, 1], got {p}");
+    Ok(())
+}
+
+fn check_scale(name: &str, s: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(s.is_finite() && s >= 0.0, "{name} must be finite and >= 0, got {s}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_print_and_list_choices() {
+        for p in Preset::ALL {
+            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
+        }
+        assert_eq!(Preset::default(), Preset::Paper);
+        let err = "authors".parse::<Preset>().unwrap_err().to_string();
+        assert!(err.contains("\"authors\"") && err.contains("paper") && err.contains("authors-code"), "{err}");
+    }
+
+    #[test]
+    fn presets_hold_the_spec_numbers() {
+        let code = GaConfig::for_preset(Preset::AuthorsCode);
+        assert_eq!((code.population, code.elites, code.tournament_size, code.children()), (50, 5, 2, 45));
+        assert_eq!(code.mutation_prob, 1.0);
+        assert_eq!(code.mutation, Mutation::Multiplicative { gene_prob: 0.9, std: 0.1 });
+
+        let paper = GaConfig::default();
+        assert_eq!((paper.population, paper.elites, paper.tournament_size), (50, 5, 2));
+        assert_eq!(paper.mutation_prob, PAPER_MUTATION_PROB);
+        assert_eq!(paper.mutation, Mutation::Additive { sigma: 0.05 });
+
+        assert_eq!(NoveltyConfig::default().k, 15);
+        for p in Preset::ALL {
+            GaConfig::for_preset(p).validate().unwrap();
+            NoveltyConfig::for_preset(p).validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn configs_round_trip_through_json() {
+        for p in Preset::ALL {
+            let ga = GaConfig::for_preset(p);
+            let text = serde_json::to_string(&ga).unwrap();
+            assert_eq!(serde_json::from_str::<GaConfig>(&text).unwrap(), ga);
+        }
+        let text = serde_json::to_string(&Preset::AuthorsCode).unwrap();
+        assert_eq!(text, "\"authors-code\"");
+        let json = r#"{"population":10,"elites":1,"tournament_size":3,"mutation_prob":0.5,
+                       "mutation":{"kind":"additive","sigma":0.2}}"#;
+        let ga: GaConfig = serde_json::from_str(json).unwrap();
+        assert_eq!(ga.mutation, Mutation::Additive { sigma: 0.2 });
+        assert!(serde_json::from_str::<GaConfig>(&json.replace("\"elites\"", "\"elite\"")).is_err());
+    }
+
+    #[test]
+    fn configs_round_trip_through_toml() {
+        // The evolver writes its sections into the run's config.toml.
+        #[derive(Debug, PartialEq, Serialize, Deserialize)]
+        struct Sections {
+            preset: Preset,
+            ga: GaConfig,
+            novelty: NoveltyConfig,
+        }
+        for p in Preset::ALL {
+            let s = Sections { preset: p, ga: GaConfig::for_preset(p), novelty: NoveltyConfig::for_preset(p) };
+            let text = toml::to_string(&s).unwrap();
+            assert!(text.contains(&format!("preset = \"{p}\"")), "{text}");
+            assert_eq!(toml::from_str::<Sections>(&text).unwrap(), s, "{text}");
+        }
+    }
+
+    #[test]
+    fn validation_names_the_bad_field() {
+        let bad = |f: fn(&mut GaConfig)| {
+            let mut c = GaConfig::default();
+            f(&mut c);
+            c.validate().unwrap_err().to_string()
+        };
+        assert!(bad(|c| c.elites = 51).contains("ga.elites"));
+        assert!(bad(|c| c.population = 0).contains("ga.population"));
+        assert!(bad(|c| c.tournament_size = 0).contains("ga.tournament_size"));
+        assert!(bad(|c| c.mutation_prob = 1.5).contains("ga.mutation_prob"));
+        assert!(bad(|c| c.mutation = Mutation::Additive { sigma: -1.0 }).contains("sigma"));
+        assert!(bad(|c| c.mutation = Mutation::Multiplicative { gene_prob: 0.9, std: f64::NAN }).contains("std"));
+        assert!(NoveltyConfig { k: 0 }.validate().is_err());
+    }
+}

@@ -1,0 +1,213 @@
+//! Which worker runs which job: the bookkeeping of a batch of jobs over a changing
+//! set of workers, with credits (jobs in flight per worker), deadlines and
+//! exactly-once completion. Pure logic: the transport lives in `pool.rs`.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+/// Jobs are indices 0..n of a batch.
+pub type JobIndex = usize;
+pub type WorkerId = u32;
+
+#[derive(Debug)]
+struct InFlight {
+    since: Instant,
+}
+
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct DispatchStats {
+    /// Jobs sent again after a deadline or a worker's death.
+    pub reissued: u64,
+    /// Results for jobs already complete, dropped.
+    pub duplicates: u64,
+    /// Results for jobs that are not part of this batch, dropped.
+    pub strays: u64,
+}
+
+#[derive(Debug)]
+pub struct Dispatcher {
+    credits: usize,
+    deadline: Duration,
+    pending: VecDeque<JobIndex>,
+    in_flight: HashMap<JobIndex, InFlight>,
+    done: Vec<bool>,
+    remaining: usize,
+    /// Per worker, the jobs it holds and has not reported.
+    outstanding: BTreeMap<WorkerId, BTreeSet<JobIndex>>,
+    pub stats: DispatchStats,
+}
+
+impl Dispatcher {
+    pub fn new(jobs: usize, credits: usize, deadline: Duration) -> Dispatcher {
+        Dispatcher {
+            credits,
+            deadline,
+            pending: (0..jobs).collect(),
+            in_flight: HashMap::new(),
+            done: vec![false; jobs],
+            remaining: jobs,
+            outstanding: BTreeMap::new(),
+            stats: DispatchStats::default(),
+        }
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.remaining == 0
+    }
+
+    pub fn remaining(&self) -> usize {
+        self.remaining
+    }
+
+    pub fn workers(&self) -> impl Iterator<Item = WorkerId> + '_ {
+        self.outstanding.keys().copied()
+    }
+
+    /// A worker that can take jobs.
+    pub fn add_worker(&mut self, worker: WorkerId) {
+        self.outstanding.entry(worker).or_default();
+    }
+
+    /// A worker died or left: what it held and did not finish goes first in line.
+    pub fn remove_worker(&mut self, worker: WorkerId) {
+        let Some(held) = self.outstanding.remove(&worker) else { return };
+        for job in held.into_iter().rev() {
+            if !self.done[job] && !self.pending.contains(&job) && !self.held_elsewhere(job) {
+                self.pending.push_front(job);
+                self.stats.reissued += 1;
+            }
+        }
+    }
+
+    fn held_elsewhere(&self, job: JobIndex) -> bool {
+        self.outstanding.values().any(|held| held.contains(&job))
+    }
+
+    /// Jobs to send now: each worker is topped up to its credits, lowest id first.
+    pub fn assign(&mut self, now: Instant) -> Vec<(WorkerId, JobIndex)> {
+        let mut out = Vec::new();
+        for (&worker, held) in self.outstanding.iter_mut() {
+            while held.len() < self.credits {
+                let Some(job) = self.pending.pop_front() else { return out };
+                held.insert(job);
+                self.in_flight.insert(job, InFlight { since: now });
+                out.push((worker, job));
+            }
+        }
+        out
+    }
+
+    /// Jobs in flight past their deadline go back in line (the late result, if it
+    /// ever comes, is still accepted if it is the first).
+    pub fn expire(&mut self, now: Instant) {
+        let late: Vec<JobIndex> = self
+            .in_flight
+            .iter()
+            .filter(|(job, f)| !self.done[**job] && now.duration_since(f.since) > self.deadline)
+            .map(|(job, _)| *job)
+            .collect();
+        for job in late {
+            self.in_flight.remove(&job);
+            if !self.pending.contains(&job) {
+                self.pending.push_front(job);
+                self.stats.reissued += 1;
+            }
+        }
+    }
+
+    /// A worker reports a job finished. True the first time a job completes;
+    /// later reports of the same job are duplicates.
+    pub fn complete(&mut self, worker: WorkerId, job: JobIndex) -> bool {
+        if let Some(held) = self.outstanding.get_mut(&worker) {
+            held.remove(&job);
+        }
+        if job >= self.done.len() {
+            self.stats.strays += 1;
+            return false;
+        }
+        if self.done[job] {
+            self.stats.duplicates += 1;
+            return false;
+        }
+        self.done[job] = true;
+        self.remaining -= 1;
+        self.in_flight.remove(&job);
+        self.pending.retain(|j| *j != job);
+        true
+    }
+
+    /// Time until the earliest deadline of a job in flight.
+    pub fn next_deadline(&self, now: Instant) -> Option<Duration> {
+        self.in_flight.values().map(|f| (f.since + self.deadline).saturating_duration_since(now)).min()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tops_up_workers_to_their_credits() {
+        let mut d = Dispatcher::new(5, 2, Duration::from_secs(10));
+        d.add_worker(7);
+        d.add_worker(3);
+        let now = Instant::now();
+        assert_eq!(d.assign(now), vec![(3, 0), (3, 1), (7, 2), (7, 3)]);
+        assert!(d.assign(now).is_empty());
+        assert!(d.complete(3, 0));
+        assert_eq!(d.assign(now), vec![(3, 4)]);
+    }
+
+    #[test]
+    fn each_job_completes_once() {
+        let mut d = Dispatcher::new(2, 1, Duration::from_secs(10));
+        d.add_worker(1);
+        d.assign(Instant::now());
+        assert!(d.complete(1, 0));
+        assert!(!d.complete(1, 0));
+        assert!(!d.complete(2, 9));
+        assert_eq!(d.stats, DispatchStats { reissued: 0, duplicates: 1, strays: 1 });
+        assert_eq!(d.remaining(), 1);
+    }
+
+    #[test]
+    fn dead_worker_jobs_go_first_to_others() {
+        let mut d = Dispatcher::new(4, 2, Duration::from_secs(10));
+        d.add_worker(1);
+        let now = Instant::now();
+        assert_eq!(d.assign(now), vec![(1, 0), (1, 1)]);
+        d.remove_worker(1);
+        d.add_worker(2);
+        assert_eq!(d.assign(now), vec![(2, 0), (2, 1)]);
+        assert_eq!(d.stats.reissued, 2);
+        // A late result from the dead worker still counts once.
+        assert!(d.complete(1, 0));
+        assert!(!d.complete(2, 0));
+    }
+
+    #[test]
+    fn deadlines_reissue_and_late_results_are_deduplicated() {
+        let mut d = Dispatcher::new(1, 1, Duration::from_millis(5));
+        d.add_worker(1);
+        d.add_worker(2);
+        let t0 = Instant::now();
+        assert_eq!(d.assign(t0), vec![(1, 0)]);
+        d.expire(t0 + Duration::from_millis(1));
+        assert!(d.assign(t0).is_empty(), "not late yet");
+        d.expire(t0 + Duration::from_millis(10));
+        // Worker 1 still holds it (credit used), so it goes to worker 2.
+        assert_eq!(d.assign(t0 + Duration::from_millis(10)), vec![(2, 0)]);
+        assert!(d.complete(2, 0));
+        assert!(!d.complete(1, 0));
+        assert!(d.is_done());
+        assert_eq!(d.stats.reissued, 1);
+        assert_eq!(d.stats.duplicates, 1);
+    }
+
+    #[test]
+    fn no_workers_no_assignments() {
+        let mut d = Dispatcher::new(3, 2, Duration::from_secs(1));
+        assert!(d.assign(Instant::now()).is_empty());
+        assert!(!d.is_done());
+    }
+}

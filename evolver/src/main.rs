@@ -1,0 +1,298 @@
+//! `evolver`: the novelty-search process and its tools.
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::error::ErrorKind;
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+use evolver::bench::{self, BenchSettings, Layout};
+use evolver::config::{GaConfig, NoveltyConfig, Preset};
+use evolver::hub::{Hub, Interrupted};
+use evolver::ns_rl::Search;
+use evolver::pool::SimPool;
+use evolver::run_config::RunConfig;
+use evolver::run_dir::RunLog;
+use shared::config::{Algo, RunSection};
+use shared::env::EnvName;
+use shared::messages::RunState;
+use shared::services::Endpoint;
+use shared::transport::{self, RunId, TransportConfig};
+
+/// Exit code for bad input (command line, files).
+const EXIT_BAD_INPUT: u8 = 2;
+
+#[derive(Parser)]
+#[command(name = "evolver", version, about = "Novelty search for nsrl: archive, GA, benchmarks.")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Create a run directory: the resolved config.toml and the run's iceoryx2 settings.
+    Init(InitArgs),
+    /// After a run's processes have ended: remove what is left of it in shared memory.
+    Cleanup {
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+    },
+    /// Run the search of an initialised run directory (sims and learners attach to it).
+    Run {
+        /// The run directory made by `evolver init`.
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+    },
+    /// Time novelty queries and archive inserts on random archives; prints JSON lines.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Archive sizes to measure, comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [1_000, 10_000, 100_000])]
+    sizes: Vec<usize>,
+    /// BC layouts to measure (repeat the flag); both when omitted.
+    #[arg(long, value_enum)]
+    layout: Vec<Layout>,
+    /// Novelty queries per timed batch, and points per insert (one generation).
+    #[arg(long, default_value_t = 60, value_parser = parse_count)]
+    queries: usize,
+    /// Timed query batches per size; the median is reported.
+    #[arg(long, default_value_t = 21, value_parser = parse_count)]
+    repetitions: usize,
+    /// Generations inserted in the insert benchmark.
+    #[arg(long, default_value_t = 500, value_parser = parse_count)]
+    generations: usize,
+    /// Side of the square the BCs fall in (a 5x5 maze of 8-unit cells is 40 across).
+    #[arg(long, default_value_t = 40.0, value_parser = parse_positive)]
+    side: f64,
+    /// Seed of the random BCs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args)]
+struct InitArgs {
+    /// The run directory to create (must not hold a config.toml yet).
+    #[arg(long, value_name = "DIR")]
+    run_dir: PathBuf,
+    /// Environment: ant-maze, ant-push or ant-fall.
+    #[arg(long, value_parser = parse_env)]
+    env: EnvName,
+    /// Search algorithm: ns-ga or ns-rl.
+    #[arg(long, default_value = "ns-rl", value_parser = parse_algo)]
+    algo: Algo,
+    /// Hyperparameter preset: paper (the paper's text) or authors-code (their published code).
+    #[arg(long, default_value = "paper", value_parser = parse_preset)]
+    preset: Preset,
+    /// Seed of the whole run: initial population, GA draws, episode seeds.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Generations at most.
+    #[arg(long, default_value_t = 1000, value_parser = parse_count_u32)]
+    generations: u32,
+    /// Success when the final distance to the goal is below this.
+    #[arg(long, default_value_t = shared::env::DEFAULT_SUCCESS_THRESHOLD, value_parser = parse_positive)]
+    success_threshold: f64,
+    /// Keep going after the goal is reached, until --generations.
+    #[arg(long)]
+    no_stop_at_goal: bool,
+    /// The run's id (8 hex digits); random when omitted.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Override any config field, e.g. --set ga.population=10 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+fn parse_env(s: &str) -> Result<EnvName, String> {
+    s.parse().map_err(|e: shared::env::UnknownEnv| e.to_string())
+}
+
+fn parse_algo(s: &str) -> Result<Algo, String> {
+    s.parse()
+}
+
+fn parse_preset(s: &str) -> Result<Preset, String> {
+    s.parse().map_err(|e: evolver::config::UnknownPreset| e.to_string())
+}
+
+fn parse_count_u32(s: &str) -> Result<u32, String> {
+    match s.parse::<u32>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
+    }
+}
+
+fn parse_count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
+    }
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("expected a positive number, got {s:?}")),
+    }
+}
+
+/// Writes config.toml and iceoryx2.toml, and clears what a crashed run with the
+/// same id left in shared memory.
+fn init(args: InitArgs) -> anyhow::Result<()> {
+    let run_id = match &args.run_id {
+        Some(hex) => RunId::parse(hex)?,
+        None => RunId::random(),
+    };
+    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
+    if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
+        anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
+    }
+    let config = RunConfig {
+        run: RunSection {
+            run_id: run_id.hex(),
+            env: args.env,
+            algo: args.algo,
+            preset: args.preset.name().to_string(),
+            seed: args.seed,
+            generations: args.generations,
+            success_threshold: args.success_threshold,
+            stop_at_goal: !args.no_stop_at_goal,
+            checkpoint_every: 10,
+        },
+        transport: TransportConfig::default(),
+        ga: GaConfig::for_preset(args.preset),
+        novelty: NoveltyConfig::for_preset(args.preset),
+    };
+    let config = evolver::overrides::apply(&config, &args.overrides)?;
+    config.validate()?;
+    config.save(&args.run_dir)?;
+    transport::write_iceoryx_config(&args.run_dir, run_id)?;
+    let iox = transport::load_iceoryx_config(&args.run_dir)?;
+    let cleaned = transport::cleanup_dead_nodes(iox)?;
+    if cleaned > 0 {
+        eprintln!("cleaned {cleaned} dead node(s) of an earlier run with id {}", run_id.hex());
+    }
+    println!("{}", run_id.hex());
+    Ok(())
+}
+
+/// Runs the search of an initialised run directory.
+fn run_search(run_dir: &std::path::Path) -> anyhow::Result<()> {
+    let config = RunConfig::load(run_dir)?;
+    let iox = transport::load_iceoryx_config(run_dir)?;
+    let node = transport::create_node(iox, "evolver")?;
+    let run_id = config.run.run_id()?;
+    let mut hub = Hub::new(Endpoint::new(node, config.transport.clone()), run_id.0)?;
+    let mut pool = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
+    let mut log = RunLog::open(run_dir)?;
+    eprintln!(
+        "run {} in {}: {} {} on {}, preset {}, seed {}",
+        run_id.hex(),
+        run_dir.display(),
+        config.run.algo.as_str(),
+        if config.run.stop_at_goal { "to the goal" } else { "for all generations" },
+        config.run.env,
+        config.run.preset,
+        config.run.seed
+    );
+    let mut search = Search { cfg: &config, hub: &mut hub, pool: &mut pool, log: &mut log };
+    match search.run() {
+        Ok(outcome) => {
+            println!("{}", serde_json::json!({
+                "run_id": run_id.hex(),
+                "generations": outcome.generations,
+                "episodes": outcome.episodes,
+                "reached": outcome.reached,
+                "best_goal_distance": outcome.best_goal_distance,
+                "wall_s": outcome.wall_s,
+            }));
+            Ok(())
+        }
+        Err(e) => {
+            // Tell sims and learners to leave instead of waiting for a silent evolver.
+            let _ = hub.finish(RunState::Aborted);
+            Err(e)
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Init(args) => init(args)?,
+        Command::Run { run_dir } => run_search(&run_dir)?,
+        Command::Cleanup { run_dir } => {
+            let config = shared::config::CommonConfig::load(&run_dir)?;
+            let iox = transport::load_iceoryx_config(&run_dir)?;
+            let removed = transport::remove_run_leftovers(iox, config.run.run_id()?)?;
+            eprintln!("run {}: removed {removed} leftover file(s) from /dev/shm", config.run.run_id);
+        }
+        Command::Bench(args) => {
+            let layouts = if args.layout.is_empty() { vec![Layout::Uniform, Layout::Clustered] } else { args.layout };
+            for layout in layouts {
+                for &archive_size in &args.sizes {
+                    let settings = BenchSettings {
+                        archive_size,
+                        layout,
+                        queries: args.queries,
+                        repetitions: args.repetitions,
+                        insert_generations: args.generations,
+                        side: args.side,
+                        seed: args.seed,
+                    };
+                    let q = bench::queries(&settings)?;
+                    println!("{}", serde_json::to_string(&q).context("serialise bench result")?);
+                    let i = bench::inserts(&settings)?;
+                    println!("{}", serde_json::to_string(&i).context("serialise bench result")?);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// clap's error in one line: its first line, plus the valid choices where clap lists
+/// them on a line of their own.
+fn one_line(e: &clap::Error) -> String {
+    if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+        // clap would print the whole help here; its first line is not an error.
+        return "error: a subcommand is required".to_string();
+    }
+    let text = e.render().to_string();
+    let mut lines = text.lines();
+    let mut line = lines.next().unwrap_or("error: bad arguments").to_string();
+    if let Some(choices) = lines.map(str::trim).find(|l| l.starts_with("[possible values:")) {
+        line = format!("{line} {choices}");
+    }
+    line
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => {
+            // --help and --version.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            eprintln!("{} (see 'evolver --help')", one_line(&e));
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<Interrupted>() => {
+            eprintln!("evolver: {e:#}; the logs in the run directory are complete up to the last generation");
+            ExitCode::from(130)
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}

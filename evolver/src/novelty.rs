@@ -1,0 +1,441 @@
+//! The novelty archive (SPEC.md §3).
+//!
+//! A behaviour characteristic (BC) is the torso's final (x, y) after the 500-step
+//! episode, kept as `[f64; 2]`: MuJoCo computes positions in f64, and distance sums
+//! over long runs lose nothing this way (an f32 observation converts exactly).
+//!
+//! novelty(bc) = mean Euclidean distance to the K nearest archive BCs; with fewer
+//! than K points in the archive, the mean over all of them; with none, 0.
+//!
+//! Order of operations, as in the authors' code: a generation is scored against the
+//! archive as it stood before that generation ([`Archive::novelty_batch`]), and only
+//! then are its BCs added ([`Archive::add_all`]). A query therefore never counts itself,
+//! which is why generation 0 has novelty 0 everywhere. A query does not skip archive
+//! points equal to it either: an elite whose re-evaluation repeats an earlier BC finds
+//! that earlier entry at distance 0, as the code's plain distance sort does. NS-RL's
+//! improved policies are scored and added one at a time ([`Archive::novelty`] then
+//! [`Archive::add`]), each seeing the ones before it, again as in the code.
+//!
+//! Index: a static k-d tree over most of the archive plus an unindexed tail of the
+//! newest points, scanned directly. The tree is rebuilt when the tail outgrows a
+//! fraction of it, so inserting a generation is cheap and rebuilds are amortised.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::NoveltyConfig;
+
+/// Final torso (x, y).
+pub type Bc = [f64; 2];
+
+/// Where an archive point came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Origin {
+    /// Generation 0's random policies.
+    Initial,
+    /// A tournament winner's child (mutated or, under alpha < 1, a plain copy).
+    GaChild,
+    /// One of the E most novel, carried over unchanged and evaluated again.
+    Elite,
+    /// A policy after NS-RL's DDPG improvement step.
+    RlImproved,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArchiveEntry {
+    pub bc: Bc,
+    pub generation: u32,
+    pub origin: Origin,
+}
+
+/// Points per k-d tree leaf: small enough to prune well, large enough that the
+/// tree's node overhead stays below the distance computations.
+const LEAF_SIZE: usize = 16;
+/// The tail is rebuilt into the tree once it holds more than this many points, or
+/// more than 1 / TAIL_FRACTION of the indexed ones, whichever is larger. Scanning a
+/// tail that size costs a small share of a tree query; rebuilding that rarely makes
+/// an insert amortised O(log n).
+const MIN_TAIL: usize = 512;
+const TAIL_FRACTION: usize = 16;
+
+/// Every BC ever added, in join order, with a spatial index for K-nearest queries.
+#[derive(Clone, Debug)]
+pub struct Archive {
+    k: usize,
+    entries: Vec<ArchiveEntry>,
+    /// Indexes entries[..tree.len()]; entries after that are the tail.
+    tree: KdTree,
+}
+
+impl Archive {
+    pub fn new(config: &NoveltyConfig) -> anyhow::Result<Archive> {
+        config.validate()?;
+        Ok(Archive { k: config.k, entries: Vec::new(), tree: KdTree::build(Vec::new()) })
+    }
+
+    /// An archive holding `entries` in the given order (e.g. read back from a run log).
+    pub fn from_entries(config: &NoveltyConfig, entries: Vec<ArchiveEntry>) -> anyhow::Result<Archive> {
+        let mut archive = Archive::new(config)?;
+        for e in &entries {
+            check_bc(e.bc)?;
+        }
+        archive.entries = entries;
+        archive.rebuild();
+        Ok(archive)
+    }
+
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// All points in join order.
+    pub fn entries(&self) -> &[ArchiveEntry] {
+        &self.entries
+    }
+
+    /// Points not yet in the k-d tree (scanned directly by each query); for benchmarks.
+    pub fn unindexed_len(&self) -> usize {
+        self.entries.len() - self.tree.len()
+    }
+
+    /// Mean distance from `bc` to its K nearest archive points (all of them when the
+    /// archive has fewer than K; 0 when it is empty). NaN for a non-finite `bc`.
+    pub fn novelty(&self, bc: Bc) -> f64 {
+        if self.entries.is_empty() {
+            return 0.0;
+        }
+        let mut nearest = Nearest::new(self.k);
+        self.tree.search(bc, &mut nearest);
+        for e in &self.entries[self.tree.len()..] {
+            nearest.offer(dist2(bc, e.bc));
+        }
+        nearest.mean_distance()
+    }
+
+    /// Novelty of each BC against the archive as it is now (none of `bcs` counts).
+    pub fn novelty_batch(&self, bcs: &[Bc]) -> Vec<f64> {
+        bcs.iter().map(|&bc| self.novelty(bc)).collect()
+    }
+
+    pub fn add(&mut self, bc: Bc, generation: u32, origin: Origin) -> anyhow::Result<()> {
+        self.add_all(generation, &[(bc, origin)])
+    }
+
+    /// Appends a generation's points in the order given. Nothing is added unless every
+    /// BC is finite: a NaN position (a simulation that blew up) would poison every
+    /// later distance.
+    pub fn add_all(&mut self, generation: u32, points: &[(Bc, Origin)]) -> anyhow::Result<()> {
+        for &(bc, _) in points {
+            check_bc(bc)?;
+        }
+        self.entries.extend(points.iter().map(|&(bc, origin)| ArchiveEntry { bc, generation, origin }));
+        let indexed = self.tree.len();
+        if self.entries.len() - indexed > MIN_TAIL.max(indexed / TAIL_FRACTION) {
+            self.rebuild();
+        }
+        Ok(())
+    }
+
+    fn rebuild(&mut self) {
+        self.tree = KdTree::build(self.entries.iter().map(|e| e.bc).collect());
+    }
+}
+
+fn check_bc(bc: Bc) -> anyhow::Result<()> {
+    anyhow::ensure!(bc.iter().all(|v| v.is_finite()), "behaviour characteristic must be finite, got {bc:?}");
+    Ok(())
+}
+
+fn dist2(a: Bc, b: Bc) -> f64 {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    dx * dx + dy * dy
+}
+
+/// The K smallest squared distances seen so far, ascending.
+struct Nearest {
+    k: usize,
+    d2: Vec<f64>,
+}
+
+impl Nearest {
+    fn new(k: usize) -> Nearest {
+        Nearest { k, d2: Vec::with_capacity(k + 1) }
+    }
+
+    /// Squared distance a candidate must beat to enter.
+    fn bound(&self) -> f64 {
+        if self.d2.len() < self.k {
+            f64::INFINITY
+        } else {
+            self.d2[self.k - 1]
+        }
+    }
+
+    fn offer(&mut self, d2: f64) {
+        if d2 < self.bound() {
+            // K is small (15): a sorted insert beats a heap here.
+            let at = self.d2.partition_point(|&x| x <= d2);
+            self.d2.insert(at, d2);
+            self.d2.truncate(self.k);
+        }
+    }
+
+    fn mean_distance(&self) -> f64 {
+        self.d2.iter().map(|d| d.sqrt()).sum::<f64>() / self.d2.len() as f64
+    }
+}
+
+/// A k-d tree over a fixed point set, nodes in preorder (a split's left child is the
+/// next node). Splits are by count at the median of the wider axis, so even many
+/// identical points split into balanced halves.
+#[derive(Clone, Debug)]
+struct KdTree {
+    points: Vec<Bc>,
+    nodes: Vec<Node>,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Node {
+    Leaf { start: usize, end: usize },
+    /// Points on the left have `p[axis] <= value`, on the right `p[axis] >= value`.
+    Split { axis: usize, value: f64, right: usize },
+}
+
+impl KdTree {
+    fn build(mut points: Vec<Bc>) -> KdTree {
+        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
+        build_node(&mut points, 0, &mut nodes);
+        KdTree { points, nodes }
+    }
+
+    fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    fn search(&self, q: Bc, nearest: &mut Nearest) {
+        self.visit(0, q, nearest);
+    }
+
+    fn visit(&self, id: usize, q: Bc, nearest: &mut Nearest) {
+        match self.nodes[id] {
+            Node::Leaf { start, end } => {
+                for &p in &self.points[start..end] {
+                    nearest.offer(dist2(q, p));
+                }
+            }
+            Node::Split { axis, value, right } => {
+                let diff = q[axis] - value;
+                let (near, far) = if diff < 0.0 { (id + 1, right) } else { (right, id + 1) };
+                self.visit(near, q, nearest);
+                // Every point beyond the split plane is at least |diff| away.
+                if diff * diff < nearest.bound() {
+                    self.visit(far, q, nearest);
+                }
+            }
+        }
+    }
+}
+
+fn build_node(points: &mut [Bc], offset: usize, nodes: &mut Vec<Node>) {
+    let id = nodes.len();
+    if points.len() <= LEAF_SIZE {
+        nodes.push(Node::Leaf { start: offset, end: offset + points.len() });
+        return;
+    }
+    let axis = widest_axis(points);
+    let mid = points.len() / 2;
+    points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
+    let value = points[mid][axis];
+    nodes.push(Node::Split { axis, value, right: 0 });
+    let (left, right) = points.split_at_mut(mid);
+    build_node(left, offset, nodes);
+    let right_id = nodes.len();
+    build_node(right, offset + mid, nodes);
+    nodes[id] = Node::Split { axis, value, right: right_id };
+}
+
+fn widest_axis(points: &[Bc]) -> usize {
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    if hi[0] - lo[0] >= hi[1] - lo[1] {
+        0
+    } else {
+        1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    fn archive(k: usize) -> Archive {
+        Archive::new(&NoveltyConfig { k }).unwrap()
+    }
+
+    /// The authors' formula: sort all distances, mean of the first K.
+    fn brute_force(points: &[Bc], q: Bc, k: usize) -> f64 {
+        if points.is_empty() {
+            return 0.0;
+        }
+        let mut d: Vec<f64> = points.iter().map(|p| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()).collect();
+        d.sort_by(f64::total_cmp);
+        let n = k.min(d.len());
+        d[..n].iter().sum::<f64>() / n as f64
+    }
+
+    fn uniform(rng: &mut ChaCha8Rng, n: usize) -> Vec<Bc> {
+        (0..n).map(|_| [rng.gen_range(-8.0..32.0), rng.gen_range(-8.0..32.0)]).collect()
+    }
+
+    /// A few tight Gaussian blobs: most points very close together, as when most
+    /// policies barely leave the start.
+    fn clustered(rng: &mut ChaCha8Rng, n: usize) -> Vec<Bc> {
+        let centres = uniform(rng, 4);
+        let noise = Normal::new(0.0, 0.05).unwrap();
+        (0..n)
+            .map(|_| {
+                let c = centres[rng.gen_range(0..centres.len())];
+                [c[0] + noise.sample(rng), c[1] + noise.sample(rng)]
+            })
+            .collect()
+    }
+
+    /// Points drawn from a handful of exact values: many exact duplicates and ties.
+    fn duplicates(rng: &mut ChaCha8Rng, n: usize) -> Vec<Bc> {
+        let values = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [3.0, 4.0], [-2.5, 7.0]];
+        (0..n).map(|_| values[rng.gen_range(0..values.len())]).collect()
+    }
+
+    /// An integer lattice: equal distances everywhere.
+    fn lattice(n: usize) -> Vec<Bc> {
+        let side = (n as f64).sqrt().ceil() as usize;
+        (0..n).map(|i| [(i % side) as f64, (i / side) as f64]).collect()
+    }
+
+    fn check_against_brute_force(points: &[Bc], queries: &[Bc], k: usize, chunk: usize) {
+        let mut a = archive(k);
+        for (g, c) in points.chunks(chunk.max(1)).enumerate() {
+            let batch: Vec<(Bc, Origin)> = c.iter().map(|&bc| (bc, Origin::GaChild)).collect();
+            a.add_all(g as u32, &batch).unwrap();
+        }
+        assert_eq!(a.len(), points.len());
+        for (&q, got) in queries.iter().zip(a.novelty_batch(queries)) {
+            let want = brute_force(points, q, k);
+            assert!((got - want).abs() <= 1e-9 * want.max(1.0), "n={} k={k} q={q:?}: {got} vs {want}", points.len());
+        }
+    }
+
+    #[test]
+    fn novelty_matches_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for n in [0, 1, 2, 7, 14, 15, 16, 17, 100, 600, 3_000, 20_000] {
+            for layout in 0..4 {
+                let points = match layout {
+                    0 => uniform(&mut rng, n),
+                    1 => clustered(&mut rng, n),
+                    2 => duplicates(&mut rng, n),
+                    _ => lattice(n),
+                };
+                // Random queries, queries far outside, and queries exactly on archive points.
+                let mut queries = uniform(&mut rng, 20);
+                queries.extend(clustered(&mut rng, 10));
+                queries.push([1e4, -1e4]);
+                queries.extend(points.iter().take(10).copied());
+                // Chunks of 60 (a generation), 1 (NS-RL's one-at-a-time adds) and everything at once.
+                for chunk in [60, 1, n] {
+                    check_against_brute_force(&points, &queries, 15, chunk);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn other_k_and_small_archives() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for k in [1, 2, 5, 40] {
+            for n in [1, k - 1, k, k + 1, 1_000] {
+                let points = uniform(&mut rng, n);
+                check_against_brute_force(&points, &uniform(&mut rng, 30), k, 60);
+            }
+        }
+    }
+
+    #[test]
+    fn empty_archive_and_self_counting() {
+        let mut a = archive(15);
+        assert_eq!(a.novelty([3.0, 4.0]), 0.0);
+        // Scored before it is added, a point does not count itself...
+        a.add([0.0, 0.0], 0, Origin::Initial).unwrap();
+        assert_eq!(a.novelty([3.0, 4.0]), 5.0);
+        // ...but once added it does: a repeat of an archived BC sees distance 0.
+        a.add([3.0, 4.0], 0, Origin::Initial).unwrap();
+        assert_eq!(a.novelty([3.0, 4.0]), 2.5);
+        // Fewer than K points: the mean over all of them.
+        assert_eq!(a.novelty([0.0, 4.0]), (4.0 + 3.0) / 2.0);
+    }
+
+    #[test]
+    fn join_order_and_metadata_survive_rebuilds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let origins = [Origin::Initial, Origin::GaChild, Origin::Elite, Origin::RlImproved];
+        let mut a = archive(15);
+        let mut want = Vec::new();
+        for g in 0..300u32 {
+            let batch: Vec<(Bc, Origin)> =
+                uniform(&mut rng, 60).into_iter().map(|bc| (bc, origins[rng.gen_range(0..origins.len())])).collect();
+            a.add_all(g, &batch).unwrap();
+            want.extend(batch.iter().map(|&(bc, origin)| ArchiveEntry { bc, generation: g, origin }));
+            if g % 10 == 0 {
+                let bc = uniform(&mut rng, 1)[0];
+                a.add(bc, g, Origin::RlImproved).unwrap();
+                want.push(ArchiveEntry { bc, generation: g, origin: Origin::RlImproved });
+            }
+        }
+        // 18,030 points: the tree has been rebuilt many times by now.
+        assert!(a.unindexed_len() < a.len() / 4, "{} of {} unindexed", a.unindexed_len(), a.len());
+        assert_eq!(a.entries(), &want[..]);
+
+        let copy = Archive::from_entries(&NoveltyConfig { k: 15 }, want.clone()).unwrap();
+        assert_eq!(copy.entries(), &want[..]);
+        assert_eq!(copy.unindexed_len(), 0);
+        let q = uniform(&mut rng, 50);
+        assert_eq!(copy.novelty_batch(&q), a.novelty_batch(&q));
+    }
+
+    #[test]
+    fn non_finite_bcs_are_rejected_whole() {
+        let mut a = archive(15);
+        let err = a.add_all(0, &[([1.0, 1.0], Origin::Initial), ([f64::NAN, 0.0], Origin::Initial)]).unwrap_err();
+        assert!(err.to_string().contains("finite"), "{err}");
+        assert!(a.is_empty());
+        assert!(a.add([f64::INFINITY, 0.0], 0, Origin::Initial).is_err());
+        let entry = ArchiveEntry { bc: [0.0, f64::NAN], generation: 0, origin: Origin::Initial };
+        assert!(Archive::from_entries(&NoveltyConfig { k: 15 }, vec![entry]).is_err());
+        assert!(Archive::new(&NoveltyConfig { k: 0 }).is_err());
+    }
+
+    #[test]
+    fn entries_serialise_with_readable_origins() {
+        let e = ArchiveEntry { bc: [1.5, -2.0], generation: 7, origin: Origin::RlImproved };
+        let text = serde_json::to_string(&e).unwrap();
+        assert_eq!(text, r#"{"bc":[1.5,-2.0],"generation":7,"origin":"rl-improved"}"#);
+        assert_eq!(serde_json::from_str::<ArchiveEntry>(&text).unwrap(), e);
+    }
+}

@@ -1,0 +1,180 @@
+//! The evolver's side of the sim pool: evaluates a batch of policies on whatever
+//! sims are attached, and returns the results in job order (not arrival order), so
+//! that a run does not depend on how many sims it had or which was fastest.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use shared::messages::{EvalJob, Role};
+use shared::policy::PARAM_COUNT;
+use shared::services::{send_in_place, Pub, Sub};
+use shared::slab::{SlabHeader, TrajectorySlab, JobKind};
+
+use crate::dispatch::{DispatchStats, Dispatcher};
+use crate::hub::Hub;
+
+/// One episode to run.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalRequest<'a> {
+    pub policy_id: u64,
+    pub params: &'a [f32],
+    pub episode_seed: u64,
+    pub kind: JobKind,
+}
+
+/// What the evolver keeps of an evaluated episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalResult {
+    /// Final torso (x, y).
+    pub bc: [f64; 2],
+    pub torso_z: f64,
+    pub goal_distance: f64,
+    pub success: bool,
+    pub sim_id: u32,
+    pub sim_seconds: f64,
+}
+
+impl EvalResult {
+    fn from_header(h: &SlabHeader) -> EvalResult {
+        EvalResult {
+            bc: [h.final_bc[0] as f64, h.final_bc[1] as f64],
+            torso_z: h.final_torso_z as f64,
+            goal_distance: h.goal_distance as f64,
+            success: h.success != 0,
+            sim_id: h.sim_id,
+            sim_seconds: h.sim_seconds as f64,
+        }
+    }
+}
+
+/// Counters over the whole run.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PoolTotals {
+    /// Episodes accepted: each job counted once.
+    pub episodes: u64,
+    pub env_steps: u64,
+    /// Sum of the sims' episode wall times.
+    pub sim_seconds: f64,
+    /// Slabs lost between the sims and the evolver (sequence gaps).
+    pub lost_slabs: u64,
+    pub dispatch: DispatchStats,
+}
+
+pub struct SimPool {
+    jobs: Pub<EvalJob>,
+    slabs: Sub<TrajectorySlab>,
+    env_code: u32,
+    next_job_id: u64,
+    /// Per sim, the next slab sequence number expected.
+    next_sequence: HashMap<u32, u64>,
+    pub totals: PoolTotals,
+}
+
+impl SimPool {
+    pub fn new(hub: &Hub, env_code: u32) -> anyhow::Result<SimPool> {
+        Ok(SimPool {
+            jobs: hub.ep.publisher::<EvalJob>()?,
+            slabs: hub.ep.subscriber::<TrajectorySlab>()?,
+            env_code,
+            next_job_id: 0,
+            next_sequence: HashMap::new(),
+            totals: PoolTotals::default(),
+        })
+    }
+
+    /// Job ids continue across batches; a resumed run sets where they start.
+    pub fn set_next_job_id(&mut self, id: u64) {
+        self.next_job_id = id;
+    }
+
+    pub fn next_job_id(&self) -> u64 {
+        self.next_job_id
+    }
+
+    /// Runs every request once on the attached sims; blocks until all are done.
+    /// Sims may join, die or leave meanwhile: their unfinished jobs go to others.
+    pub fn evaluate(&mut self, hub: &mut Hub, generation: u32, requests: &[EvalRequest]) -> anyhow::Result<Vec<EvalResult>> {
+        let n = requests.len();
+        let base = self.next_job_id;
+        self.next_job_id += n as u64;
+        let cfg = hub.ep.cfg.clone();
+        let mut dispatch = Dispatcher::new(n, cfg.job_credits, cfg.job_deadline());
+        for sim in hub.peers(Role::Sim) {
+            dispatch.add_worker(sim.id);
+        }
+        let mut results: Vec<Option<EvalResult>> = vec![None; n];
+        while !dispatch.is_done() {
+            let changes = hub.pump()?;
+            for &(role, id) in &changes.joined {
+                if role == Role::Sim {
+                    dispatch.add_worker(id);
+                }
+            }
+            for &(role, id) in &changes.left {
+                if role == Role::Sim {
+                    dispatch.remove_worker(id);
+                }
+            }
+            self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
+            if dispatch.is_done() {
+                break;
+            }
+            let now = Instant::now();
+            dispatch.expire(now);
+            let sends = dispatch.assign(now);
+            for &(sim, index) in &sends {
+                self.send_job(hub.run_id, generation, sim, base + index as u64, &requests[index])?;
+            }
+            if !sends.is_empty() {
+                hub.wake_sims();
+            }
+            hub.wait(dispatch.next_deadline(now).unwrap_or(cfg.heartbeat()));
+        }
+        let stats = dispatch.stats;
+        self.totals.dispatch.reissued += stats.reissued;
+        self.totals.dispatch.duplicates += stats.duplicates;
+        self.totals.dispatch.strays += stats.strays;
+        Ok(results.into_iter().map(|r| r.expect("every job completed")).collect())
+    }
+
+    /// Reads the slabs that arrived (headers only, in shared memory).
+    fn collect(&mut self, run_id: u64, base: u64, dispatch: &mut Dispatcher, results: &mut [Option<EvalResult>]) -> anyhow::Result<()> {
+        while let Some(sample) = self.slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
+            let h = &sample.payload().header;
+            if h.run_id != run_id {
+                continue;
+            }
+            let expected = self.next_sequence.entry(h.sim_id).or_insert(0);
+            self.totals.lost_slabs += h.sequence.saturating_sub(*expected);
+            *expected = h.sequence + 1;
+            if h.job_id < base || h.job_id >= base + results.len() as u64 {
+                // A late duplicate of an earlier batch's job, or a replayed slab.
+                dispatch.stats.duplicates += 1;
+                continue;
+            }
+            let index = (h.job_id - base) as usize;
+            if dispatch.complete(h.sim_id, index) {
+                results[index] = Some(EvalResult::from_header(h));
+                self.totals.episodes += 1;
+                self.totals.env_steps += h.steps as u64;
+                self.totals.sim_seconds += h.sim_seconds as f64;
+            }
+        }
+        Ok(())
+    }
+
+    fn send_job(&self, run_id: u64, generation: u32, sim: u32, job_id: u64, req: &EvalRequest) -> anyhow::Result<()> {
+        anyhow::ensure!(req.params.len() == PARAM_COUNT, "policy {} has {} parameters", req.policy_id, req.params.len());
+        send_in_place(&self.jobs, |job: &mut EvalJob| {
+            job.run_id = run_id;
+            job.job_id = job_id;
+            job.policy_id = req.policy_id;
+            job.episode_seed = req.episode_seed;
+            job.generation = generation;
+            job.job_kind = req.kind as u32;
+            job.sim_id = sim;
+            job.env = self.env_code;
+            job.params.copy_from_slice(req.params);
+        })
+    }
+}

@@ -1,0 +1,243 @@
+//! `sim-pool serve`: one simulator process of a run. It takes the jobs addressed to
+//! it, runs each episode straight into a loaned slab in shared memory, and publishes
+//! the slab. No copy of the episode is made between the physics and shared memory.
+
+use std::collections::{HashSet, VecDeque};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use shared::config::CommonConfig;
+use shared::env::EnvName;
+use shared::messages::{EvalJob, Heartbeat, Role, RunControl, RunState};
+use shared::policy::Policy;
+use shared::env::EPISODE_STEPS;
+use shared::services::{send, send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::slab::{env_code, SlabHeader, TrajectorySlab};
+use shared::transport;
+
+use crate::env::AntEnv;
+
+/// How long a sim waits for the evolver's first word before it gives up.
+const STARTUP_GRACE: Duration = Duration::from_secs(60);
+/// Job ids remembered to drop duplicates of re-issued jobs.
+const REMEMBERED_JOBS: usize = 4096;
+
+/// One job taken off the wire.
+struct QueuedJob {
+    job: EvalJobHeader,
+    policy: Policy,
+}
+
+/// The scalar part of an [`EvalJob`].
+#[derive(Clone, Copy)]
+struct EvalJobHeader {
+    job_id: u64,
+    policy_id: u64,
+    episode_seed: u64,
+    generation: u32,
+    job_kind: u32,
+}
+
+pub struct SimWorker {
+    sim_id: u32,
+    run_id: u64,
+    env_name: EnvName,
+    env: AntEnv,
+    ep: Endpoint,
+    jobs: Sub<EvalJob>,
+    control: Sub<RunControl>,
+    slabs: Pub<TrajectorySlab>,
+    heartbeats: Pub<Heartbeat>,
+    wake_me: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    /// Everyone who reads slabs or heartbeats.
+    wake_consumers: Vec<iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>>,
+    queue: VecDeque<QueuedJob>,
+    seen: HashSet<u64>,
+    seen_order: VecDeque<u64>,
+    beat: Heartbeat,
+    slab_sequence: u64,
+    last_beat: Instant,
+    last_control: Option<Instant>,
+    started: Instant,
+}
+
+/// Why a sim stopped.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Exit {
+    /// The evolver said the run is over.
+    RunOver,
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+impl SimWorker {
+    pub fn join(run_dir: &Path, sim_id: u32) -> anyhow::Result<SimWorker> {
+        let cfg = CommonConfig::load(run_dir)?;
+        let iox = transport::load_iceoryx_config(run_dir)?;
+        let node = transport::create_node(iox, &format!("sim-{sim_id}"))?;
+        let ep = Endpoint::new(node, cfg.transport.clone());
+        let env = AntEnv::new(cfg.run.env_spec())?;
+        // Subscribe before announcing ourselves, so no job addressed to us can precede our subscriber.
+        let jobs = ep.subscriber::<EvalJob>()?;
+        let control = ep.subscriber::<RunControl>()?;
+        let slabs = ep.publisher::<TrajectorySlab>()?;
+        let heartbeats = ep.publisher::<Heartbeat>()?;
+        let wake_me = ep.listener(Wake::Sims)?;
+        let wake_consumers = [Wake::Evolver, Wake::Learners, Wake::Recorder]
+            .into_iter()
+            .map(|w| ep.notifier(w))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let run_id = cfg.run.run_id()?.0;
+        let beat = Heartbeat { run_id, role: Role::Sim as u32, worker_id: sim_id, pid: std::process::id(), ..Heartbeat::default() };
+        Ok(SimWorker {
+            sim_id,
+            run_id,
+            env_name: cfg.run.env,
+            env,
+            ep,
+            jobs,
+            control,
+            slabs,
+            heartbeats,
+            wake_me,
+            wake_consumers,
+            queue: VecDeque::new(),
+            seen: HashSet::new(),
+            seen_order: VecDeque::new(),
+            beat,
+            slab_sequence: 0,
+            last_beat: Instant::now() - Duration::from_secs(3600),
+            last_control: None,
+            started: Instant::now(),
+        })
+    }
+
+    /// Serves jobs until the run ends, a signal arrives or the evolver disappears.
+    pub fn serve(&mut self) -> anyhow::Result<Exit> {
+        let heartbeat = self.ep.cfg.heartbeat();
+        loop {
+            if self.ep.node.wait(Duration::ZERO).is_err() {
+                self.leave()?;
+                return Ok(Exit::Signal);
+            }
+            if let Some(state) = self.drain_control()? {
+                if state != RunState::Running {
+                    self.leave()?;
+                    return Ok(Exit::RunOver);
+                }
+            }
+            self.check_evolver_alive()?;
+            self.drain_jobs()?;
+            if self.last_beat.elapsed() >= heartbeat {
+                self.send_heartbeat()?;
+            }
+            match self.queue.pop_front() {
+                Some(job) => {
+                    self.run_job(&job)?;
+                    self.beat.jobs_done += 1;
+                    self.send_heartbeat()?;
+                }
+                None => wait_for_wake(&self.wake_me, heartbeat),
+            }
+        }
+    }
+
+    fn drain_control(&mut self) -> anyhow::Result<Option<RunState>> {
+        let mut latest = None;
+        while let Some(sample) = self.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
+            let c = *sample.payload();
+            if c.run_id == self.run_id {
+                self.last_control = Some(Instant::now());
+                latest = RunState::from_u32(c.state);
+            }
+        }
+        Ok(latest)
+    }
+
+    fn check_evolver_alive(&self) -> anyhow::Result<()> {
+        let timeout = self.ep.cfg.peer_timeout();
+        match self.last_control {
+            Some(t) if t.elapsed() > timeout => bail!("the evolver has been silent for {:.1} s: leaving", t.elapsed().as_secs_f64()),
+            None if self.started.elapsed() > STARTUP_GRACE => bail!("no evolver appeared within {} s", STARTUP_GRACE.as_secs()),
+            _ => Ok(()),
+        }
+    }
+
+    fn drain_jobs(&mut self) -> anyhow::Result<()> {
+        while let Some(sample) = self.jobs.receive().map_err(|e| anyhow::anyhow!("receive jobs: {e:?}"))? {
+            let job = sample.payload();
+            if job.sim_id != self.sim_id || job.run_id != self.run_id {
+                continue;
+            }
+            self.beat.jobs_received += 1;
+            if !self.seen.insert(job.job_id) {
+                continue;
+            }
+            self.seen_order.push_back(job.job_id);
+            if self.seen_order.len() > REMEMBERED_JOBS {
+                let old = self.seen_order.pop_front().expect("non-empty");
+                self.seen.remove(&old);
+            }
+            if job.env != env_code(self.env_name) {
+                bail!("job {} is for env code {}, this sim runs {}", job.job_id, job.env, self.env_name);
+            }
+            let header = EvalJobHeader {
+                job_id: job.job_id,
+                policy_id: job.policy_id,
+                episode_seed: job.episode_seed,
+                generation: job.generation,
+                job_kind: job.job_kind,
+            };
+            self.queue.push_back(QueuedJob { job: header, policy: Policy::from_params(job.params.to_vec())? });
+        }
+        Ok(())
+    }
+
+    /// Runs the episode straight into a loaned slab and publishes it.
+    fn run_job(&mut self, queued: &QueuedJob) -> anyhow::Result<()> {
+        let (env, env_name, sim_id, run_id, sequence) = (&mut self.env, self.env_name, self.sim_id, self.run_id, self.slab_sequence);
+        send_in_place(&self.slabs, |slab: &mut TrajectorySlab| {
+            let start = Instant::now();
+            let policy = &queued.policy;
+            let j = queued.job;
+            let end = env.run_episode(j.episode_seed, &mut |o, a| policy.act(o, a), &mut slab.obs, &mut slab.act);
+            slab.header = SlabHeader {
+                run_id,
+                job_id: j.job_id,
+                policy_id: j.policy_id,
+                episode_seed: j.episode_seed,
+                sequence,
+                generation: j.generation,
+                job_kind: j.job_kind,
+                env: env_code(env_name),
+                steps: EPISODE_STEPS as u32,
+                sim_id,
+                success: end.success as u32,
+                final_bc: [end.torso[0] as f32, end.torso[1] as f32],
+                final_torso_z: end.torso[2] as f32,
+                goal_distance: end.goal_distance as f32,
+                sim_seconds: start.elapsed().as_secs_f32(),
+                reserved: 0,
+            };
+        })?;
+        self.slab_sequence += 1;
+        self.beat.work_units += EPISODE_STEPS as u64;
+        self.wake_consumers.iter().for_each(wake);
+        Ok(())
+    }
+
+    fn send_heartbeat(&mut self) -> anyhow::Result<()> {
+        self.beat.sequence += 1;
+        send(&self.heartbeats, &self.beat)?;
+        self.last_beat = Instant::now();
+        wake(&self.wake_consumers[0]);
+        Ok(())
+    }
+
+    /// Tells the evolver not to wait for us; unfinished jobs get re-issued.
+    fn leave(&mut self) -> anyhow::Result<()> {
+        self.beat.leaving = 1;
+        self.send_heartbeat().context("send leaving heartbeat")
+    }
+}
