@@ -1,23 +1,13 @@
 //! The `sim-pool` command line as a user meets it: real binaries, real MuJoCo.
 
-use std::path::{Path, PathBuf};
+mod common;
+
 use std::process::{Command, Output};
 
-/// Release binaries sit next to the directory holding this test binary (target/release/deps).
-fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("test binary path");
-    let dir = exe.parent().and_then(Path::parent).expect("target dir");
-    let path = dir.join(name);
-    assert!(path.exists(), "{} not built: run `cargo build --release --workspace` (launch/test.sh does)", path.display());
-    path
-}
+use common::{bin, stderr};
 
 fn sim_pool(args: &[&str]) -> Output {
     Command::new(bin("sim-pool")).args(args).output().expect("run sim-pool")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 /// Bad input: exit code 2 and exactly one line on stderr that names the problem.
@@ -88,7 +78,7 @@ fn bad_input_gets_one_line_and_exit_2() {
     std::fs::write(&bad, b"not a policy").unwrap();
     assert_bad_input(&["rollout", "--env", "ant-maze", "--seed", "1", "--policy", bad.to_str().unwrap(), "--out", out], &["bad.f32", "26656"]);
     assert_bad_input(&["rollout", "--env", "ant-maze", "--seed", "1", "--random", "--out", "/nonexistent/dir/t.csv"], &["/nonexistent/dir/t.csv"]);
-    assert_bad_input(&["bench", "--seconds", "-1"], &["--seconds", "-1"]);
+    assert_bad_input(&["bench", "--seconds", "0"], &["--seconds", "positive"]);
     assert_bad_input(&["frobnicate"], &["frobnicate"]);
 }
 

@@ -98,6 +98,12 @@ impl Hub {
             let peer = self.peers.remove(&key).expect("listed above");
             changes.left.push((peer.role, peer.id));
         }
+        for (role, id) in &changes.joined {
+            eprintln!("{} {id} attached", role.as_str());
+        }
+        for (role, id) in &changes.left {
+            eprintln!("{} {id} left", role.as_str());
+        }
         if !changes.left.is_empty() || self.last_cleanup.elapsed() > CLEANUP_EVERY {
             // Dead processes leave shared memory behind; sweeping also unblocks ports they held.
             let _ = self.ep.node.try_cleanup_dead_nodes();

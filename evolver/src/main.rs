@@ -3,7 +3,6 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use clap::error::ErrorKind;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -20,8 +19,6 @@ use shared::messages::RunState;
 use shared::services::Endpoint;
 use shared::transport::{self, RunId, TransportConfig};
 
-/// Exit code for bad input (command line, files).
-const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(Parser)]
 #[command(name = "evolver", version, about = "Novelty search for nsrl: archive, GA, benchmarks.")]
@@ -58,16 +55,16 @@ struct BenchArgs {
     #[arg(long, value_enum)]
     layout: Vec<Layout>,
     /// Novelty queries per timed batch, and points per insert (one generation).
-    #[arg(long, default_value_t = 60, value_parser = parse_count)]
+    #[arg(long, default_value_t = 60, value_parser = shared::cli::count)]
     queries: usize,
     /// Timed query batches per size; the median is reported.
-    #[arg(long, default_value_t = 21, value_parser = parse_count)]
+    #[arg(long, default_value_t = 21, value_parser = shared::cli::count)]
     repetitions: usize,
     /// Generations inserted in the insert benchmark.
-    #[arg(long, default_value_t = 500, value_parser = parse_count)]
+    #[arg(long, default_value_t = 500, value_parser = shared::cli::count)]
     generations: usize,
     /// Side of the square the BCs fall in (a 5x5 maze of 8-unit cells is 40 across).
-    #[arg(long, default_value_t = 40.0, value_parser = parse_positive)]
+    #[arg(long, default_value_t = 40.0, value_parser = shared::cli::positive)]
     side: f64,
     /// Seed of the random BCs.
     #[arg(long, default_value_t = 0)]
@@ -80,7 +77,7 @@ struct InitArgs {
     #[arg(long, value_name = "DIR")]
     run_dir: PathBuf,
     /// Environment: ant-maze, ant-push or ant-fall.
-    #[arg(long, value_parser = parse_env)]
+    #[arg(long, value_parser = shared::cli::env_name)]
     env: EnvName,
     /// Search algorithm: ns-ga or ns-rl.
     #[arg(long, default_value = "ns-rl", value_parser = parse_algo)]
@@ -95,7 +92,7 @@ struct InitArgs {
     #[arg(long, default_value_t = 1000, value_parser = parse_count_u32)]
     generations: u32,
     /// Success when the final distance to the goal is below this.
-    #[arg(long, default_value_t = shared::env::DEFAULT_SUCCESS_THRESHOLD, value_parser = parse_positive)]
+    #[arg(long, default_value_t = shared::env::DEFAULT_SUCCESS_THRESHOLD, value_parser = shared::cli::positive)]
     success_threshold: f64,
     /// Keep going after the goal is reached, until --generations.
     #[arg(long)]
@@ -108,9 +105,6 @@ struct InitArgs {
     overrides: Vec<String>,
 }
 
-fn parse_env(s: &str) -> Result<EnvName, String> {
-    s.parse().map_err(|e: shared::env::UnknownEnv| e.to_string())
-}
 
 fn parse_algo(s: &str) -> Result<Algo, String> {
     s.parse()
@@ -127,19 +121,7 @@ fn parse_count_u32(s: &str) -> Result<u32, String> {
     }
 }
 
-fn parse_count(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(v) if v >= 1 => Ok(v),
-        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
-    }
-}
 
-fn parse_positive(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
-        _ => Err(format!("expected a positive number, got {s:?}")),
-    }
-}
 
 /// Writes config.toml and iceoryx2.toml, and clears what a crashed run with the
 /// same id left in shared memory.
@@ -148,10 +130,6 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
         Some(hex) => RunId::parse(hex)?,
         None => RunId::random(),
     };
-    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
-    if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
-        anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
-    }
     let config = RunConfig {
         run: RunSection {
             run_id: run_id.hex(),
@@ -170,6 +148,10 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     };
     let config = evolver::overrides::apply(&config, &args.overrides)?;
     config.validate()?;
+    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
+    if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
+        anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
+    }
     config.save(&args.run_dir)?;
     transport::write_iceoryx_config(&args.run_dir, run_id)?;
     let iox = transport::load_iceoryx_config(&args.run_dir)?;
@@ -255,34 +237,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// clap's error in one line: its first line, plus the valid choices where clap lists
-/// them on a line of their own.
-fn one_line(e: &clap::Error) -> String {
-    if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
-        // clap would print the whole help here; its first line is not an error.
-        return "error: a subcommand is required".to_string();
-    }
-    let text = e.render().to_string();
-    let mut lines = text.lines();
-    let mut line = lines.next().unwrap_or("error: bad arguments").to_string();
-    if let Some(choices) = lines.map(str::trim).find(|l| l.starts_with("[possible values:")) {
-        line = format!("{line} {choices}");
-    }
-    line
-}
-
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli = match shared::cli::parse_args::<Cli>("evolver") {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            // --help and --version.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            eprintln!("{} (see 'evolver --help')", one_line(&e));
-            return ExitCode::from(EXIT_BAD_INPUT);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -290,9 +248,6 @@ fn main() -> ExitCode {
             eprintln!("evolver: {e:#}; the logs in the run directory are complete up to the last generation");
             ExitCode::from(130)
         }
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_BAD_INPUT)
-        }
+        Err(e) => shared::cli::fail(&e),
     }
 }

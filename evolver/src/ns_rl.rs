@@ -121,6 +121,10 @@ impl Search<'_> {
                 learner_s: 0.0,
                 evolver_s: 0.0,
                 sims: self.hub.count(Role::Sim),
+                sim_episodes: results.iter().fold(Default::default(), |mut m, r| {
+                    *m.entry(r.sim_id).or_insert(0) += 1;
+                    m
+                }),
                 learners: self.hub.count(Role::Learner),
                 rl_step,
                 lost_slabs: totals.lost_slabs,

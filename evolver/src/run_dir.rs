@@ -3,6 +3,7 @@
 //! appended and flushed every generation, so a crash loses at most the generation
 //! in progress.
 
+use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -41,6 +42,8 @@ pub struct GenerationMetrics {
     pub evolver_s: f64,
     pub sims: usize,
     pub learners: usize,
+    /// This generation's episodes by the sim that ran them.
+    pub sim_episodes: BTreeMap<u32, u64>,
     /// Why the RL step did not run this generation, if it did not.
     pub rl_step: &'static str,
     pub lost_slabs: u64,

@@ -6,6 +6,7 @@
 //! - [`slab`], [`messages`]: everything processes send each other.
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
 
+pub mod cli;
 pub mod config;
 pub mod env;
 pub mod messages;

@@ -9,8 +9,6 @@ use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
 use shared::policy::Policy;
 use sim_pool::{bench, mjcf, rollout, worker};
 
-/// Exit code for bad input (command line, files).
-const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(Parser)]
 #[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark.")]
@@ -47,7 +45,7 @@ struct ServeArgs {
 #[derive(Args)]
 struct EnvArg {
     /// Environment: ant-maze, ant-push or ant-fall.
-    #[arg(long, value_parser = parse_env)]
+    #[arg(long, value_parser = shared::cli::env_name)]
     env: EnvName,
 }
 
@@ -70,30 +68,21 @@ struct RolloutArgs {
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Success when the final distance to the goal is below this.
-    #[arg(long, default_value_t = DEFAULT_SUCCESS_THRESHOLD, value_parser = parse_positive)]
+    #[arg(long, default_value_t = DEFAULT_SUCCESS_THRESHOLD, value_parser = shared::cli::positive)]
     success_threshold: f64,
 }
 
 #[derive(Args)]
 struct BenchArgs {
     /// Environments to measure (repeat the flag); all three when omitted.
-    #[arg(long, value_parser = parse_env)]
+    #[arg(long, value_parser = shared::cli::env_name)]
     env: Vec<EnvName>,
     /// Seconds of measurement per env (split between the two paths).
-    #[arg(long, default_value_t = 10.0, value_parser = parse_positive)]
+    #[arg(long, default_value_t = 10.0, value_parser = shared::cli::positive)]
     seconds: f64,
 }
 
-fn parse_env(s: &str) -> Result<EnvName, String> {
-    s.parse().map_err(|e: shared::env::UnknownEnv| e.to_string())
-}
 
-fn parse_positive(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
-        _ => Err(format!("expected a positive number, got {s:?}")),
-    }
-}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
@@ -129,25 +118,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli = match shared::cli::parse_args::<Cli>("sim-pool") {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            // --help and --version.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("error: bad arguments");
-            eprintln!("{first} (see 'sim-pool --help')");
-            return ExitCode::from(EXIT_BAD_INPUT);
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_BAD_INPUT)
-        }
+        Err(e) => shared::cli::fail(&e),
     }
 }

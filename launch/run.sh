@@ -1,0 +1,138 @@
+#!/usr/bin/env bash
+# Start a whole nsrl run on this machine: the evolver, a pool of sims, the
+# learner(s) and the recorder, all in one run directory. Ctrl-C stops everything.
+set -euo pipefail
+
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+bin="$root/target/release"
+
+usage() {
+  cat <<'USAGE'
+usage: launch/run.sh ENV [options]
+
+ENV                  ant-maze, ant-push or ant-fall
+
+options:
+  --algo A           ns-rl (default) or ns-ga
+  --preset P         paper (default) or authors-code: which source's hyperparameters
+  --sims N           simulator processes (default: the number of cores)
+  --learners N       learner processes for NS-RL (default 1; ns-ga uses none)
+  --generations G    stop after G generations if the goal is not reached (default 1000)
+  --seed S           seed of the whole run (default 1)
+  --run-dir DIR      where the run lives (default runs/DATE-ENV-ALGO)
+  --no-record        do not record the slabs to RUN_DIR/recording.mcap
+  --set KEY=VALUE    override any config.toml field, e.g. --set ga.population=20 (repeatable)
+  -h, --help         this text
+
+The run directory gets config.toml (fully resolved), metrics.jsonl (a line per
+generation), archive.csv (every behaviour characteristic) and logs/ (one log per
+process). The run ends with exit code 0 when the goal is reached or G generations
+have passed.
+USAGE
+}
+
+die() { printf 'run.sh: %s (see launch/run.sh --help)\n' "$*" >&2; exit 2; }
+is_count() { [[ "$1" =~ ^[0-9]+$ ]]; }
+
+[ $# -ge 1 ] || { usage >&2; exit 2; }
+case "$1" in -h|--help) usage; exit 0 ;; esac
+env_name=$1; shift
+case "$env_name" in
+  ant-maze|ant-push|ant-fall) ;;
+  *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
+esac
+
+algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1
+overrides=()
+while [ $# -gt 0 ]; do
+  opt=$1
+  case "$opt" in
+    -h|--help) usage; exit 0 ;;
+    --no-record) record=0; shift; continue ;;
+    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set)
+      [ $# -ge 2 ] || die "$opt needs a value"
+      val=$2; shift 2 ;;
+    *) die "unknown option '$opt'" ;;
+  esac
+  case "$opt" in
+    --algo) case "$val" in ns-ga|ns-rl) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl" ;; esac ;;
+    --preset) case "$val" in paper|authors-code) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code" ;; esac ;;
+    --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val ;;
+    --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val ;;
+    --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;
+    --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
+    --run-dir) run_dir=$val ;;
+    --set) overrides+=(--set "$val") ;;
+  esac
+done
+if [ -z "$learners" ]; then
+  if [ "$algo" = ns-rl ]; then learners=1; else learners=0; fi
+fi
+[ -n "$run_dir" ] || run_dir="$root/runs/$(date +%Y%m%d-%H%M%S)-$env_name-$algo"
+[ -e "$run_dir/config.toml" ] && die "$run_dir already holds a run; pick another --run-dir"
+
+# Tests that already built the binaries skip the set-up.
+[ "${NSRL_SKIP_SETUP:-0}" = 1 ] || "$root/launch/setup.sh"
+
+# Writes config.toml and the run's iceoryx2 settings; rejects bad --set values
+# before any process starts.
+run_id=$("$bin/evolver" init --run-dir "$run_dir" --env "$env_name" --algo "$algo" --preset "$preset" \
+  --seed "$seed" --generations "$generations" ${overrides[@]+"${overrides[@]}"}) || exit 2
+run_dir=$(cd "$run_dir" && pwd)
+mkdir -p "$run_dir/logs"
+echo "run $run_id lives in $run_dir" >&2
+echo "  $sims sim(s), $learners learner(s), recording $([ "$record" = 1 ] && echo on || echo off); logs in $run_dir/logs/" >&2
+
+pids=()
+stopping=0
+stop_all() {
+  # Everyone else leaves on the evolver's Finished/Aborted; whoever is left after a
+  # grace period gets SIGTERM, then SIGKILL.
+  local deadline=$((SECONDS + 5))
+  while [ $SECONDS -lt $deadline ] && kill -0 "${pids[@]}" 2>/dev/null; do sleep 0.1; done
+  kill -TERM "${pids[@]}" 2>/dev/null || true
+  deadline=$((SECONDS + 3))
+  while [ $SECONDS -lt $deadline ] && kill -0 "${pids[@]}" 2>/dev/null; do sleep 0.1; done
+  kill -KILL "${pids[@]}" 2>/dev/null || true
+  wait 2>/dev/null || true
+  "$bin/evolver" cleanup --run-dir "$run_dir" 2>>"$run_dir/logs/cleanup.log" || \
+    echo "run.sh: could not clean the run's shared memory, see $run_dir/logs/cleanup.log" >&2
+}
+on_signal() {
+  [ "$stopping" = 1 ] && return
+  stopping=1
+  echo "run.sh: stopping run $run_id" >&2
+  kill -TERM "${pids[@]}" 2>/dev/null || true
+  [ -n "${evolver_pid:-}" ] && kill -TERM "$evolver_pid" 2>/dev/null || true
+}
+trap on_signal INT TERM
+
+for ((i = 0; i < sims; i++)); do
+  "$bin/sim-pool" serve --run-dir "$run_dir" --sim-id "$i" >"$run_dir/logs/sim-$i.log" 2>&1 &
+  pids+=($!)
+done
+if [ "$algo" = ns-rl ]; then
+  for ((i = 0; i < learners; i++)); do
+    "$bin/learner" serve --run-dir "$run_dir" --learner-id "$i" >"$run_dir/logs/learner-$i.log" 2>&1 &
+    pids+=($!)
+  done
+fi
+if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
+  "$bin/recorder" --run-dir "$run_dir" >"$run_dir/logs/recorder.log" 2>&1 &
+  pids+=($!)
+fi
+
+# The evolver shows the progress: one line per generation, and who attaches or leaves.
+"$bin/evolver" run --run-dir "$run_dir" 2> >(tee "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
+evolver_pid=$!
+status=0
+wait "$evolver_pid" || status=$?
+# A signal interrupts `wait`: wait again for the evolver to finish cleanly.
+while kill -0 "$evolver_pid" 2>/dev/null; do wait "$evolver_pid" || status=$?; done
+stop_all
+if [ "$status" = 0 ]; then
+  echo "run $run_id done: $(cat "$run_dir/result.json")" >&2
+else
+  echo "run $run_id ended with status $status; what it computed is in $run_dir" >&2
+fi
+exit "$status"

@@ -1,0 +1,275 @@
+//! Every DDPG hyperparameter of the NS-RL improvement step (SPEC.md §5), with the
+//! two named presets: `paper` (the paper's text, the default) and `authors-code`
+//! (the authors' published TF1 code). Nothing else in the crate hard-codes any of
+//! these numbers.
+
+use std::fmt;
+use std::str::FromStr;
+
+use anyhow::{bail, ensure};
+use serde::{Deserialize, Serialize};
+use shared::env::ACTION_BOUND;
+
+/// How the constant b of the reward r = -||s'[0..2] - g|| + b is chosen.
+///
+/// b never changes the policy gradient (the paper's Eq. 8), only the scale of the
+/// Q values the critic has to fit, so its exact value matters little.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardBonus {
+    /// b = 0 (the authors' code).
+    None,
+    /// A fixed b.
+    Constant(f32),
+    /// b = ||g - start||: the paper calls b "the distance to the target BC" and
+    /// every environment starts the ant at the origin (SPEC.md §1 centres the
+    /// maze on the start cell), so b = ||g||. With it, r > 0 exactly when s' is
+    /// closer to the goal than the start is.
+    GoalDistance,
+}
+
+impl RewardBonus {
+    /// The value of b for goal `goal`.
+    pub fn value(self, goal: [f32; 2]) -> f32 {
+        match self {
+            RewardBonus::None => 0.0,
+            RewardBonus::Constant(b) => b,
+            RewardBonus::GoalDistance => goal[0].hypot(goal[1]),
+        }
+    }
+}
+
+/// What the replay buffer does with its capacity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReplayKind {
+    /// The paper: "all the trajectories are stored". Every transition is kept
+    /// until the capacity is reached; after that reservoir sampling keeps the
+    /// buffer a uniform sample of every transition ever pushed, which is what
+    /// sampling uniformly from all trajectories would draw from.
+    KeepAll,
+    /// The authors' code: a FIFO of the most recent transitions.
+    Fifo,
+}
+
+/// The DDPG hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DdpgConfig {
+    /// Discount factor.
+    pub gamma: f64,
+    /// Soft target update rate: theta' <- tau theta + (1 - tau) theta'.
+    pub tau: f64,
+    /// Adam learning rates.
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Transitions per update (the paper's m).
+    pub batch_size: usize,
+    /// DDPG updates per improved policy (the paper's M).
+    pub steps_per_improvement: usize,
+    /// The reward's constant b.
+    pub reward_bonus: RewardBonus,
+    /// y = r (no bootstrap) at an episode's last transition.
+    pub terminal_at_episode_end: bool,
+    /// Clip pi'(s') to ±this before the target critic sees it (None: no clip).
+    pub target_action_clip: Option<f32>,
+    /// Replay capacity in transitions.
+    pub replay_capacity: usize,
+    pub replay_kind: ReplayKind,
+    /// Re-create the actor's Adam state whenever a new policy is copied in.
+    pub reset_actor_optimizer: bool,
+}
+
+/// The named presets of SPEC.md §5.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    #[default]
+    Paper,
+    AuthorsCode,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::AuthorsCode => "authors-code",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An unknown preset name; the message lists the valid ones.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnknownPreset(pub String);
+
+impl fmt::Display for UnknownPreset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let valid: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+        write!(f, "unknown preset '{}' (valid: {})", self.0, valid.join(", "))
+    }
+}
+
+impl std::error::Error for UnknownPreset {}
+
+impl FromStr for Preset {
+    type Err = UnknownPreset;
+
+    fn from_str(s: &str) -> Result<Preset, UnknownPreset> {
+        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| UnknownPreset(s.to_string()))
+    }
+}
+
+/// Both presets share these (SPEC.md §5: gamma 0.99 in both; M = 100, the
+/// paper's "100 steps of gradient update").
+const GAMMA: f64 = 0.99;
+const STEPS_PER_IMPROVEMENT: usize = 100;
+
+impl DdpgConfig {
+    pub fn preset(preset: Preset) -> DdpgConfig {
+        match preset {
+            Preset::Paper => DdpgConfig::paper(),
+            Preset::AuthorsCode => DdpgConfig::authors_code(),
+        }
+    }
+
+    /// The paper's text. Where it gives no number the choice is ours:
+    /// - tau: only "tau << 1"; 0.005 is the common small value (TD3, SAC).
+    /// - learning rates: not stated; the authors' 1e-4 / 1e-4 (Adam).
+    /// - batch m: not stated; 256, because each policy gets only M = 100 updates
+    ///   from a large, diverse replay and the update cost is per-op overhead, so
+    ///   256 samples cost little more than 32 (DEPENDENCIES.md: ~1.1 vs ~0.75 ms).
+    /// - replay: "all trajectories"; capped at 2,000,000 transitions (~550 MB of
+    ///   f32), past which reservoir sampling keeps a uniform sample of them all.
+    /// - target action: pi'(s') as written; it is already within ±ACTION_BOUND.
+    /// - actor Adam state: reset at each copy. The moments belong to the previous
+    ///   individual's weights and gradients; carried over they would push the new
+    ///   individual along the old one's direction for ~1/(1 - beta1) = 10 of its
+    ///   100 steps. The paper's Algorithm 1 treats each copy as a fresh start.
+    pub fn paper() -> DdpgConfig {
+        DdpgConfig {
+            gamma: GAMMA,
+            tau: 0.005,
+            actor_lr: 1e-4,
+            critic_lr: 1e-4,
+            batch_size: 256,
+            steps_per_improvement: STEPS_PER_IMPROVEMENT,
+            reward_bonus: RewardBonus::GoalDistance,
+            terminal_at_episode_end: true,
+            target_action_clip: None,
+            replay_capacity: 2_000_000,
+            replay_kind: ReplayKind::KeepAll,
+            reset_actor_optimizer: true,
+        }
+    }
+
+    /// The authors' code (algorithms/ddpg_v2.py, run_novelty_GARL.py): no b, never
+    /// terminal, tau 0.05, Adam 1e-4 / 1e-4, batch 32, FIFO of 10,000, target
+    /// action clipped to ±30. Its TF1 Adam slots persist across `syn_params`, so
+    /// the actor's optimiser state is kept across copies.
+    pub fn authors_code() -> DdpgConfig {
+        DdpgConfig {
+            gamma: GAMMA,
+            tau: 0.05,
+            actor_lr: 1e-4,
+            critic_lr: 1e-4,
+            batch_size: 32,
+            steps_per_improvement: STEPS_PER_IMPROVEMENT,
+            reward_bonus: RewardBonus::None,
+            terminal_at_episode_end: false,
+            target_action_clip: Some(ACTION_BOUND),
+            replay_capacity: 10_000,
+            replay_kind: ReplayKind::Fifo,
+            reset_actor_optimizer: false,
+        }
+    }
+
+    /// Rejects values the update cannot run with, naming the field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        ensure!((0.0..=1.0).contains(&self.gamma), "gamma must be in [0, 1], got {}", self.gamma);
+        ensure!(self.tau > 0.0 && self.tau <= 1.0, "tau must be in (0, 1], got {}", self.tau);
+        ensure!(self.actor_lr > 0.0 && self.actor_lr.is_finite(), "actor_lr must be > 0, got {}", self.actor_lr);
+        ensure!(self.critic_lr > 0.0 && self.critic_lr.is_finite(), "critic_lr must be > 0, got {}", self.critic_lr);
+        ensure!(self.batch_size > 0, "batch_size must be > 0");
+        ensure!(self.replay_capacity > 0, "replay_capacity must be > 0");
+        if let RewardBonus::Constant(b) = self.reward_bonus {
+            ensure!(b.is_finite(), "reward_bonus must be finite, got {b}");
+        }
+        if let Some(c) = self.target_action_clip {
+            if !(c > 0.0 && c.is_finite()) {
+                bail!("target_action_clip must be > 0, got {c}");
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for DdpgConfig {
+    fn default() -> DdpgConfig {
+        DdpgConfig::paper()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_display_and_reject_with_choices() {
+        for p in Preset::ALL {
+            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
+        }
+        let err = "papr".parse::<Preset>().unwrap_err().to_string();
+        assert_eq!(err, "unknown preset 'papr' (valid: paper, authors-code)");
+        assert_eq!(Preset::default(), Preset::Paper);
+        assert_eq!(DdpgConfig::default(), DdpgConfig::preset(Preset::Paper));
+    }
+
+    #[test]
+    fn presets_hold_spec_values() {
+        let a = DdpgConfig::preset(Preset::AuthorsCode);
+        assert_eq!((a.gamma, a.tau, a.actor_lr, a.critic_lr, a.batch_size), (0.99, 0.05, 1e-4, 1e-4, 32));
+        assert_eq!((a.replay_capacity, a.replay_kind), (10_000, ReplayKind::Fifo));
+        assert_eq!(a.target_action_clip, Some(30.0));
+        assert!(!a.terminal_at_episode_end);
+        assert_eq!(a.reward_bonus.value([3.0, 4.0]), 0.0);
+
+        let p = DdpgConfig::preset(Preset::Paper);
+        assert!(p.terminal_at_episode_end && p.tau < 0.05);
+        assert_eq!(p.replay_kind, ReplayKind::KeepAll);
+        assert_eq!(p.reward_bonus.value([3.0, 4.0]), 5.0);
+        assert_eq!(p.steps_per_improvement, 100);
+        p.validate().unwrap();
+        a.validate().unwrap();
+    }
+
+    #[test]
+    fn config_round_trips_through_json_and_rejects_unknown_fields() {
+        for p in Preset::ALL {
+            let c = DdpgConfig::preset(p);
+            let text = serde_json::to_string(&c).unwrap();
+            assert_eq!(serde_json::from_str::<DdpgConfig>(&text).unwrap(), c);
+        }
+        let mut v = serde_json::to_value(DdpgConfig::paper()).unwrap();
+        v["gama"] = serde_json::json!(0.9);
+        let err = serde_json::from_value::<DdpgConfig>(v).unwrap_err().to_string();
+        assert!(err.contains("gama"), "{err}");
+    }
+
+    #[test]
+    fn validate_names_the_bad_field() {
+        let mut c = DdpgConfig::paper();
+        c.tau = 0.0;
+        assert!(c.validate().unwrap_err().to_string().contains("tau"));
+        let mut c = DdpgConfig::paper();
+        c.batch_size = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("batch_size"));
+    }
+}

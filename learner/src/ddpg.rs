@@ -1,0 +1,355 @@
+//! The NS-RL improvement step (SPEC.md §5, Algorithm 1 lines 14-24): goal-conditioned
+//! DDPG over the replay buffer.
+//!
+//! One critic, one target critic and their Adam state live for the whole run
+//! (a UVFA: the goal is an input, so one critic serves every generation's goal).
+//! Each improvement copies an individual into the actor and the target actor,
+//! runs M updates towards the goal, and hands the actor's weights back.
+
+use anyhow::{ensure, Context};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::env::{ACT_DIM, OBS_DIM};
+use shared::policy::PARAM_COUNT;
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::actor::TchActor;
+use crate::config::DdpgConfig;
+use crate::critic::{Critic, GOAL_DIM};
+use crate::params;
+use crate::replay::{Batch, ReplayBuffer};
+
+/// Means over the updates of one improvement.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct ImproveStats {
+    /// Mean of (y - Q(s, a, g))^2.
+    pub critic_loss: f64,
+    /// Mean of -Q(s, pi(s), g).
+    pub actor_loss: f64,
+    /// Mean Q(s, a, g) over the sampled (s, a).
+    pub mean_q: f64,
+    pub updates: usize,
+}
+
+pub struct Ddpg {
+    config: DdpgConfig,
+    device: Device,
+    actor: TchActor,
+    target_actor: TchActor,
+    critic: Critic,
+    target_critic: Critic,
+    actor_opt: nn::Optimizer,
+    critic_opt: nn::Optimizer,
+    replay: ReplayBuffer,
+    batch: Batch,
+}
+
+impl Ddpg {
+    /// Everything that depends on `seed` (critic init, replay sampling) is drawn
+    /// from Rust RNGs seeded by it; torch's global generator is never used, so the
+    /// result does not depend on what else the process does with torch.
+    pub fn new(config: DdpgConfig, device: Device, seed: u64) -> anyhow::Result<Ddpg> {
+        config.validate()?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let actor = TchActor::new(device);
+        let mut target_actor = TchActor::new(device);
+        target_actor.freeze();
+        let critic = Critic::new(device, &mut rng);
+        let mut target_critic = critic.duplicate();
+        target_critic.freeze();
+        let actor_opt = adam(actor.var_store(), config.actor_lr)?;
+        let critic_opt = adam(critic.var_store(), config.critic_lr)?;
+        let replay = ReplayBuffer::from_config(&config, rng.gen());
+        let batch = Batch::new(config.batch_size, device);
+        Ok(Ddpg { config, device, actor, target_actor, critic, target_critic, actor_opt, critic_opt, replay, batch })
+    }
+
+    pub fn config(&self) -> &DdpgConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// Adds one evaluated episode (obs has one row more than act).
+    pub fn push_episode(&mut self, obs: &[[f32; OBS_DIM]], act: &[[f32; ACT_DIM]]) -> anyhow::Result<()> {
+        self.replay.push_episode(obs, act)
+    }
+
+    pub fn critic(&self) -> &Critic {
+        &self.critic
+    }
+
+    pub fn actor(&self) -> &TchActor {
+        &self.actor
+    }
+
+    /// Algorithm 1 lines 15-24: copy `policy` into the actor and the target
+    /// actor, run `steps` updates towards `goal`, return the actor's weights.
+    pub fn improve(&mut self, policy: &[f32], goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<(Vec<f32>, ImproveStats)> {
+        ensure!(policy.len() == PARAM_COUNT, "a policy has {PARAM_COUNT} parameters, got {}", policy.len());
+        ensure!(goal.iter().all(|v| v.is_finite()), "goal must be finite, got {goal:?}");
+        self.actor.load_flat(policy)?;
+        params::hard_copy(self.target_actor.params(), self.actor.params());
+        if self.config.reset_actor_optimizer {
+            self.actor_opt = adam(self.actor.var_store(), self.config.actor_lr)?;
+        }
+        let stats = self.train(goal, steps)?;
+        Ok((self.actor.to_flat()?, stats))
+    }
+
+    /// `steps` updates of the current actor towards `goal` (no copy in or out).
+    pub fn train(&mut self, goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<ImproveStats> {
+        ensure!(!self.replay.is_empty(), "the replay buffer is empty: push episodes before improving");
+        let bonus = f64::from(self.config.reward_bonus.value(goal));
+        // One goal row, broadcast to the batch: expand is a view, no copy.
+        let goal = Tensor::from_slice(&goal)
+            .to_device(self.device)
+            .view([1, GOAL_DIM as i64])
+            .expand([self.config.batch_size as i64, GOAL_DIM as i64], false);
+        // Sums stay on the device until the end: reading a loss per update
+        // would sync the device every update. Summing in place also keeps no
+        // per-update tensors alive (keeping them cost ~10% at batch 256 on CPU).
+        let zero = || Tensor::zeros([], (Kind::Float, self.device));
+        let (mut critic_sum, mut actor_sum, mut q_sum) = (zero(), zero(), zero());
+        for _ in 0..steps {
+            self.replay.sample_into(&mut self.batch);
+            let (critic_loss, actor_loss, q) = self.update(&goal, bonus);
+            tch::no_grad(|| {
+                critic_sum += critic_loss;
+                actor_sum += actor_loss;
+                q_sum += q.mean(Kind::Float);
+            });
+        }
+        let mean = |sum: Tensor| if steps == 0 { f64::NAN } else { sum.double_value(&[]) / steps as f64 };
+        Ok(ImproveStats { critic_loss: mean(critic_sum), actor_loss: mean(actor_sum), mean_q: mean(q_sum), updates: steps })
+    }
+
+    /// One DDPG update on the batch in `self.batch`; returns the detached critic
+    /// loss, actor loss and Q(s, a, g).
+    fn update(&mut self, goal: &Tensor, bonus: f64) -> (Tensor, Tensor, Tensor) {
+        let cfg = &self.config;
+        let (s, a, s2, last) = (self.batch.obs(), self.batch.act(), self.batch.next_obs(), self.batch.last());
+
+        // Critic target: y = r + gamma * (1 - terminal) * Q'(s', clip(pi'(s')), g),
+        // with r = -||s'[0..2] - g|| + b.
+        let y = tch::no_grad(|| {
+            let reward = bonus - (s2.narrow(1, 0, GOAL_DIM as i64) - goal).norm_scalaropt_dim(2, [1], true);
+            let mut next_action = self.target_actor.forward(s2);
+            if let Some(c) = cfg.target_action_clip {
+                next_action = next_action.clamp(-f64::from(c), f64::from(c));
+            }
+            let next_q = self.target_critic.forward(s2, &next_action, goal);
+            if cfg.terminal_at_episode_end {
+                reward + (1.0 - last) * next_q * cfg.gamma
+            } else {
+                reward + next_q * cfg.gamma
+            }
+        });
+
+        // Critic: minimise the mean squared TD error.
+        let q = self.critic.forward(s, a, goal);
+        let critic_loss = q.mse_loss(&y, Reduction::Mean);
+        self.critic_opt.backward_step(&critic_loss);
+
+        // Actor: maximise Q(s, pi(s), g). (This backward also fills the critic's
+        // gradients; the critic's next backward_step zeroes them first.)
+        let actor_loss = -self.critic.forward(s, &self.actor.forward(s), goal).mean(Kind::Float);
+        self.actor_opt.backward_step(&actor_loss);
+
+        // Targets trail the online networks.
+        params::soft_update(self.target_critic.params(), self.critic.params(), cfg.tau);
+        params::soft_update(self.target_actor.params(), self.actor.params(), cfg.tau);
+
+        (critic_loss.detach(), actor_loss.detach(), q.detach())
+    }
+}
+
+/// Adam with torch's defaults (beta 0.9 / 0.999, eps 1e-8, no weight decay),
+/// which are also TF1's defaults, as in the authors' code.
+fn adam(vs: &nn::VarStore, lr: f64) -> anyhow::Result<nn::Optimizer> {
+    nn::Adam::default().build(vs, lr).context("cannot build the Adam optimiser")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+    use shared::env::ACTION_BOUND;
+    use shared::policy::Policy;
+
+    /// Next position = position + POINT_GAIN * a[0..2].
+    const POINT_GAIN: f32 = 0.01;
+    /// Start positions and held-out states lie in [-ARENA, ARENA]^2.
+    const ARENA: f32 = 2.0;
+    /// obs[2..30] are uniform noise of this size: inputs the networks must ignore.
+    const NOISE: f32 = 0.1;
+    const EPISODE_LEN: usize = 50;
+    const EPISODES: usize = 100;
+    /// Improvements of M updates per goal: 400 updates in all.
+    const ROUNDS: usize = 4;
+    /// Initial genes are scaled by this so 30 tanh(.) starts unsaturated. A
+    /// N(0, 0.3^2) policy sits at ±30 on every output, where tanh's gradient
+    /// vanishes and DDPG cannot turn it (observed: its cosine does not move).
+    const INIT_SCALE: f32 = 0.1;
+
+    fn point_obs(rng: &mut impl Rng, xy: [f32; 2]) -> [f32; OBS_DIM] {
+        std::array::from_fn(|k| if k < 2 { xy[k] } else { rng.gen_range(-NOISE..NOISE) })
+    }
+
+    /// A point mass driven by uniform random actions: logged data from a
+    /// behaviour that knows nothing about any goal.
+    fn point_mass_episode(rng: &mut impl Rng) -> (Vec<[f32; OBS_DIM]>, Vec<[f32; ACT_DIM]>) {
+        let mut xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
+        let mut obs = vec![point_obs(rng, xy)];
+        let mut act = Vec::new();
+        for _ in 0..EPISODE_LEN {
+            let a: [f32; ACT_DIM] = std::array::from_fn(|_| rng.gen_range(-ACTION_BOUND..ACTION_BOUND));
+            xy = [xy[0] + POINT_GAIN * a[0], xy[1] + POINT_GAIN * a[1]];
+            obs.push(point_obs(rng, xy));
+            act.push(a);
+        }
+        (obs, act)
+    }
+
+    /// Mean cosine between the policy's a[0..2] (plain-Rust forward of the
+    /// exported weights) and the direction from the state to the goal.
+    fn mean_cosine_to_goal(policy: &[f32], states: &[[f32; OBS_DIM]], goal: [f32; 2]) -> f64 {
+        let policy = Policy::from_params(policy.to_vec()).unwrap();
+        let mut sum = 0.0;
+        for s in states {
+            let mut a = [0.0; ACT_DIM];
+            policy.act(s, &mut a);
+            let (dx, dy) = (goal[0] - s[0], goal[1] - s[1]);
+            sum += f64::from((a[0] * dx + a[1] * dy) / (a[0].hypot(a[1]) * dx.hypot(dy)).max(f32::MIN_POSITIVE));
+        }
+        sum / states.len() as f64
+    }
+
+    fn point_mass_learner(config: DdpgConfig, seed: u64) -> Ddpg {
+        tch::set_num_threads(1);
+        let mut ddpg = Ddpg::new(config, Device::Cpu, seed).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+        for _ in 0..EPISODES {
+            let (obs, act) = point_mass_episode(&mut rng);
+            ddpg.push_episode(&obs, &act).unwrap();
+        }
+        ddpg
+    }
+
+    fn small_random_policy(rng: &mut impl Rng) -> Vec<f32> {
+        Policy::random(rng).params().iter().map(|p| p * INIT_SCALE).collect()
+    }
+
+    /// The paper preset with the critic's learning rate raised to 1e-3 (the
+    /// original DDPG's): the only action-dependence of r is 0.01 a, and at
+    /// 1e-4 the critic has not resolved it within a few hundred updates, so the
+    /// actor follows the critic's errors instead (observed: cosine up, then down).
+    fn test_config() -> DdpgConfig {
+        DdpgConfig { critic_lr: 1e-3, ..DdpgConfig::preset(Preset::Paper) }
+    }
+
+    /// Runs ROUNDS improvements from `policy` towards `goal`; returns the cosine
+    /// before and after and the first and last rounds' critic losses.
+    fn improve_towards(ddpg: &mut Ddpg, policy: &[f32], goal: [f32; 2], held_out: &[[f32; OBS_DIM]]) -> (f64, f64, f64, f64) {
+        let start = mean_cosine_to_goal(policy, held_out, goal);
+        let mut policy = policy.to_vec();
+        let mut losses = Vec::new();
+        for _ in 0..ROUNDS {
+            let (next, stats) = ddpg.improve(&policy, goal, ddpg.config().steps_per_improvement).unwrap();
+            assert_eq!(stats.updates, ddpg.config().steps_per_improvement);
+            assert!(stats.critic_loss.is_finite() && stats.actor_loss.is_finite() && stats.mean_q.is_finite(), "{stats:?}");
+            policy = next;
+            losses.push(stats.critic_loss);
+        }
+        let end = mean_cosine_to_goal(&policy, held_out, goal);
+        eprintln!("goal {goal:?}: cosine {start:.3} -> {end:.3}, critic loss {losses:.3?}");
+        (start, end, losses[0], losses[ROUNDS - 1])
+    }
+
+    #[test]
+    fn learns_to_head_for_each_goal_on_a_point_mass() {
+        let t = std::time::Instant::now();
+        let mut ddpg = point_mass_learner(test_config(), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let held_out: Vec<[f32; OBS_DIM]> = (0..200)
+            .map(|_| {
+                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
+                point_obs(&mut rng, xy)
+            })
+            .collect();
+        let initial = small_random_policy(&mut rng);
+
+        // Goals beyond the arena: from every held-out state "towards the goal" is
+        // one broad direction, which the actor can learn in a few hundred updates.
+        let goal_a = [6.0, -3.0];
+        let (start, end, first_loss, last_loss) = improve_towards(&mut ddpg, &initial, goal_a, &held_out);
+        assert!(end > 0.5 && end > start + 0.3, "goal {goal_a:?}: cosine {start:.3} -> {end:.3}");
+        assert!(last_loss < 0.5 * first_loss, "critic loss {first_loss} -> {last_loss}");
+
+        // The opposite goal, same critic: only the goal input and the rewards
+        // recomputed from it can turn the same initial policy the other way.
+        let goal_b = [-6.0, 3.0];
+        let (start, end, _, _) = improve_towards(&mut ddpg, &initial, goal_b, &held_out);
+        assert!(end > 0.5 && end > start + 0.3, "goal {goal_b:?}: cosine {start:.3} -> {end:.3}");
+        eprintln!("{:?}", t.elapsed());
+    }
+
+    #[test]
+    fn same_seed_gives_identical_weights_on_cpu() {
+        let run = |seed: u64| {
+            let mut ddpg = point_mass_learner(DdpgConfig::preset(Preset::Paper), seed);
+            let policy = small_random_policy(&mut ChaCha8Rng::seed_from_u64(3));
+            let (improved, _) = ddpg.improve(&policy, [1.0, 2.0], 20).unwrap();
+            let (improved, _) = ddpg.improve(&improved, [-1.0, 0.5], 20).unwrap();
+            (improved, ddpg.critic().to_flat().unwrap())
+        };
+        let (a, critic_a) = run(4);
+        let (b, critic_b) = run(4);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "actor weights differ");
+        assert!(critic_a.iter().zip(&critic_b).all(|(x, y)| x.to_bits() == y.to_bits()), "critic weights differ");
+        let (c, _) = run(5);
+        assert_ne!(a, c, "the seed has no effect");
+    }
+
+    #[test]
+    fn critic_persists_and_actor_is_replaced_at_each_improvement() {
+        let mut ddpg = point_mass_learner(DdpgConfig::preset(Preset::AuthorsCode), 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let p = small_random_policy(&mut rng);
+        let q = small_random_policy(&mut rng);
+        let critic0 = ddpg.critic().to_flat().unwrap();
+        let (p1, _) = ddpg.improve(&p, [1.0, 1.0], 10).unwrap();
+        let critic1 = ddpg.critic().to_flat().unwrap();
+        assert_ne!(critic0, critic1, "the critic did not train");
+        assert_ne!(p1, p, "the actor did not train");
+        // Zero updates hand the copied-in policy back unchanged, whatever the
+        // actor held before, and leave the critic alone.
+        let (q0, stats) = ddpg.improve(&q, [1.0, 1.0], 0).unwrap();
+        assert_eq!(q0, q);
+        assert_eq!(stats.updates, 0);
+        assert_eq!(ddpg.critic().to_flat().unwrap(), critic1);
+    }
+
+    #[test]
+    fn improve_rejects_bad_input() {
+        let mut empty = Ddpg::new(DdpgConfig::preset(Preset::Paper), Device::Cpu, 0).unwrap();
+        let policy = vec![0.0; PARAM_COUNT];
+        let err = empty.improve(&policy, [0.0, 0.0], 1).unwrap_err().to_string();
+        assert!(err.contains("replay buffer is empty"), "{err}");
+        let mut ddpg = point_mass_learner(DdpgConfig::preset(Preset::Paper), 0);
+        let err = ddpg.improve(&policy[1..], [0.0, 0.0], 1).unwrap_err().to_string();
+        assert!(err.contains("6664"), "{err}");
+        let err = ddpg.improve(&policy, [f32::NAN, 0.0], 1).unwrap_err().to_string();
+        assert!(err.contains("finite"), "{err}");
+        let mut bad = DdpgConfig::preset(Preset::Paper);
+        bad.gamma = 1.5;
+        assert!(Ddpg::new(bad, Device::Cpu, 0).err().unwrap().to_string().contains("gamma"));
+    }
+}

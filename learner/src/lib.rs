@@ -1,0 +1,25 @@
+//! The learner: NS-RL's goal-conditioned DDPG (SPEC.md §5) in tch.
+//!
+//! - [`actor`]: the policy MLP in `shared::policy`'s flat layout, as tch tensors.
+//! - [`critic`]: the UVFA critic Q(s, a, g).
+//! - [`config`]: every hyperparameter, with the `paper` and `authors-code` presets.
+//! - [`replay`]: the replay buffer and its reusable minibatch tensors.
+//! - [`ddpg`]: the update and the improvement step.
+//! - [`device`]: device choice (CUDA loading) and torch threads.
+//! - [`bench`]: update throughput against a bare tch loop.
+
+pub mod actor;
+pub mod bench;
+pub mod config;
+pub mod critic;
+pub mod ddpg;
+pub mod device;
+pub mod params;
+pub mod replay;
+
+pub use actor::TchActor;
+pub use config::{DdpgConfig, Preset, ReplayKind, RewardBonus};
+pub use critic::Critic;
+pub use ddpg::{Ddpg, ImproveStats};
+pub use device::{DeviceChoice, TorchSettings};
+pub use replay::{Batch, ReplayBuffer, Transition};

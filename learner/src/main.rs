@@ -1,0 +1,103 @@
+//! `learner`: the DDPG learner's command line (benchmarks and environment facts).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use learner::bench;
+use learner::config::{DdpgConfig, Preset};
+use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
+
+/// Seed of the benchmark's random replay, policy and critic.
+const BENCH_SEED: u64 = 0;
+
+#[derive(Parser, Debug)]
+#[command(name = "learner", version, about = "NS-RL's goal-conditioned DDPG learner (tch)")]
+// A missing subcommand is bad input like any other (one line, exit 2), not a help page.
+#[command(arg_required_else_help = false)]
+struct Cli {
+    /// Torch device: auto (CUDA when usable), cpu or cuda.
+    #[arg(long, global = true, default_value_t = DeviceChoice::Auto)]
+    device: DeviceChoice,
+    /// Torch intra-op threads (1 is fastest for these small networks).
+    #[arg(long, global = true, default_value_t = DEFAULT_THREADS, value_parser = at_least_one)]
+    threads: usize,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Updates per second of the learner's path vs a bare tch loop, one JSON line per batch size.
+    Bench {
+        /// Timed seconds per batch size (both sides together).
+        #[arg(long, default_value_t = 5.0, value_parser = positive_seconds)]
+        seconds: f64,
+        /// Batch sizes to measure.
+        #[arg(long, value_delimiter = ',', default_values_t = [32, 256], value_parser = at_least_one)]
+        batch: Vec<usize>,
+        /// Hyperparameter preset (the batch size is replaced by --batch).
+        #[arg(long, default_value_t = Preset::Paper)]
+        preset: Preset,
+    },
+    /// Prints tch/libtorch versions, CUDA availability, the device auto picks and the thread count as JSON.
+    Info,
+}
+
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("'{s}' is not a whole number >= 1")),
+    }
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("'{s}' is not a positive number of seconds")),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match shared::cli::parse_args::<Cli>("learner") {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => shared::cli::fail(&e),
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let settings = TorchSettings { device: cli.device, threads: cli.threads };
+    match cli.command {
+        Command::Bench { seconds, batch, preset } => {
+            let device = settings.apply()?;
+            let config = DdpgConfig::preset(preset);
+            for b in batch {
+                let line = bench::run(&config, b, seconds, device, BENCH_SEED)?;
+                println!("{}", serde_json::to_string(&line)?);
+            }
+        }
+        Command::Info => {
+            // Info reports the facts even where the chosen device is unusable.
+            let device = settings.apply();
+            let cuda_backend = match device::load_cuda_backend() {
+                Ok(()) => "loaded".to_string(),
+                Err(why) => why,
+            };
+            let info = serde_json::json!({
+                "tch_version": option_env!("LEARNER_TCH_VERSION"),
+                "libtorch_version": option_env!("LEARNER_LIBTORCH_VERSION"),
+                "cuda_available": device::cuda_available(),
+                "cuda_device_count": if device::cuda_available() { tch::Cuda::device_count() } else { 0 },
+                "cuda_backend": cuda_backend,
+                "auto_device": device::device_name(DeviceChoice::Auto.resolve()?),
+                "device": match &device { Ok(d) => serde_json::json!(device::device_name(*d)), Err(e) => serde_json::json!(e.to_string()) },
+                "threads": tch::get_num_threads(),
+            });
+            println!("{info}");
+        }
+    }
+    Ok(())
+}

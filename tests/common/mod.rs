@@ -1,0 +1,145 @@
+//! Helpers of the process-level tests: real binaries, real iceoryx2 shared memory,
+//! tiny budgets.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// Release binaries sit next to the directory holding this test binary (target/release/deps).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    let path = dir.join(name);
+    assert!(path.exists(), "{} not built: run `cargo build --release --workspace` (launch/test.sh does)", path.display());
+    path
+}
+
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Process-level tests each start several processes; on a 2-core machine they run one at a time.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// An initialised run directory.
+pub struct Run {
+    pub dir: tempfile::TempDir,
+    pub id: String,
+}
+
+/// Settings that keep a test run small and quick to notice a dead sim.
+pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
+
+impl Run {
+    pub fn init(env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cmd = Command::new(bin("evolver"));
+        cmd.args(["init", "--run-dir"]).arg(dir.path()).args(["--env", env, "--algo", "ns-ga", "--no-stop-at-goal"]);
+        cmd.args(["--seed", &seed.to_string(), "--generations", &generations.to_string()]);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "init: {}", stderr(&out));
+        let id = String::from_utf8(out.stdout).unwrap().trim().to_string();
+        assert_eq!(id.len(), 8, "{id}");
+        Run { dir, id }
+    }
+
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+
+    pub fn sim(&self, sim_id: u32) -> Child {
+        Command::new(bin("sim-pool"))
+            .args(["serve", "--sim-id", &sim_id.to_string(), "--run-dir"])
+            .arg(self.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn evolver(&self) -> Child {
+        Command::new(bin("evolver"))
+            .args(["run", "--run-dir"])
+            .arg(self.path())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn metrics(&self) -> Vec<serde_json::Value> {
+        std::fs::read_to_string(self.path().join("metrics.jsonl"))
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
+    pub fn archive(&self) -> String {
+        std::fs::read_to_string(self.path().join("archive.csv")).unwrap()
+    }
+
+    /// Waits until metrics.jsonl has at least `n` lines.
+    pub fn wait_generations(&self, n: usize, timeout: Duration) {
+        let start = Instant::now();
+        while self.metrics().len() < n {
+            assert!(start.elapsed() < timeout, "no {n} generations within {timeout:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn cleanup(&self) -> Output {
+        Command::new(bin("evolver")).args(["cleanup", "--run-dir"]).arg(self.path()).output().unwrap()
+    }
+
+    /// Files of this run in /dev/shm.
+    pub fn shm_files(&self) -> Vec<String> {
+        let prefix = format!("nsrl_{}_", self.id);
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&prefix))
+            .collect()
+    }
+}
+
+/// Waits for a child with a timeout; kills it on timeout.
+pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
+    let start = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("process did not finish within {timeout:?}: {}", stderr(&out));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn kill(child: &Child, signal: i32) {
+    // SAFETY: plain kill(2) on a child we started.
+    let rc = unsafe { libc::kill(child.id() as i32, signal) };
+    assert_eq!(rc, 0, "kill failed");
+}
+
+/// Rows of archive.csv after the header.
+pub fn archive_rows(archive: &str) -> usize {
+    archive.lines().count() - 1
+}
