@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
-use crate::config::NoveltyConfig;
+use shared::config::NoveltyConfig;
 use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
 
 /// Time allowed for one generation's novelty queries.

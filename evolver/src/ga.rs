@@ -15,7 +15,7 @@ use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
 use shared::policy::Policy;
 
-use crate::config::{GaConfig, Mutation};
+use shared::config::{GaConfig, Mutation};
 use crate::novelty::Origin;
 
 /// One member of the next generation.
@@ -128,7 +128,7 @@ pub fn mutate_genes<R: Rng>(genes: &mut [f32], mutation: &Mutation, rng: &mut R)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Preset;
+    use shared::config::Preset;
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;

@@ -1,17 +1,14 @@
 //! The evolver: novelty archive, GA operators and their settings. Links neither
 //! MuJoCo nor libtorch; episodes run in sim-pool and DDPG in the learner.
 //!
-//! - [`config`]: [`config::GaConfig`], [`config::NoveltyConfig`] and the
-//!   `paper` / `authors-code` [`config::Preset`]s.
 //! - [`novelty`]: the [`novelty::Archive`] of behaviour characteristics and K-nearest novelty.
 //! - [`ga`]: elitism, binary tournaments on novelty, mutation.
 //! - [`bench`]: timings behind `evolver bench`.
 //! - [`ns_rl`]: the generation loop (Algorithm 1), run over the processes of a run:
 //!   [`hub`] (who is attached, run control), [`pool`] (evaluations on the sims,
-//!   with [`dispatch`]'s bookkeeping), [`run_config`] and [`run_dir`] (what a run saves).
+//!   with [`dispatch`]'s bookkeeping), [`run_dir`] (what a run saves).
 
 pub mod bench;
-pub mod config;
 pub mod dispatch;
 pub mod ga;
 pub mod hub;
@@ -19,5 +16,4 @@ pub mod novelty;
 pub mod ns_rl;
 pub mod overrides;
 pub mod pool;
-pub mod run_config;
 pub mod run_dir;

@@ -7,17 +7,16 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
 use evolver::bench::{self, BenchSettings, Layout};
-use evolver::config::{GaConfig, NoveltyConfig, Preset};
+use shared::config::{Preset, RunConfig};
 use evolver::hub::{Hub, Interrupted};
 use evolver::ns_rl::Search;
 use evolver::pool::SimPool;
-use evolver::run_config::RunConfig;
 use evolver::run_dir::RunLog;
 use shared::config::{Algo, RunSection};
 use shared::env::EnvName;
 use shared::messages::RunState;
 use shared::services::Endpoint;
-use shared::transport::{self, RunId, TransportConfig};
+use shared::transport::{self, RunId};
 
 
 #[derive(Parser)]
@@ -111,7 +110,7 @@ fn parse_algo(s: &str) -> Result<Algo, String> {
 }
 
 fn parse_preset(s: &str) -> Result<Preset, String> {
-    s.parse().map_err(|e: evolver::config::UnknownPreset| e.to_string())
+    s.parse().map_err(|e: shared::config::UnknownPreset| e.to_string())
 }
 
 fn parse_count_u32(s: &str) -> Result<u32, String> {
@@ -130,8 +129,8 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
         Some(hex) => RunId::parse(hex)?,
         None => RunId::random(),
     };
-    let config = RunConfig {
-        run: RunSection {
+    let config = RunConfig::from_preset(
+        RunSection {
             run_id: run_id.hex(),
             env: args.env,
             algo: args.algo,
@@ -142,10 +141,8 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
             stop_at_goal: !args.no_stop_at_goal,
             checkpoint_every: 10,
         },
-        transport: TransportConfig::default(),
-        ga: GaConfig::for_preset(args.preset),
-        novelty: NoveltyConfig::for_preset(args.preset),
-    };
+        args.preset,
+    );
     let config = evolver::overrides::apply(&config, &args.overrides)?;
     config.validate()?;
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
@@ -208,7 +205,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Init(args) => init(args)?,
         Command::Run { run_dir } => run_search(&run_dir)?,
         Command::Cleanup { run_dir } => {
-            let config = shared::config::CommonConfig::load(&run_dir)?;
+            let config = shared::config::RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
             let removed = transport::remove_run_leftovers(iox, config.run.run_id()?)?;
             eprintln!("run {}: removed {removed} leftover file(s) from /dev/shm", config.run.run_id);

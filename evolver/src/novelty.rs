@@ -22,7 +22,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::NoveltyConfig;
+use shared::config::NoveltyConfig;
 
 /// Final torso (x, y).
 pub type Bc = [f64; 2];

@@ -14,7 +14,7 @@ use crate::ga;
 use crate::hub::Hub;
 use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
 use crate::pool::{EvalRequest, EvalResult, SimPool};
-use crate::run_config::RunConfig;
+use shared::config::RunConfig;
 use crate::run_dir::{GenerationMetrics, RunLog};
 
 /// How a run ended.

@@ -60,9 +60,9 @@ mod tests {
 
     #[test]
     fn sets_typed_values() {
-        let out = apply(&sample(), &["inner.n=7".into(), "flag=true".into(), "inner.name=paper".into(), "inner.x=2".into()]);
-        // An integer where a float is expected is rejected by serde rather than silently converted.
-        assert!(out.is_err());
+        // A whole number where a float is expected is taken as that float.
+        let out = apply(&sample(), &["inner.x=2".into()]).unwrap();
+        assert_eq!(out.inner.x, 2.0);
         let out = apply(&sample(), &["inner.n=7".into(), "flag=true".into(), "inner.name=paper".into(), "inner.x=2.5".into()]).unwrap();
         assert_eq!(out, Outer { inner: Inner { n: 7, x: 2.5, name: "paper".into() }, flag: true });
     }

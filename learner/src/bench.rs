@@ -18,7 +18,7 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
-use crate::config::DdpgConfig;
+use shared::config::DdpgConfig;
 use crate::critic::{Critic, GOAL_DIM};
 use crate::ddpg::Ddpg;
 use crate::device::device_name;

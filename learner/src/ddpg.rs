@@ -15,7 +15,7 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
-use crate::config::DdpgConfig;
+use shared::config::DdpgConfig;
 use crate::critic::{Critic, GOAL_DIM};
 use crate::params;
 use crate::replay::{Batch, ReplayBuffer};
@@ -180,7 +180,7 @@ fn adam(vs: &nn::VarStore, lr: f64) -> anyhow::Result<nn::Optimizer> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Preset;
+    use shared::config::Preset;
     use shared::env::ACTION_BOUND;
     use shared::policy::Policy;
 

@@ -2,7 +2,7 @@
 //!
 //! - [`actor`]: the policy MLP in `shared::policy`'s flat layout, as tch tensors.
 //! - [`critic`]: the UVFA critic Q(s, a, g).
-//! - [`config`]: every hyperparameter, with the `paper` and `authors-code` presets.
+//! Its hyperparameters are `shared::config::DdpgConfig` (presets `paper`, `authors-code`).
 //! - [`replay`]: the replay buffer and its reusable minibatch tensors.
 //! - [`ddpg`]: the update and the improvement step.
 //! - [`device`]: device choice (CUDA loading) and torch threads.
@@ -10,7 +10,6 @@
 
 pub mod actor;
 pub mod bench;
-pub mod config;
 pub mod critic;
 pub mod ddpg;
 pub mod device;
@@ -18,7 +17,6 @@ pub mod params;
 pub mod replay;
 
 pub use actor::TchActor;
-pub use config::{DdpgConfig, Preset, ReplayKind, RewardBonus};
 pub use critic::Critic;
 pub use ddpg::{Ddpg, ImproveStats};
 pub use device::{DeviceChoice, TorchSettings};

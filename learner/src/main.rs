@@ -4,7 +4,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use learner::bench;
-use learner::config::{DdpgConfig, Preset};
+use shared::config::{DdpgConfig, Preset};
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
 
 /// Seed of the benchmark's random replay, policy and critic.

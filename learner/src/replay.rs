@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use shared::env::{ACT_DIM, OBS_DIM};
 use tch::{Device, Kind, Tensor};
 
-use crate::config::{DdpgConfig, ReplayKind};
+use shared::config::{DdpgConfig, ReplayKind};
 
 /// Storage grows in steps of at least this many transitions (then doubling, up to
 /// the capacity), so a 2,000,000-transition buffer is not allocated up front.

@@ -29,7 +29,7 @@ fn bad_input_is_one_line_and_exit_code_2() {
         assert!(err.starts_with("error: ") && err.trim_end().ends_with("(see 'learner --help')"), "{args:?}: {err}");
     }
     let err = text(&learner(&["bench", "--preset", "nope"]).stderr);
-    assert!(err.contains("valid: paper, authors-code"), "{err}");
+    assert!(err.contains("valid presets: paper, authors-code"), "{err}");
 }
 
 #[test]

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use shared::config::CommonConfig;
+use shared::config::RunConfig;
 use shared::env::EnvName;
 use shared::messages::{EvalJob, Heartbeat, Role, RunControl, RunState};
 use shared::policy::Policy;
@@ -73,7 +73,7 @@ pub enum Exit {
 
 impl SimWorker {
     pub fn join(run_dir: &Path, sim_id: u32) -> anyhow::Result<SimWorker> {
-        let cfg = CommonConfig::load(run_dir)?;
+        let cfg = RunConfig::load(run_dir)?;
         let iox = transport::load_iceoryx_config(run_dir)?;
         let node = transport::create_node(iox, &format!("sim-{sim_id}"))?;
         let ep = Endpoint::new(node, cfg.transport.clone());

@@ -4,60 +4,10 @@
 //! `paper` is the default. Every number the evolver's operators use is a field
 //! here, so a run's config file records the whole experiment.
 
-use std::fmt;
-use std::str::FromStr;
-
 use serde::{Deserialize, Serialize};
 
-/// Which reading of the GA to run (SPEC.md §4).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Preset {
-    /// The paper's Algorithm 1: each non-elite mutated with probability alpha,
-    /// additive Gaussian mutation.
-    #[default]
-    Paper,
-    /// The authors' published code: every non-elite mutated, multiplicative mutation.
-    AuthorsCode,
-}
+use super::preset::Preset;
 
-impl Preset {
-    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Paper => "paper",
-            Preset::AuthorsCode => "authors-code",
-        }
-    }
-}
-
-impl fmt::Display for Preset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A preset name that is not one of [`Preset::ALL`].
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct UnknownPreset(pub String);
-
-impl fmt::Display for UnknownPreset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let valid: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
-        write!(f, "unknown preset {:?}; valid presets: {}", self.0, valid.join(", "))
-    }
-}
-
-impl std::error::Error for UnknownPreset {}
-
-impl FromStr for Preset {
-    type Err = UnknownPreset;
-
-    fn from_str(s: &str) -> Result<Preset, UnknownPreset> {
-        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| UnknownPreset(s.to_string()))
-    }
-}
 
 /// How a selected child's genes are perturbed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -190,16 +140,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn presets_parse_print_and_list_choices() {
-        for p in Preset::ALL {
-            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
-        }
-        assert_eq!(Preset::default(), Preset::Paper);
-        let err = "authors".parse::<Preset>().unwrap_err().to_string();
-        assert!(err.contains("\"authors\"") && err.contains("paper") && err.contains("authors-code"), "{err}");
-    }
-
-    #[test]
     fn presets_hold_the_spec_numbers() {
         let code = GaConfig::for_preset(Preset::AuthorsCode);
         assert_eq!((code.population, code.elites, code.tournament_size, code.children()), (50, 5, 2, 45));
@@ -225,8 +165,6 @@ mod tests {
             let text = serde_json::to_string(&ga).unwrap();
             assert_eq!(serde_json::from_str::<GaConfig>(&text).unwrap(), ga);
         }
-        let text = serde_json::to_string(&Preset::AuthorsCode).unwrap();
-        assert_eq!(text, "\"authors-code\"");
         let json = r#"{"population":10,"elites":1,"tournament_size":3,"mutation_prob":0.5,
                        "mutation":{"kind":"additive","sigma":0.2}}"#;
         let ga: GaConfig = serde_json::from_str(json).unwrap();

@@ -3,12 +3,11 @@
 //! (the authors' published TF1 code). Nothing else in the crate hard-codes any of
 //! these numbers.
 
-use std::fmt;
-use std::str::FromStr;
-
 use anyhow::{bail, ensure};
 use serde::{Deserialize, Serialize};
-use shared::env::ACTION_BOUND;
+
+use super::preset::Preset;
+use crate::env::ACTION_BOUND;
 
 /// How the constant b of the reward r = -||s'[0..2] - g|| + b is chosen.
 ///
@@ -80,52 +79,6 @@ pub struct DdpgConfig {
     pub reset_actor_optimizer: bool,
 }
 
-/// The named presets of SPEC.md §5.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Preset {
-    #[default]
-    Paper,
-    AuthorsCode,
-}
-
-impl Preset {
-    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Paper => "paper",
-            Preset::AuthorsCode => "authors-code",
-        }
-    }
-}
-
-impl fmt::Display for Preset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// An unknown preset name; the message lists the valid ones.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct UnknownPreset(pub String);
-
-impl fmt::Display for UnknownPreset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let valid: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
-        write!(f, "unknown preset '{}' (valid: {})", self.0, valid.join(", "))
-    }
-}
-
-impl std::error::Error for UnknownPreset {}
-
-impl FromStr for Preset {
-    type Err = UnknownPreset;
-
-    fn from_str(s: &str) -> Result<Preset, UnknownPreset> {
-        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| UnknownPreset(s.to_string()))
-    }
-}
 
 /// Both presets share these (SPEC.md §5: gamma 0.99 in both; M = 100, the
 /// paper's "100 steps of gradient update").
@@ -222,12 +175,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn presets_parse_display_and_reject_with_choices() {
+    fn presets_parse_and_default_to_paper() {
         for p in Preset::ALL {
             assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
         }
-        let err = "papr".parse::<Preset>().unwrap_err().to_string();
-        assert_eq!(err, "unknown preset 'papr' (valid: paper, authors-code)");
         assert_eq!(Preset::default(), Preset::Paper);
         assert_eq!(DdpgConfig::default(), DdpgConfig::preset(Preset::Paper));
     }
