@@ -9,9 +9,11 @@
 //!   with [`dispatch`]'s bookkeeping), [`run_dir`] (what a run saves).
 
 pub mod bench;
+pub mod checkpoint;
 pub mod dispatch;
 pub mod ga;
 pub mod hub;
+pub mod learners;
 pub mod novelty;
 pub mod ns_rl;
 pub mod overrides;

@@ -9,7 +9,9 @@ use std::path::PathBuf;
 use evolver::bench::{self, BenchSettings, Layout};
 use shared::config::{Preset, RunConfig};
 use evolver::hub::{Hub, Interrupted};
-use evolver::ns_rl::Search;
+use evolver::checkpoint::{self, Checkpoint};
+use evolver::learners::LearnerPool;
+use evolver::ns_rl::{Search, State};
 use evolver::pool::SimPool;
 use evolver::run_dir::RunLog;
 use shared::config::{Algo, RunSection};
@@ -40,6 +42,9 @@ enum Command {
         /// The run directory made by `evolver init`.
         #[arg(long, value_name = "DIR")]
         run_dir: PathBuf,
+        /// Continue from the run's last checkpoint, as if it had never stopped.
+        #[arg(long)]
+        resume: bool,
     },
     /// Time novelty queries and archive inserts on random archives; prints JSON lines.
     Bench(BenchArgs),
@@ -161,35 +166,52 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
 }
 
 /// Runs the search of an initialised run directory.
-fn run_search(run_dir: &std::path::Path) -> anyhow::Result<()> {
+fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
     let config = RunConfig::load(run_dir)?;
+    let run_id = config.run.run_id()?;
+    // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
+    let checkpoint = if resume { Some(Checkpoint::load(run_dir)?) } else { None };
+    if !resume && run_dir.join(checkpoint::CHECKPOINT_FILE).exists() {
+        anyhow::bail!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display());
+    }
     let iox = transport::load_iceoryx_config(run_dir)?;
     let node = transport::create_node(iox, "evolver")?;
-    let run_id = config.run.run_id()?;
     let mut hub = Hub::new(Endpoint::new(node, config.transport.clone()), run_id.0)?;
-    let mut pool = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
-    let mut log = RunLog::open(run_dir)?;
+    let mut sims = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
+    let mut learners = LearnerPool::new(&hub)?;
+    let (mut state, mut log) = match &checkpoint {
+        Some(c) => {
+            sims.resume(c.next_sim_job, c.episodes, c.env_steps);
+            learners.set_next_job_id(c.next_learn_job);
+            (State::from_checkpoint(&config, c)?, RunLog::open_resumed(run_dir, c.metrics_lines, c.archive_rows)?)
+        }
+        None => (State::fresh(&config)?, RunLog::open(run_dir)?),
+    };
     eprintln!(
-        "run {} in {}: {} {} on {}, preset {}, seed {}",
+        "run {} in {}: {} {} on {}, preset {}, seed {}{}",
         run_id.hex(),
         run_dir.display(),
         config.run.algo.as_str(),
         if config.run.stop_at_goal { "to the goal" } else { "for all generations" },
         config.run.env,
         config.run.preset,
-        config.run.seed
+        config.run.seed,
+        if resume { format!(", resumed at generation {}", state.generation) } else { String::new() },
     );
-    let mut search = Search { cfg: &config, hub: &mut hub, pool: &mut pool, log: &mut log };
-    match search.run() {
+    let mut search = Search { cfg: &config, hub: &mut hub, sims: &mut sims, learners: &mut learners, log: &mut log };
+    match search.run(&mut state) {
         Ok(outcome) => {
-            println!("{}", serde_json::json!({
-                "run_id": run_id.hex(),
-                "generations": outcome.generations,
-                "episodes": outcome.episodes,
-                "reached": outcome.reached,
-                "best_goal_distance": outcome.best_goal_distance,
-                "wall_s": outcome.wall_s,
-            }));
+            println!(
+                "{}",
+                serde_json::json!({
+                    "run_id": run_id.hex(),
+                    "generations": outcome.generations,
+                    "episodes": outcome.episodes,
+                    "reached": outcome.reached,
+                    "best_goal_distance": outcome.best_goal_distance,
+                    "wall_s": outcome.wall_s,
+                })
+            );
             Ok(())
         }
         Err(e) => {
@@ -203,7 +225,7 @@ fn run_search(run_dir: &std::path::Path) -> anyhow::Result<()> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Init(args) => init(args)?,
-        Command::Run { run_dir } => run_search(&run_dir)?,
+        Command::Run { run_dir, resume } => run_search(&run_dir, resume)?,
         Command::Cleanup { run_dir } => {
             let config = shared::config::RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;

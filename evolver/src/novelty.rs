@@ -188,6 +188,9 @@ impl Nearest {
         }
     }
 
+    /// `d2` is kept ascending, so the sum's order (and its rounding) does not depend
+    /// on the order the index visited the neighbours: a resumed run, whose index is
+    /// built differently, scores exactly as the uninterrupted one.
     fn mean_distance(&self) -> f64 {
         self.d2.iter().map(|d| d.sqrt()).sum::<f64>() / self.d2.len() as f64
     }

@@ -1,20 +1,21 @@
-//! The generation loop of NS-RL (the paper's Algorithm 1; SPEC.md §4-5). NS-GA is the
-//! same loop without the improvement step (lines 13-31).
+//! The generation loop of NS-RL, mirroring the paper's Algorithm 1 (SPEC.md §4-5).
+//! NS-GA is the same loop without the improvement step (lines 13-31).
 
 use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use shared::config::Algo;
+use shared::config::{Algo, Replacement, RunConfig};
 use shared::messages::{Role, RunState};
 use shared::policy::Policy;
 use shared::slab::JobKind;
 
+use crate::checkpoint::{Checkpoint, Individual};
 use crate::ga;
-use crate::hub::Hub;
+use crate::hub::{Hub, Interrupted};
+use crate::learners::{LearnRequest, LearnerPool};
 use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
 use crate::pool::{EvalRequest, EvalResult, SimPool};
-use shared::config::RunConfig;
 use crate::run_dir::{GenerationMetrics, RunLog};
 
 /// How a run ended.
@@ -25,15 +26,6 @@ pub struct Outcome {
     pub reached: bool,
     pub best_goal_distance: f64,
     pub wall_s: f64,
-}
-
-/// One member of the population with where it came from.
-#[derive(Clone, Debug)]
-struct Individual {
-    policy: Policy,
-    origin: Origin,
-    /// Unique within the run; sims echo it in their slabs.
-    id: u64,
 }
 
 /// Episode seeds depend only on the run seed and the job's position in the run, never
@@ -49,117 +41,280 @@ fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The loop's state between generations; what a checkpoint holds.
+pub struct State {
+    pub generation: u32,
+    pub population: Vec<Individual>,
+    pub archive: Archive,
+    pub rng: ChaCha8Rng,
+    pub next_policy_id: u64,
+    pub best_goal_distance: f64,
+    pub reached: bool,
+    /// Wall time spent by earlier processes of this run (a resumed run continues it).
+    pub wall_s_before: f64,
+}
+
+impl State {
+    /// Line 1: a random initial population.
+    pub fn fresh(cfg: &RunConfig) -> anyhow::Result<State> {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.run.seed);
+        let population = ga::initial_population(&cfg.ga, &mut rng)
+            .into_iter()
+            .enumerate()
+            .map(|(i, policy)| Individual { policy, origin: Origin::Initial, id: i as u64 })
+            .collect::<Vec<_>>();
+        Ok(State {
+            generation: 0,
+            next_policy_id: population.len() as u64,
+            population,
+            archive: Archive::new(&cfg.novelty)?,
+            rng,
+            best_goal_distance: f64::INFINITY,
+            reached: false,
+            wall_s_before: 0.0,
+        })
+    }
+
+    pub fn from_checkpoint(cfg: &RunConfig, c: &Checkpoint) -> anyhow::Result<State> {
+        Ok(State {
+            generation: c.generation,
+            population: c.population()?,
+            archive: Archive::from_entries(&cfg.novelty, c.archive.clone())?,
+            rng: c.rng.restore()?,
+            next_policy_id: c.next_policy_id,
+            best_goal_distance: c.best_goal_distance,
+            reached: c.reached,
+            wall_s_before: c.wall_s,
+        })
+    }
+
+    fn new_id(&mut self) -> u64 {
+        self.next_policy_id += 1;
+        self.next_policy_id - 1
+    }
+}
+
+/// Run-wide counters at a generation boundary.
+struct Counters {
+    next_sim_job: u64,
+    next_learn_job: u64,
+    episodes: u64,
+    env_steps: u64,
+    next_policy_id: u64,
+}
+
+/// What the improvement step did in one generation.
+struct RlStep {
+    status: &'static str,
+    k_novelty_before: Option<f64>,
+    k_novelty_after: Option<f64>,
+    replaced: usize,
+    seconds: f64,
+}
+
+impl RlStep {
+    fn skipped(status: &'static str) -> RlStep {
+        RlStep { status, k_novelty_before: None, k_novelty_after: None, replaced: 0, seconds: 0.0 }
+    }
+}
+
 pub struct Search<'a> {
     pub cfg: &'a RunConfig,
     pub hub: &'a mut Hub,
-    pub pool: &'a mut SimPool,
+    pub sims: &'a mut SimPool,
+    pub learners: &'a mut LearnerPool,
     pub log: &'a mut RunLog,
 }
 
 impl Search<'_> {
     /// Runs generations until the goal is reached (when configured to stop there) or
-    /// `run.generations` have passed.
-    pub fn run(&mut self) -> anyhow::Result<Outcome> {
+    /// `run.generations` have passed. On SIGINT/SIGTERM it checkpoints the last
+    /// complete generation and returns [`Interrupted`].
+    pub fn run(&mut self, state: &mut State) -> anyhow::Result<Outcome> {
         let cfg = self.cfg;
         let started = Instant::now();
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.run.seed);
-        let mut archive = Archive::new(&cfg.novelty)?;
-        let mut next_id = 0u64;
-        let mut fresh = |policy: Policy, origin: Origin| {
-            next_id += 1;
-            Individual { policy, origin, id: next_id }
-        };
-        // Line 1: a random initial population.
-        let mut population: Vec<Individual> =
-            ga::initial_population(&cfg.ga, &mut rng).into_iter().map(|p| fresh(p, Origin::Initial)).collect();
-        let mut best_goal_distance = f64::INFINITY;
-        let mut outcome = Outcome { generations: 0, episodes: 0, reached: false, best_goal_distance, wall_s: 0.0 };
-
-        for generation in 0..cfg.run.generations {
+        let wall = |s: &State| s.wall_s_before + started.elapsed().as_secs_f64();
+        while state.generation < cfg.run.generations {
+            let generation = state.generation;
             let gen_start = Instant::now();
-            // Lines 4-6: evaluate every individual once; BC = final torso (x, y).
-            let results = self.evaluate(generation, &population, JobKind::Population)?;
-            let sim_s = gen_start.elapsed().as_secs_f64();
-            let bcs: Vec<Bc> = results.iter().map(|r| r.bc).collect();
-            // Line 7: novelty against the archive of earlier generations.
-            let novelty = archive.novelty_batch(&bcs);
-
-            // Lines 13-31 (NS-RL): improve the k least novel individuals towards the
-            // most novel one's BC. The learner service is not part of this build yet,
-            // so NS-RL runs as NS-GA and says so in the metrics.
-            let rl_step = match cfg.run.algo {
-                Algo::NsGa => "off (ns-ga)",
-                Algo::NsRl => "skipped: no learner attached",
-            };
-
-            // The generation joins the archive only after it is scored.
-            let joined: Vec<(ArchiveEntry, f64)> = population
-                .iter()
-                .zip(&results)
-                .zip(&novelty)
-                .map(|((ind, r), &n)| (ArchiveEntry { bc: r.bc, generation, origin: ind.origin }, n))
-                .collect();
-            let points: Vec<(Bc, Origin)> = joined.iter().map(|(e, _)| (e.bc, e.origin)).collect();
-            archive.add_all(generation, &points)?;
-
-            let reached = results.iter().any(|r| r.success);
-            best_goal_distance = results.iter().map(|r| r.goal_distance).fold(best_goal_distance, f64::min);
-            let totals = self.pool.totals;
-            let metrics = GenerationMetrics {
-                generation,
-                episodes: totals.episodes,
-                env_steps: totals.env_steps,
-                wall_s: started.elapsed().as_secs_f64(),
-                best_novelty: novelty.iter().copied().fold(0.0, f64::max),
-                mean_novelty: novelty.iter().sum::<f64>() / novelty.len() as f64,
-                k_novelty_before: None,
-                k_novelty_after: None,
-                replaced: 0,
-                best_goal_distance,
-                reached,
-                sim_s,
-                learner_s: 0.0,
-                evolver_s: 0.0,
-                sims: self.hub.count(Role::Sim),
-                sim_episodes: results.iter().fold(Default::default(), |mut m, r| {
-                    *m.entry(r.sim_id).or_insert(0) += 1;
-                    m
-                }),
-                learners: self.hub.count(Role::Learner),
-                rl_step,
-                lost_slabs: totals.lost_slabs,
-                reissued_jobs: totals.dispatch.reissued,
-                duplicate_results: totals.dispatch.duplicates,
-            };
-
-            // Lines 8-12: elites, tournaments on novelty, mutation.
-            let next = ga::next_generation(&population.iter().map(|i| i.policy.clone()).collect::<Vec<_>>(), &novelty, &cfg.ga, &mut rng)?;
-            population = next.into_iter().map(|o| fresh(o.policy, o.origin)).collect();
-
-            let metrics = GenerationMetrics { evolver_s: gen_start.elapsed().as_secs_f64() - sim_s, ..metrics };
-            self.log.generation(&joined, &metrics)?;
-            self.report(&metrics);
-            self.hub.status.generation = generation + 1;
-            self.hub.status.episodes = metrics.episodes;
-            self.hub.status.best_goal_distance = best_goal_distance as f32;
-            outcome = Outcome {
-                generations: generation + 1,
-                episodes: metrics.episodes,
-                reached: outcome.reached || reached,
-                best_goal_distance,
-                wall_s: metrics.wall_s,
-            };
-            if reached && cfg.run.stop_at_goal {
+            let at_start = self.counters(state);
+            match self.generation(state, generation, gen_start, wall(state)) {
+                Ok(()) => {}
+                Err(e) if e.is::<Interrupted>() => {
+                    // Population, archive and RNG change only once a generation is
+                    // complete; the counters are rewound to where it started.
+                    state.next_policy_id = at_start.next_policy_id;
+                    self.checkpoint(state, wall(state), &at_start)?;
+                    return Err(e);
+                }
+                Err(e) => return Err(e),
+            }
+            state.generation += 1;
+            if state.generation % cfg.run.checkpoint_every == 0 {
+                self.checkpoint(state, wall(state), &self.counters(state))?;
+            }
+            if state.reached && cfg.run.stop_at_goal {
                 break;
             }
         }
+        self.checkpoint(state, wall(state), &self.counters(state))?;
         self.hub.finish(RunState::Finished)?;
-        Ok(outcome)
+        Ok(Outcome {
+            generations: state.generation,
+            episodes: self.sims.totals.episodes,
+            reached: state.reached,
+            best_goal_distance: state.best_goal_distance,
+            wall_s: wall(state),
+        })
     }
 
-    fn evaluate(&mut self, generation: u32, population: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {
-        let first_job = self.pool.next_job_id();
-        let requests: Vec<EvalRequest> = population
+    /// One generation of Algorithm 1.
+    fn generation(&mut self, state: &mut State, generation: u32, gen_start: Instant, wall_s: f64) -> anyhow::Result<()> {
+        let cfg = self.cfg;
+        // Lines 4-6: evaluate every individual once; BC = final torso (x, y).
+        let results = self.evaluate(generation, &state.population, JobKind::Population)?;
+        let mut sim_s = gen_start.elapsed().as_secs_f64();
+        let bcs: Vec<Bc> = results.iter().map(|r| r.bc).collect();
+        // Line 7: novelty against the archive of earlier generations.
+        let mut novelty = state.archive.novelty_batch(&bcs);
+        let mut joined: Vec<(ArchiveEntry, f64)> = state
+            .population
+            .iter()
+            .zip(&results)
+            .zip(&novelty)
+            .map(|((ind, r), &n)| (ArchiveEntry { bc: r.bc, generation, origin: ind.origin }, n))
+            .collect();
+        let mut all_results = results.clone();
+
+        // Lines 13-31: improve the k least novel individuals towards the most novel one's BC.
+        let rl = match cfg.run.algo {
+            Algo::NsGa => RlStep::skipped("off (ns-ga)"),
+            Algo::NsRl if self.hub.count(Role::Learner) == 0 => RlStep::skipped("skipped: no learner attached, generation ran as NS-GA"),
+            Algo::NsRl => self.improve_least_novel(state, generation, &bcs, &mut novelty, &mut joined, &mut all_results, &mut sim_s)?,
+        };
+
+        // The generation (and its improved policies) join the archive only after scoring.
+        let points: Vec<(Bc, Origin)> = joined.iter().map(|(e, _)| (e.bc, e.origin)).collect();
+        state.archive.add_all(generation, &points)?;
+        let reached = all_results.iter().any(|r| r.success);
+        state.reached |= reached;
+        state.best_goal_distance = all_results.iter().map(|r| r.goal_distance).fold(state.best_goal_distance, f64::min);
+
+        // Lines 8-12: elites, tournaments on novelty, mutation.
+        let parents: Vec<Policy> = state.population.iter().map(|i| i.policy.clone()).collect();
+        let offspring = ga::next_generation(&parents, &novelty, &cfg.ga, &mut state.rng)?;
+        state.population = offspring.into_iter().map(|o| Individual { policy: o.policy, origin: o.origin, id: state.new_id() }).collect();
+
+        let totals = self.sims.totals;
+        let metrics = GenerationMetrics {
+            generation,
+            episodes: totals.episodes,
+            env_steps: totals.env_steps,
+            wall_s,
+            best_novelty: novelty.iter().copied().fold(0.0, f64::max),
+            mean_novelty: novelty.iter().sum::<f64>() / novelty.len() as f64,
+            k_novelty_before: rl.k_novelty_before,
+            k_novelty_after: rl.k_novelty_after,
+            replaced: rl.replaced,
+            best_goal_distance: state.best_goal_distance,
+            reached,
+            sim_s,
+            learner_s: rl.seconds,
+            evolver_s: (gen_start.elapsed().as_secs_f64() - sim_s - rl.seconds).max(0.0),
+            sims: self.hub.count(Role::Sim),
+            learners: self.hub.count(Role::Learner),
+            sim_episodes: all_results.iter().fold(Default::default(), |mut m, r| {
+                *m.entry(r.sim_id).or_insert(0) += 1;
+                m
+            }),
+            rl_step: rl.status,
+            lost_slabs: totals.lost_slabs,
+            reissued_jobs: totals.dispatch.reissued,
+            duplicate_results: totals.dispatch.duplicates,
+        };
+        self.log.generation(&joined, &metrics)?;
+        report(&metrics);
+        self.hub.status.generation = generation + 1;
+        self.hub.status.episodes = metrics.episodes;
+        self.hub.status.best_goal_distance = state.best_goal_distance as f32;
+        Ok(())
+    }
+
+    /// Lines 13-31: goal g = BC of the most novel individual; the k least novel are
+    /// copied into the actor, trained M DDPG steps, evaluated once (their slabs feed
+    /// the replay too), and replace their originals as the preset says.
+    #[allow(clippy::too_many_arguments)]
+    fn improve_least_novel(
+        &mut self,
+        state: &mut State,
+        generation: u32,
+        bcs: &[Bc],
+        novelty: &mut [f64],
+        joined: &mut Vec<(ArchiveEntry, f64)>,
+        all_results: &mut Vec<EvalResult>,
+        sim_s: &mut f64,
+    ) -> anyhow::Result<RlStep> {
+        let cfg = self.cfg;
+        let most_novel = (0..novelty.len()).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a))).expect("population");
+        let goal = bcs[most_novel];
+        let mut order: Vec<usize> = (0..novelty.len()).collect();
+        order.sort_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(a.cmp(&b)));
+        let least_novel: Vec<usize> = order.into_iter().take(cfg.rl.k).collect();
+
+        let learn_start = Instant::now();
+        let requests: Vec<LearnRequest> = least_novel
+            .iter()
+            .map(|&i| LearnRequest {
+                policy_id: state.population[i].id,
+                params: state.population[i].policy.params(),
+                goal,
+                steps: cfg.ddpg.steps_per_improvement as u32,
+            })
+            .collect();
+        let improved = self.learners.improve(self.hub, generation, &requests)?;
+        let learner_s = learn_start.elapsed().as_secs_f64();
+
+        let done: Vec<(usize, Individual)> = least_novel
+            .iter()
+            .zip(improved)
+            .filter_map(|(&i, imp)| imp.map(|imp| (i, imp)))
+            .map(|(i, imp)| Ok((i, Individual { policy: Policy::from_params(imp.params)?, origin: Origin::RlImproved, id: state.new_id() })))
+            .collect::<anyhow::Result<_>>()?;
+        if done.is_empty() {
+            return Ok(RlStep { seconds: learner_s, ..RlStep::skipped("skipped: the learners left, generation ran as NS-GA") });
+        }
+        let eval_start = Instant::now();
+        let candidates: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();
+        let results = self.evaluate(generation, &candidates, JobKind::Improved)?;
+        *sim_s += eval_start.elapsed().as_secs_f64();
+        // Novelty of the improved BCs against the same archive the originals met.
+        let new_novelty = state.archive.novelty_batch(&results.iter().map(|r| r.bc).collect::<Vec<_>>());
+
+        let before: Vec<f64> = done.iter().map(|(i, _)| novelty[*i]).collect();
+        let mut replaced = 0;
+        for (((i, ind), r), &n) in done.into_iter().zip(&results).zip(&new_novelty) {
+            joined.push((ArchiveEntry { bc: r.bc, generation, origin: Origin::RlImproved }, n));
+            let replace = match cfg.rl.replacement {
+                Replacement::Always => true,
+                Replacement::IfMoreNovel => n > novelty[i],
+            };
+            if replace {
+                state.population[i] = ind;
+                if cfg.rl.select_on_improved_novelty {
+                    novelty[i] = n;
+                }
+                replaced += 1;
+            }
+        }
+        all_results.extend(results);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let status = if before.len() == least_novel.len() { "ran" } else { "ran for some: a learner left mid-job" };
+        Ok(RlStep { status, k_novelty_before: Some(mean(&before)), k_novelty_after: Some(mean(&new_novelty)), replaced, seconds: learner_s })
+    }
+
+    fn evaluate(&mut self, generation: u32, individuals: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {
+        let first_job = self.sims.next_job_id();
+        let requests: Vec<EvalRequest> = individuals
             .iter()
             .enumerate()
             .map(|(i, ind)| EvalRequest {
@@ -169,25 +324,58 @@ impl Search<'_> {
                 kind,
             })
             .collect();
-        self.pool.evaluate(self.hub, generation, &requests)
+        self.sims.evaluate(self.hub, generation, &requests)
     }
 
-    /// One progress line per generation on stderr.
-    fn report(&self, m: &GenerationMetrics) {
-        let steps_per_s = m.env_steps as f64 / m.wall_s.max(1e-9);
-        eprintln!(
-            "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2} | {:>6.0} steps/s | sims {} learners {}",
-            m.generation,
-            m.episodes,
-            m.best_goal_distance,
-            if m.reached { " REACHED" } else { "" },
-            m.best_novelty,
-            m.mean_novelty,
-            steps_per_s,
-            m.sims,
-            m.learners,
-        );
+    fn counters(&self, state: &State) -> Counters {
+        Counters {
+            next_sim_job: self.sims.next_job_id(),
+            next_learn_job: self.learners.next_job_id(),
+            episodes: self.sims.totals.episodes,
+            env_steps: self.sims.totals.env_steps,
+            next_policy_id: state.next_policy_id,
+        }
     }
+
+    fn checkpoint(&self, state: &State, wall_s: f64, c: &Counters) -> anyhow::Result<()> {
+        Checkpoint::new(
+            state.generation,
+            &state.population,
+            state.archive.entries(),
+            &state.rng,
+            c.next_policy_id,
+            c.next_sim_job,
+            c.next_learn_job,
+            c.episodes,
+            c.env_steps,
+            state.best_goal_distance,
+            state.reached,
+            wall_s,
+            state.archive.len(),
+        )
+        .save(self.log.dir())
+    }
+}
+
+/// One progress line per generation on stderr.
+fn report(m: &GenerationMetrics) {
+    let steps_per_s = m.env_steps as f64 / m.wall_s.max(1e-9);
+    let rl = match (m.k_novelty_before, m.k_novelty_after) {
+        (Some(b), Some(a)) => format!(" | k novelty {b:.2} -> {a:.2}, {} replaced", m.replaced),
+        _ => String::new(),
+    };
+    eprintln!(
+        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{rl} | {:>6.0} steps/s | sims {} learners {}",
+        m.generation,
+        m.episodes,
+        m.best_goal_distance,
+        if m.reached { " REACHED" } else { "" },
+        m.best_novelty,
+        m.mean_novelty,
+        steps_per_s,
+        m.sims,
+        m.learners,
+    );
 }
 
 #[cfg(test)]

@@ -82,9 +82,11 @@ impl SimPool {
         })
     }
 
-    /// Job ids continue across batches; a resumed run sets where they start.
-    pub fn set_next_job_id(&mut self, id: u64) {
-        self.next_job_id = id;
+    /// Job ids and counters continue across batches; a resumed run sets where they stand.
+    pub fn resume(&mut self, next_job_id: u64, episodes: u64, env_steps: u64) {
+        self.next_job_id = next_job_id;
+        self.totals.episodes = episodes;
+        self.totals.env_steps = env_steps;
     }
 
     pub fn next_job_id(&self) -> u64 {

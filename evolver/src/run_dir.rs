@@ -66,6 +66,15 @@ pub struct RunLog {
     archive: BufWriter<File>,
 }
 
+/// Keeps the first `lines` lines of a file.
+fn truncate_lines(path: &Path, lines: usize) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let have = text.lines().count();
+    anyhow::ensure!(have >= lines, "{} has {have} lines, the checkpoint expects at least {lines}", path.display());
+    let kept: String = text.split_inclusive('\n').take(lines).collect();
+    std::fs::write(path, kept).with_context(|| format!("cannot rewrite {}", path.display()))
+}
+
 fn open_append(path: &Path) -> anyhow::Result<File> {
     OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("cannot open {}", path.display()))
 }
@@ -80,6 +89,15 @@ impl RunLog {
             writeln!(archive, "{ARCHIVE_HEADER}")?;
         }
         Ok(RunLog { dir: dir.to_path_buf(), metrics: BufWriter::new(open_append(&dir.join(METRICS_FILE))?), archive })
+    }
+
+    /// Opens the logs of a run resumed from a checkpoint: lines written after the
+    /// checkpoint (a generation that was cut short or came later) are dropped, so the
+    /// files read as if the run had never stopped.
+    pub fn open_resumed(dir: &Path, metrics_lines: usize, archive_rows: usize) -> anyhow::Result<RunLog> {
+        truncate_lines(&dir.join(METRICS_FILE), metrics_lines)?;
+        truncate_lines(&dir.join(ARCHIVE_FILE), archive_rows + 1)?;
+        RunLog::open(dir)
     }
 
     pub fn dir(&self) -> &Path {

@@ -5,12 +5,14 @@
 //! - [`policy`]: the policy MLP's flat parameter layout and its plain-Rust forward.
 //! - [`slab`], [`messages`]: everything processes send each other.
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
+//! - [`recording`]: the MCAP format of recordings, its writer and reader.
 
 pub mod cli;
 pub mod config;
 pub mod env;
 pub mod messages;
 pub mod policy;
+pub mod recording;
 pub mod services;
 pub mod slab;
 pub mod transport;

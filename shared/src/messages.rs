@@ -143,3 +143,24 @@ pub struct RunControl {
     pub best_goal_distance: f32,
     pub reserved: u32,
 }
+
+/// Evolver -> recorder (and any tool): one member of a generation's population, sent
+/// for every member once the generation's GA step has made it. One message per member
+/// keeps the message fixed-size whatever `ga.population` is; `index` and `count` let a
+/// consumer put a generation back together, and `sequence` gaps tell it what it lost.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
+#[type_name("nsrl.PopulationMember.v1")]
+pub struct PopulationMember {
+    pub run_id: u64,
+    /// Per-publisher sequence number, from 0.
+    pub sequence: u64,
+    pub policy_id: u64,
+    pub generation: u32,
+    /// Position in the population, 0..count.
+    pub index: u32,
+    /// Population size of this generation.
+    pub count: u32,
+    pub reserved: u32,
+    pub params: [f32; PARAM_COUNT],
+}

@@ -13,7 +13,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::messages::{EvalJob, Heartbeat, LearnJob, LearnResult, RunControl};
+use crate::messages::{EvalJob, Heartbeat, LearnJob, LearnResult, PopulationMember, RunControl};
 use crate::slab::TrajectorySlab;
 use crate::transport::TransportConfig;
 
@@ -32,6 +32,8 @@ pub enum Topic {
     Heartbeats,
     /// Evolver -> everyone: alive, and whether the run goes on.
     Control,
+    /// Evolver -> recorder (and tools): every generation's population, a member per message.
+    Population,
 }
 
 /// Who a wake-up event is for.
@@ -66,6 +68,9 @@ impl Message for Heartbeat {
 impl Message for RunControl {
     const TOPIC: Topic = Topic::Control;
 }
+impl Message for PopulationMember {
+    const TOPIC: Topic = Topic::Population;
+}
 
 /// The settings of one publish-subscribe service.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -75,6 +80,9 @@ pub struct TopicSizing {
     pub max_subscribers: usize,
     pub buffer: usize,
 }
+
+/// Population members a subscriber may fall behind before it loses the oldest.
+pub const POPULATION_BUFFER: usize = 128;
 
 /// The one place where services get their names and sizes.
 pub fn topic_sizing(topic: Topic, cfg: &TransportConfig) -> TopicSizing {
@@ -89,6 +97,9 @@ pub fn topic_sizing(topic: Topic, cfg: &TransportConfig) -> TopicSizing {
         Topic::LearnResults => ("nsrl/learn-results", cfg.max_learners + tools, 1 + tools, 4 * cfg.max_learners.max(16)),
         Topic::Heartbeats => ("nsrl/heartbeats", all, 1 + tools, 4 * all),
         Topic::Control => ("nsrl/control", 1 + tools, all, 16),
+        // A whole generation's population fits a subscriber's queue (50 by default,
+        // POPULATION_BUFFER leaves room for larger ones while the recorder writes a chunk).
+        Topic::Population => ("nsrl/population", 1 + tools, 1 + tools, POPULATION_BUFFER),
     };
     TopicSizing { name, max_publishers, max_subscribers, buffer }
 }

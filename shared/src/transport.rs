@@ -143,6 +143,20 @@ pub fn load_iceoryx_config(run_dir: &Path) -> anyhow::Result<&'static Config> {
     Ok(config)
 }
 
+/// The run's iceoryx2 configuration built in memory, with the settings
+/// [`write_iceoryx_config`] writes. For processes that speak to more than one run
+/// (tests playing a run's roles): iceoryx2's global config can be set only once per
+/// process, and loading a second file silently returns the first one.
+pub fn iceoryx_config(run: RunId) -> anyhow::Result<Config> {
+    let mut config = Config::default();
+    let root = run.root_path();
+    let root = iceoryx2::prelude::Path::new(root.to_string_lossy().as_bytes())
+        .map_err(|e| anyhow::anyhow!("bad iceoryx2 root path {}: {e:?}", root.display()))?;
+    config.global.set_root_path(&root);
+    config.global.prefix = FileName::new(run.prefix().as_bytes()).map_err(|e| anyhow::anyhow!("bad iceoryx2 prefix {}: {e:?}", run.prefix()))?;
+    Ok(config)
+}
+
 /// A node of this process, named for its role, that leaves signal handling to iceoryx2
 /// (SIGINT/SIGTERM make `node.wait` fail, so loops end cleanly).
 pub fn create_node(config: &Config, name: &str) -> anyhow::Result<Node<ipc::Service>> {
@@ -230,6 +244,18 @@ mod tests {
         assert!(RunId::parse("xyz").is_err());
         assert_eq!(run.prefix(), "nsrl_deadbeef_");
         assert!(run.root_path().as_os_str().len() < 32);
+    }
+
+    #[test]
+    fn config_in_memory_equals_the_run_dir_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunId(0x0bad_cafe);
+        let path = write_iceoryx_config(dir.path(), run).unwrap();
+        let file = FilePath::new(path.to_string_lossy().as_bytes()).unwrap();
+        let from_file = Config::from_file(&file).unwrap();
+        assert_eq!(iceoryx_config(run).unwrap(), from_file);
+        assert_eq!(from_file.global.prefix.as_bytes(), run.prefix().as_bytes());
+        assert_ne!(iceoryx_config(RunId(1)).unwrap(), from_file);
     }
 
     #[test]

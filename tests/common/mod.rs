@@ -38,7 +38,7 @@ pub struct Run {
 }
 
 /// Settings that keep a test run small and quick to notice a dead sim.
-pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
+pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "rl.k=3", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
 
 impl Run {
     pub fn init(env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
@@ -142,4 +142,36 @@ pub fn kill(child: &Child, signal: i32) {
 /// Rows of archive.csv after the header.
 pub fn archive_rows(archive: &str) -> usize {
     archive.lines().count() - 1
+}
+
+impl Run {
+    /// A learner on CPU. Its stdout (the summary line it prints when it stops) is
+    /// piped; its stderr goes to [`Run::learner_log`].
+    pub fn learner(&self, learner_id: u32) -> Child {
+        let log = std::fs::File::create(self.learner_log(learner_id)).unwrap();
+        Command::new(bin("learner"))
+            .args(["serve", "--device", "cpu", "--learner-id", &learner_id.to_string(), "--run-dir"])
+            .arg(self.path())
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .unwrap()
+    }
+
+    pub fn learner_log(&self, learner_id: u32) -> PathBuf {
+        self.path().join(format!("learner-{learner_id}.log"))
+    }
+}
+
+/// Waits until the file at `path` contains `needle`; returns the file's text.
+pub fn wait_for_text(path: &Path, needle: &str, timeout: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text.contains(needle) {
+            return text;
+        }
+        assert!(start.elapsed() < timeout, "no {needle:?} in {} within {timeout:?}: {text}", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

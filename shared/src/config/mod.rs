@@ -3,12 +3,13 @@
 //!
 //! - [`preset`]: `paper` (default) and `authors-code`.
 //! - [`ga`]: the GA and novelty settings (SPEC.md §3-4).
-//! - [`ddpg`]: the improvement step's DDPG (SPEC.md §5).
+//! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (SPEC.md §5).
 //! - [`RunSection`] and [`crate::transport::TransportConfig`]: the run and its plumbing.
 
 pub mod ddpg;
 pub mod ga;
 pub mod preset;
+pub mod rl;
 
 use std::path::Path;
 
@@ -18,6 +19,7 @@ use serde::{Deserialize, Serialize};
 pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
 pub use ga::{GaConfig, Mutation, NoveltyConfig};
 pub use preset::{Preset, UnknownPreset};
+pub use rl::{Replacement, RlStepConfig};
 
 use crate::env::{EnvName, EnvSpec};
 use crate::transport::{RunId, TransportConfig};
@@ -92,6 +94,7 @@ pub struct RunConfig {
     pub transport: TransportConfig,
     pub ga: GaConfig,
     pub novelty: NoveltyConfig,
+    pub rl: RlStepConfig,
     pub ddpg: DdpgConfig,
 }
 
@@ -103,6 +106,7 @@ impl RunConfig {
             transport: TransportConfig::default(),
             ga: GaConfig::for_preset(preset),
             novelty: NoveltyConfig::for_preset(preset),
+            rl: RlStepConfig::for_preset(preset),
             ddpg: DdpgConfig::preset(preset),
         }
     }
@@ -115,6 +119,7 @@ impl RunConfig {
         self.transport.validate()?;
         self.ga.validate()?;
         self.novelty.validate()?;
+        self.rl.validate(self.ga.population)?;
         self.ddpg.validate()?;
         Ok(())
     }

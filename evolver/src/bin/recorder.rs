@@ -1,0 +1,588 @@
+//! `recorder`: records a run to RUN_DIR/recording.mcap (format: `shared::recording`).
+//!
+//! It joins the run like a sim does (the run's config and iceoryx2 settings, node
+//! "recorder"), then writes down
+//! - every slab published on the run's slab topic, as received in shared memory;
+//! - every generation summary, by tailing RUN_DIR/metrics.jsonl (the evolver writes
+//!   and flushes a line per generation there);
+//! - every generation's population, from the population topic, once all of its
+//!   members have arrived.
+//!
+//! The services use safe overflow, so a slow recorder never blocks a publisher: it
+//! loses the oldest samples instead, and counts them from sequence gaps (per sim for
+//! slabs). It leaves when the evolver says the run is over, on SIGINT/SIGTERM, or when
+//! the evolver has been silent too long, and always closes the file (index written).
+//! A SIGKILLed recorder leaves a file readable up to its last finished chunk.
+//!
+//! `recorder --bench` measures the write path on synthetic slabs instead.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufWriter, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use bytemuck::Zeroable;
+use clap::Parser;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::ipc;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use shared::config::RunConfig;
+use shared::env::{EnvName, EPISODE_STEPS, TIME_OBS_SCALE};
+use shared::messages::{Heartbeat, PopulationMember, Role, RunControl, RunState};
+use shared::policy::Policy;
+use shared::recording::{
+    next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
+};
+use shared::services::{send, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab};
+use shared::transport;
+
+/// The run's per-generation lines, written by the evolver.
+const METRICS_FILE: &str = "metrics.jsonl";
+/// How long the recorder waits for the evolver's first word before it gives up (as a sim does).
+const STARTUP_GRACE: Duration = Duration::from_secs(60);
+/// A sim's pace on this machine: ~2000 env steps/s, so 4 slabs/s. The bench compares with it.
+const SIM_STEPS_PER_S: f64 = 2000.0;
+
+#[derive(Parser, Debug)]
+#[command(name = "recorder", version, about = "Records an nsrl run's slabs, generation summaries and populations to an MCAP file")]
+struct Cli {
+    /// The run directory to join (made by `evolver init`).
+    #[arg(long, value_name = "DIR", required_unless_present = "bench")]
+    run_dir: Option<PathBuf>,
+    /// Where to write: default RUN_DIR/recording.mcap (recording-N.mcap if that exists).
+    /// With --bench: the scratch file (default in the temp directory, removed after).
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Chunk compression, lz4 (default) or zstd (level 1). --bench measures both unless given.
+    #[arg(long)]
+    compression: Option<Compression>,
+    /// A chunk ends once it holds this many KiB of messages (before compression).
+    #[arg(long, value_name = "KIB", default_value_t = WriterOptions::default().chunk_bytes / 1024, value_parser = clap::value_parser!(u64).range(1..))]
+    chunk_kib: u64,
+    /// A chunk also ends this many seconds after its first message: the most a killed recorder loses.
+    #[arg(long, value_name = "S", default_value_t = WriterOptions::default().max_chunk_age.as_secs_f64(), value_parser = shared::cli::positive)]
+    chunk_seconds: f64,
+    /// Measure the write path on synthetic slabs; prints a JSON line per compression.
+    #[arg(long)]
+    bench: bool,
+    /// --bench: seconds of writing per compression.
+    #[arg(long, default_value_t = 5.0, value_parser = shared::cli::positive)]
+    seconds: f64,
+}
+
+fn main() -> ExitCode {
+    let cli = match shared::cli::parse_args::<Cli>("recorder") {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
+    let result = if cli.bench { bench(&cli) } else { record(&cli) };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => shared::cli::fail(&e),
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Recording a run
+// ---------------------------------------------------------------------------------
+
+/// Why the recorder stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Exit {
+    RunOver,
+    Signal,
+    EvolverSilent,
+    /// Something failed while recording; the file was closed all the same.
+    Error,
+}
+
+/// Counts samples missing from per-publisher sequence numbers (each stream from 0).
+#[derive(Default)]
+struct Gaps {
+    next: HashMap<(u64, u32), u64>,
+    /// Missing before the first sample seen from a publisher (published before we attached).
+    at_start: u64,
+    /// Missing between samples seen.
+    between: u64,
+}
+
+impl Gaps {
+    fn see(&mut self, stream: (u64, u32), sequence: u64) {
+        match self.next.get_mut(&stream) {
+            None => self.at_start += sequence,
+            // A publisher that restarted (same sim id, sequence from 0 again) starts a new stream.
+            Some(next) if sequence < *next => {}
+            Some(next) => self.between += sequence - *next,
+        }
+        self.next.insert(stream, sequence + 1);
+    }
+
+    fn total(&self) -> u64 {
+        self.at_start + self.between
+    }
+}
+
+/// A generation's population while its members arrive.
+struct Partial {
+    count: u32,
+    rows: Vec<Option<PopulationRow>>,
+    have: u32,
+}
+
+/// Puts populations back together from their members.
+#[derive(Default)]
+struct Populations {
+    open: BTreeMap<(u64, u32), Partial>,
+    gaps: Gaps,
+    /// Generations dropped because members never came (lost in the queue).
+    incomplete: u64,
+}
+
+impl Populations {
+    /// Takes a member; returns the whole population once its last member arrived.
+    fn add(&mut self, m: &PopulationMember) -> Option<(u64, u32, Vec<PopulationRow>)> {
+        self.gaps.see((m.run_id, 0), m.sequence);
+        if m.count == 0 || m.index >= m.count {
+            return None;
+        }
+        let key = (m.run_id, m.generation);
+        let p = self.open.entry(key).or_insert_with(|| Partial { count: m.count, rows: vec![None; m.count as usize], have: 0 });
+        if p.count != m.count {
+            return None;
+        }
+        let slot = &mut p.rows[m.index as usize];
+        if slot.is_none() {
+            *slot = Some(PopulationRow { policy_id: m.policy_id, params: m.params });
+            p.have += 1;
+        }
+        if p.have < p.count {
+            // The evolver sends generations in order: two generations on, an unfinished one is lost.
+            let stale: Vec<(u64, u32)> = self.open.keys().filter(|k| k.0 == m.run_id && k.1 + 2 <= m.generation).copied().collect();
+            for k in stale {
+                self.open.remove(&k);
+                self.incomplete += 1;
+            }
+            return None;
+        }
+        let p = self.open.remove(&key).expect("just filled");
+        Some((key.0, key.1, p.rows.into_iter().map(|r| r.expect("all members present")).collect()))
+    }
+}
+
+/// Follows RUN_DIR/metrics.jsonl as the evolver appends to it.
+struct MetricsTail {
+    path: PathBuf,
+    offset: u64,
+}
+
+impl MetricsTail {
+    /// New whole lines since the last call.
+    fn poll(&mut self) -> anyhow::Result<Vec<String>> {
+        let mut file = match File::open(&self.path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(e).with_context(|| format!("cannot open {}", self.path.display())),
+        };
+        let len = file.metadata()?.len();
+        if len < self.offset {
+            // The evolver rewrote the file (a run resumed from a checkpoint keeps only
+            // the lines up to it): those lines were recorded already.
+            eprintln!("recorder: {} shrank from {} to {len} bytes; following it from its new end", self.path.display(), self.offset);
+            self.offset = len;
+        }
+        if len == self.offset {
+            return Ok(Vec::new());
+        }
+        file.seek(SeekFrom::Start(self.offset))?;
+        let mut bytes = Vec::with_capacity((len - self.offset) as usize);
+        file.take(len - self.offset).read_to_end(&mut bytes)?;
+        // Only whole lines: the evolver may be half-way through writing one.
+        let Some(end) = bytes.iter().rposition(|&b| b == b'\n') else { return Ok(Vec::new()) };
+        self.offset += end as u64 + 1;
+        let text = String::from_utf8_lossy(&bytes[..end]);
+        Ok(text.lines().filter(|l| !l.trim().is_empty()).map(str::to_string).collect())
+    }
+}
+
+struct Recorder {
+    run_id: u64,
+    ep: Endpoint,
+    slabs: Sub<TrajectorySlab>,
+    control: Sub<RunControl>,
+    population: Sub<PopulationMember>,
+    heartbeats: Pub<Heartbeat>,
+    wake_me: Listener<ipc::Service>,
+    wake_evolver: Notifier<ipc::Service>,
+    writer: RecordingWriter<BufWriter<File>>,
+    path: PathBuf,
+    metrics: MetricsTail,
+    slab_gaps: Gaps,
+    populations: Populations,
+    transitions: u64,
+    bad_summaries: u64,
+    beat: Heartbeat,
+    last_beat: Instant,
+    last_tail: Instant,
+    last_control: Option<Instant>,
+    started: Instant,
+}
+
+/// What the recorder says when it leaves (a JSON line on stdout).
+#[derive(Serialize)]
+struct Report {
+    recording: String,
+    exit: Exit,
+    #[serde(flatten)]
+    written: WriteStats,
+    file_bytes: u64,
+    /// Slabs the recorder knows it missed: sequence gaps, and slabs a sim published
+    /// before the recorder attached.
+    missed_slabs: u64,
+    missed_slabs_at_start: u64,
+    missed_population_members: u64,
+    incomplete_populations: u64,
+    bad_summary_lines: u64,
+    seconds: f64,
+}
+
+impl Recorder {
+    fn join(run_dir: &Path, out: Option<PathBuf>, options: WriterOptions) -> anyhow::Result<Recorder> {
+        let cfg = RunConfig::load(run_dir)?;
+        let iox = transport::load_iceoryx_config(run_dir)?;
+        let node = transport::create_node(iox, "recorder")?;
+        let ep = Endpoint::new(node, cfg.transport.clone());
+        let run_id = cfg.run.run_id()?.0;
+        // Subscribers first: every slab published from now on reaches us.
+        let slabs = ep.subscriber::<TrajectorySlab>()?;
+        let control = ep.subscriber::<RunControl>()?;
+        let population = ep.subscriber::<PopulationMember>()?;
+        let heartbeats = ep.publisher::<Heartbeat>()?;
+        let wake_me = ep.listener(Wake::Recorder)?;
+        let wake_evolver = ep.notifier(Wake::Evolver)?;
+        let path = out.unwrap_or_else(|| next_recording_path(run_dir));
+        let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
+        eprintln!(
+            "recorder: recording run {} to {} ({}, chunks of {} KiB or {} s)",
+            cfg.run.run_id,
+            path.display(),
+            options.compression,
+            options.chunk_bytes / 1024,
+            options.max_chunk_age.as_secs_f64()
+        );
+        let beat = Heartbeat { run_id, role: Role::Recorder as u32, worker_id: 0, pid: std::process::id(), ..Heartbeat::default() };
+        let long_ago = Instant::now() - Duration::from_secs(3600);
+        Ok(Recorder {
+            run_id,
+            ep,
+            slabs,
+            control,
+            population,
+            heartbeats,
+            wake_me,
+            wake_evolver,
+            writer,
+            path,
+            metrics: MetricsTail { path: run_dir.join(METRICS_FILE), offset: 0 },
+            slab_gaps: Gaps::default(),
+            populations: Populations::default(),
+            transitions: 0,
+            bad_summaries: 0,
+            beat,
+            last_beat: long_ago,
+            last_tail: long_ago,
+            last_control: None,
+            started: Instant::now(),
+        })
+    }
+
+    fn serve(&mut self) -> anyhow::Result<Exit> {
+        let heartbeat = self.ep.cfg.heartbeat();
+        let exit = loop {
+            let signalled = self.ep.node.wait(Duration::ZERO).is_err();
+            self.drain()?;
+            let state = self.drain_control()?;
+            if self.last_tail.elapsed() >= heartbeat {
+                self.tail_metrics()?;
+            }
+            self.writer.flush_if_due()?;
+            if self.last_beat.elapsed() >= heartbeat {
+                self.send_heartbeat()?;
+            }
+            if signalled {
+                break Exit::Signal;
+            }
+            if state.is_some_and(|s| s != RunState::Running) {
+                break Exit::RunOver;
+            }
+            if self.evolver_silent() {
+                break Exit::EvolverSilent;
+            }
+            let wait = self.writer.chunk_due_in().map_or(heartbeat, |due| due.min(heartbeat));
+            wait_for_wake(&self.wake_me, wait.max(Duration::from_millis(1)));
+        };
+        // What arrived while we decided to stop, and the evolver's last metrics line.
+        self.drain()?;
+        self.tail_metrics()?;
+        Ok(exit)
+    }
+
+    /// Writes every slab and population member waiting in our queues.
+    fn drain(&mut self) -> anyhow::Result<()> {
+        while let Some(sample) = self.slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
+            let slab: &TrajectorySlab = sample.payload();
+            self.slab_gaps.see((slab.header.run_id, slab.header.sim_id), slab.header.sequence);
+            // Straight from shared memory into the compressor: no copy of our own.
+            self.writer.write_slab(slab, now_ns())?;
+            self.transitions += slab.header.steps as u64;
+        }
+        while let Some(sample) = self.population.receive().map_err(|e| anyhow::anyhow!("receive population: {e:?}"))? {
+            if let Some((run_id, generation, rows)) = self.populations.add(sample.payload()) {
+                drop(sample);
+                self.writer.write_population(run_id, generation, &rows, now_ns())?;
+            }
+        }
+        Ok(())
+    }
+
+    fn drain_control(&mut self) -> anyhow::Result<Option<RunState>> {
+        let mut latest = None;
+        while let Some(sample) = self.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
+            let c = *sample.payload();
+            if c.run_id == self.run_id {
+                self.last_control = Some(Instant::now());
+                latest = RunState::from_u32(c.state);
+            }
+        }
+        Ok(latest)
+    }
+
+    fn tail_metrics(&mut self) -> anyhow::Result<()> {
+        self.last_tail = Instant::now();
+        for line in self.metrics.poll()? {
+            if let Err(e) = self.writer.write_summary(&line, now_ns()) {
+                // A line we cannot parse is the evolver's business; say so and go on.
+                eprintln!("recorder: skipped a line of {}: {e}", self.metrics.path.display());
+                self.bad_summaries += 1;
+            }
+        }
+        Ok(())
+    }
+
+    fn evolver_silent(&self) -> bool {
+        match self.last_control {
+            Some(t) => t.elapsed() > self.ep.cfg.peer_timeout(),
+            None => self.started.elapsed() > STARTUP_GRACE,
+        }
+    }
+
+    fn send_heartbeat(&mut self) -> anyhow::Result<()> {
+        let stats = self.writer.stats();
+        self.beat.sequence += 1;
+        self.beat.jobs_done = stats.slabs + stats.summaries + stats.populations;
+        self.beat.work_units = self.transitions;
+        self.beat.lost_samples = self.slab_gaps.total() + self.populations.gaps.total();
+        send(&self.heartbeats, &self.beat)?;
+        self.last_beat = Instant::now();
+        wake(&self.wake_evolver);
+        Ok(())
+    }
+
+    /// Says goodbye to the evolver and closes the file (summary and index written).
+    fn close(mut self, exit: Exit) -> anyhow::Result<Report> {
+        self.beat.leaving = 1;
+        if let Err(e) = self.send_heartbeat() {
+            eprintln!("recorder: could not send the leaving heartbeat: {e:#}");
+        }
+        let incomplete = self.populations.incomplete + self.populations.open.len() as u64;
+        let (file, written) = self.writer.finish().with_context(|| format!("cannot close {}", self.path.display()))?;
+        let file = file.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.path.display(), e.error()))?;
+        file.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))?;
+        Ok(Report {
+            recording: self.path.display().to_string(),
+            exit,
+            written,
+            file_bytes: file.metadata()?.len(),
+            missed_slabs: self.slab_gaps.total(),
+            missed_slabs_at_start: self.slab_gaps.at_start,
+            missed_population_members: self.populations.gaps.total(),
+            incomplete_populations: incomplete,
+            bad_summary_lines: self.bad_summaries,
+            seconds: self.started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+fn writer_options(cli: &Cli, compression: Compression) -> WriterOptions {
+    WriterOptions { compression, chunk_bytes: cli.chunk_kib * 1024, max_chunk_age: Duration::from_secs_f64(cli.chunk_seconds) }
+}
+
+fn record(cli: &Cli) -> anyhow::Result<()> {
+    let run_dir = cli.run_dir.as_deref().expect("clap requires --run-dir without --bench");
+    let mut recorder = Recorder::join(run_dir, cli.out.clone(), writer_options(cli, cli.compression.unwrap_or(Compression::Lz4)))?;
+    let exit = recorder.serve();
+    // Close the file whatever happened, so that it keeps its index.
+    let exit = match exit {
+        Ok(exit) => exit,
+        Err(e) => {
+            let path = recorder.path.display().to_string();
+            match recorder.close(Exit::Error) {
+                Ok(_) => eprintln!("recorder: closed {path} after an error"),
+                Err(close) => eprintln!("recorder: could not close {path} either: {close:#}"),
+            }
+            return Err(e);
+        }
+    };
+    let peer_timeout_ms = recorder.ep.cfg.peer_timeout_ms;
+    let report = recorder.close(exit)?;
+    eprintln!(
+        "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}",
+        report.written.slabs,
+        report.written.summaries,
+        report.written.populations,
+        report.recording,
+        report.file_bytes as f64 / 1e6,
+        report.missed_slabs,
+        if report.missed_slabs_at_start > 0 {
+            format!(" ({} of them published before the recorder attached)", report.missed_slabs_at_start)
+        } else {
+            String::new()
+        },
+    );
+    println!("{}", serde_json::to_string(&report)?);
+    if exit == Exit::EvolverSilent {
+        bail!("the evolver went silent (no run control for {peer_timeout_ms} ms); the recording is closed");
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// Benchmark of the write path
+// ---------------------------------------------------------------------------------
+
+#[derive(Serialize)]
+struct BenchLine {
+    bench: &'static str,
+    compression: Compression,
+    seconds: f64,
+    slabs: u64,
+    slab_bytes: usize,
+    chunk_bytes: u64,
+    /// Slab bytes taken per second by the writer (compression and file writes included).
+    write_mb_per_s: f64,
+    file_mb_per_s: f64,
+    compression_ratio: f64,
+    slabs_per_s: f64,
+    /// What one sim produces at SIM_STEPS_PER_S.
+    sim_slabs_per_s: f64,
+    sim_mb_per_s: f64,
+    /// How many such sims one recorder keeps up with.
+    sims_per_recorder: f64,
+}
+
+/// Slabs that compress like real ones: a random policy's actions (tanh-saturated
+/// floats) driving a crude damped body, with observation noise.
+fn synthetic_slabs(n: usize, seed: u64) -> Vec<Box<TrajectorySlab>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let policy = Policy::random(&mut rng);
+            let mut slab: Box<TrajectorySlab> = bytemuck::zeroed_box();
+            let mut state = [0f32; 30];
+            state[2] = 0.75;
+            state[3] = 1.0;
+            for t in 0..=EPISODE_STEPS {
+                state[29] = t as f32 * TIME_OBS_SCALE;
+                slab.obs[t] = state;
+                if t == EPISODE_STEPS {
+                    break;
+                }
+                let mut act = [0f32; 8];
+                policy.act(&state, &mut act);
+                slab.act[t] = act;
+                for (k, v) in state.iter_mut().enumerate().take(29) {
+                    let drive = act[k % 8] * 0.001;
+                    *v = 0.98 * *v + drive + rng.gen_range(-0.01..0.01);
+                }
+                state[0] += act[0] * 0.002;
+                state[1] += act[1] * 0.002;
+            }
+            let [x, y] = [state[0], state[1]];
+            slab.header = SlabHeader {
+                run_id: 1,
+                job_id: i as u64,
+                policy_id: i as u64,
+                episode_seed: rng.gen(),
+                sequence: i as u64,
+                job_kind: JobKind::Bench as u32,
+                env: env_code(EnvName::AntMaze),
+                steps: EPISODE_STEPS as u32,
+                final_bc: [x, y],
+                final_torso_z: 0.75,
+                goal_distance: (x * x + (y - 16.0) * (y - 16.0)).sqrt(),
+                ..SlabHeader::zeroed()
+            };
+            slab
+        })
+        .collect()
+}
+
+fn bench(cli: &Cli) -> anyhow::Result<()> {
+    let slabs = synthetic_slabs(64, 0);
+    let compressions = match cli.compression {
+        Some(c) => vec![c],
+        None => vec![Compression::Lz4, Compression::Zstd],
+    };
+    let slab_bytes = std::mem::size_of::<TrajectorySlab>();
+    let sim_slabs_per_s = SIM_STEPS_PER_S / EPISODE_STEPS as f64;
+    let sim_mb_per_s = sim_slabs_per_s * slab_bytes as f64 / 1e6;
+    for compression in compressions {
+        let path = cli.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("nsrl-recorder-bench-{}.mcap", std::process::id())));
+        let _ = std::fs::remove_file(&path);
+        let options = writer_options(cli, compression);
+        let mut writer = RecordingWriter::create(&path, &RunInfo { run_id: "00000001".into(), ..RunInfo::default() }, options)?;
+        let start = Instant::now();
+        let budget = Duration::from_secs_f64(cli.seconds);
+        let mut n = 0u64;
+        while start.elapsed() < budget {
+            // A batch between clock reads: a slab takes ~0.1 ms.
+            for _ in 0..16 {
+                writer.write_slab(&slabs[n as usize % slabs.len()], now_ns())?;
+                n += 1;
+            }
+        }
+        let (file, _) = writer.finish()?;
+        let file = file.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", path.display(), e.error()))?;
+        let seconds = start.elapsed().as_secs_f64();
+        let file_bytes = file.metadata()?.len();
+        drop(file);
+        if cli.out.is_none() {
+            std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+        }
+        let write_mb_per_s = (n as f64 * slab_bytes as f64) / seconds / 1e6;
+        let line = BenchLine {
+            bench: "recorder-write",
+            compression,
+            seconds,
+            slabs: n,
+            slab_bytes,
+            chunk_bytes: options.chunk_bytes,
+            write_mb_per_s,
+            file_mb_per_s: file_bytes as f64 / seconds / 1e6,
+            compression_ratio: (n as f64 * slab_bytes as f64) / file_bytes as f64,
+            slabs_per_s: n as f64 / seconds,
+            sim_slabs_per_s,
+            sim_mb_per_s,
+            sims_per_recorder: write_mb_per_s / sim_mb_per_s,
+        };
+        println!("{}", serde_json::to_string(&line)?);
+    }
+    Ok(())
+}

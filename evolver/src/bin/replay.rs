@@ -1,0 +1,811 @@
+//! `replay`: what can be done with a recording (format: `shared::recording`).
+//!
+//! - `replay RECORDING --check`: how much of the file is readable (a killed
+//!   recorder's file reads up to its last finished chunk).
+//! - `replay RECORDING --report [--out DIR]`: a summary (episodes, generations, best
+//!   goal distance, first success) and the paper's figures as PNGs: the archive's BCs
+//!   over the maze at 20/40/60/80/100% of the run's generations (Figs. 6-8), and the
+//!   k improved policies' mean novelty before and after improvement (Fig. 4).
+//! - `replay RECORDING --export DIR`: the messages as plain files for tools without
+//!   an MCAP reader: slabs.bin (the slabs back to back, exactly as in shared memory;
+//!   slabs.layout.json says where each field is, e.g. for numpy), summaries.jsonl
+//!   (the metrics.jsonl lines), populations.bin with populations.layout.json.
+//! - `replay RECORDING --republish --run-dir DIR [--pace recorded|max]`: publishes the
+//!   recorded slabs into a live run's slab topic, for the run's consumers (learners,
+//!   recorder) to take in. They keep every recorded field (their run id too, so the
+//!   live evolver, which takes only its own run's slabs as results, ignores them) but
+//!   their sequence numbers, which this publisher gives afresh per recorded sim.
+//!
+//! Training a learner from a recording is `learn-offline` in the learner crate
+//! (launch/replay.sh --to-learner runs it).
+//!
+//! Figures are drawn with plotters' bitmap backend; their text is drawn here from
+//! an 8x8 bitmap font, because plotters' own text needs system fonts.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::{ArgGroup, Parser, ValueEnum};
+use iceoryx2::port::update_connections::UpdateConnections;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+use shared::config::RunConfig;
+use shared::env::{EnvName, EnvSpec};
+use shared::messages::{Heartbeat, Role};
+use shared::recording::{Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
+use shared::services::{send, send_in_place, wake, Endpoint, Wake};
+use shared::slab::{env_from_code, JobKind, TrajectorySlab};
+use shared::transport;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Pace {
+    /// Sleep between slabs as long as the recorder waited between them.
+    Recorded,
+    /// As fast as possible (consumers that cannot keep up lose the oldest slabs).
+    Max,
+}
+
+#[derive(Parser, Debug)]
+#[command(name = "replay", version, about = "Reads an nsrl recording: check it, report on it, or publish its slabs into a live run")]
+#[command(group(ArgGroup::new("mode").required(true).args(["check", "report", "export", "republish"])))]
+struct Cli {
+    /// The recording (RUN_DIR/recording.mcap).
+    recording: PathBuf,
+    /// Say how much of the file is readable and how much at its end is lost.
+    #[arg(long)]
+    check: bool,
+    /// Print a summary and write the figures as PNGs.
+    #[arg(long)]
+    report: bool,
+    /// --report: where the PNGs and report.json go (default: a `report` folder beside the recording).
+    #[arg(long, value_name = "DIR", requires = "report")]
+    out: Option<PathBuf>,
+    /// Write the messages as plain files into DIR (slabs.bin, summaries.jsonl, populations.bin and their layouts).
+    #[arg(long, value_name = "DIR")]
+    export: Option<PathBuf>,
+    /// Publish the recorded slabs into the live run of --run-dir.
+    #[arg(long, requires = "run_dir")]
+    republish: bool,
+    /// --republish: the run directory of the live run to join.
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+    /// --republish: pace of publishing.
+    #[arg(long, value_enum, default_value_t = Pace::Recorded)]
+    pace: Pace,
+}
+
+fn main() -> ExitCode {
+    let cli = match shared::cli::parse_args::<Cli>("replay") {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
+    let result = if cli.check {
+        check(&cli.recording)
+    } else if let Some(dir) = &cli.export {
+        export(&cli.recording, dir)
+    } else if cli.report {
+        let out = cli.out.clone().unwrap_or_else(|| cli.recording.parent().unwrap_or(Path::new(".")).join("report"));
+        report(&cli.recording, &out)
+    } else {
+        republish(&cli.recording, cli.run_dir.as_deref().expect("clap requires --run-dir"), cli.pace)
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => shared::cli::fail(&e),
+    }
+}
+
+fn open(path: &Path) -> anyhow::Result<Recording> {
+    let rec = Recording::open(path)?;
+    if !rec.is_complete() {
+        eprintln!("replay: {} was not closed (its recorder was killed?): reading it up to its last finished chunk", path.display());
+    }
+    Ok(rec)
+}
+
+fn check(path: &Path) -> anyhow::Result<()> {
+    let rec = Recording::open(path)?;
+    let report = rec.check()?;
+    eprintln!("{report}");
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// --export
+// ---------------------------------------------------------------------------------
+
+fn export(path: &Path, dir: &Path) -> anyhow::Result<()> {
+    use std::io::Write;
+    let rec = open(path)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let create = |name: &str| -> anyhow::Result<BufWriter<File>> {
+        let p = dir.join(name);
+        Ok(BufWriter::new(File::create(&p).with_context(|| format!("cannot create {}", p.display()))?))
+    };
+    let (mut slabs, mut summaries, mut populations) = (create("slabs.bin")?, create("summaries.jsonl")?, create("populations.bin")?);
+    let mut counts = (0u64, 0u64, 0u64);
+    for entry in rec.entries() {
+        match entry? {
+            Entry::Slab(s) => {
+                slabs.write_all(s.slab.as_bytes())?;
+                counts.0 += 1;
+            }
+            Entry::Summary(s) => {
+                summaries.write_all(s.line.as_bytes())?;
+                summaries.write_all(b"\n")?;
+                counts.1 += 1;
+            }
+            Entry::Population(p) => {
+                let header = PopulationRecordHeader { run_id: p.run_id, generation: p.generation, count: p.members.len() as u32 };
+                populations.write_all(bytemuck::bytes_of(&header))?;
+                populations.write_all(bytemuck::cast_slice(&p.members))?;
+                counts.2 += 1;
+            }
+        }
+    }
+    for mut w in [slabs, summaries, populations] {
+        w.flush()?;
+    }
+    // What reading found the file's Pod layouts to be: this build's (they must match to be read).
+    for (name, channel) in [("slabs.layout.json", Channel::Slabs), ("populations.layout.json", Channel::Population), ("summaries.schema.json", Channel::Generations)] {
+        let p = dir.join(name);
+        std::fs::write(&p, serde_json::to_string_pretty(&channel.schema())? + "\n").with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    let line = serde_json::json!({ "exported": dir.display().to_string(), "slabs": counts.0, "summaries": counts.1, "populations": counts.2 });
+    println!("{line}");
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// --republish
+// ---------------------------------------------------------------------------------
+
+fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
+    let rec = open(path)?;
+    let cfg = RunConfig::load(run_dir)?;
+    if let Some(info) = rec.run_info() {
+        // The evolver takes its own run's slabs as results: replayed into their own run
+        // they would stand in for new evaluations.
+        if info.run_id == cfg.run.run_id {
+            bail!(
+                "{} is a recording of run {}, the very run in {}: replaying a run into itself would feed the evolver its old results",
+                path.display(),
+                info.run_id,
+                run_dir.display()
+            );
+        }
+    }
+    let iox = transport::load_iceoryx_config(run_dir)?;
+    let node = transport::create_node(iox, "replay")?;
+    let ep = Endpoint::new(node, cfg.transport.clone());
+    let slabs = ep.publisher::<TrajectorySlab>()?;
+    let heartbeats = ep.publisher::<Heartbeat>()?;
+    let consumers = [Wake::Evolver, Wake::Learners, Wake::Recorder].into_iter().map(|w| ep.notifier(w)).collect::<anyhow::Result<Vec<_>>>()?;
+    let run_id = cfg.run.run_id()?.0;
+    let mut beat = Heartbeat { run_id, role: Role::Tool as u32, worker_id: std::process::id(), pid: std::process::id(), ..Heartbeat::default() };
+    let heartbeat = ep.cfg.heartbeat();
+    let mut last_beat = Instant::now();
+    send(&heartbeats, &beat)?;
+    // A subscriber connects to a new publisher at its next receive(); samples sent
+    // before that can be lost. Wake everyone and give them two heartbeats to do so.
+    consumers.iter().for_each(wake);
+    std::thread::sleep(2 * heartbeat);
+    slabs.update_connections().map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
+
+    let start = Instant::now();
+    let mut first_log_time = None;
+    // Consumers count gaps per (run, sim) stream, each numbered from 0: number every
+    // recorded sim's slabs afresh, 0, 1, 2, ... in the order this publisher sends them.
+    let mut next_sequence: HashMap<(u64, u32), u64> = HashMap::new();
+    let mut sent = 0u64;
+    for entry in rec.entries() {
+        let Entry::Slab(recorded) = entry? else { continue };
+        if ep.node.wait(Duration::ZERO).is_err() {
+            eprintln!("replay: interrupted after {sent} slabs");
+            break;
+        }
+        if pace == Pace::Recorded {
+            let t0 = *first_log_time.get_or_insert(recorded.log_time);
+            let due = start + Duration::from_nanos(recorded.log_time.saturating_sub(t0));
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let h = &recorded.slab.header;
+        let next = next_sequence.entry((h.run_id, h.sim_id)).or_insert(0);
+        let sequence = *next;
+        *next += 1;
+        // Otherwise the slab as recorded, byte for byte.
+        send_in_place(&slabs, |slab: &mut TrajectorySlab| {
+            *slab = *recorded.slab;
+            slab.header.sequence = sequence;
+        })?;
+        sent += 1;
+        consumers.iter().for_each(wake);
+        if last_beat.elapsed() >= heartbeat {
+            beat.sequence += 1;
+            beat.jobs_done = sent;
+            send(&heartbeats, &beat)?;
+            last_beat = Instant::now();
+        }
+    }
+    // Samples not yet taken go with their publisher: give the consumers time to take them.
+    consumers.iter().for_each(wake);
+    std::thread::sleep(3 * heartbeat);
+    beat.sequence += 1;
+    beat.jobs_done = sent;
+    beat.leaving = 1;
+    send(&heartbeats, &beat)?;
+    eprintln!("replay: published {sent} slabs into run {} in {:.2} s", cfg.run.run_id, start.elapsed().as_secs_f64());
+    println!("{}", serde_json::json!({ "republished": sent, "run_id": cfg.run.run_id, "seconds": start.elapsed().as_secs_f64() }));
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// --report: what the recording holds
+// ---------------------------------------------------------------------------------
+
+/// One BC of the archive.
+#[derive(Clone, Copy)]
+struct Point {
+    xy: [f64; 2],
+    generation: u32,
+    improved: bool,
+}
+
+/// A slab's place in the run, for the summary.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Episode {
+    /// 1-based position among the search's episodes in the recording.
+    episode: u64,
+    generation: u32,
+    policy_id: u64,
+    kind: &'static str,
+    goal_distance: f32,
+    bc: [f32; 2],
+}
+
+#[derive(Default)]
+struct Contents {
+    info: Option<RunInfo>,
+    env: Option<EnvName>,
+    points: Vec<Point>,
+    population_episodes: u64,
+    improved_episodes: u64,
+    other_slabs: u64,
+    best: Option<Episode>,
+    first_success: Option<Episode>,
+    /// generation -> (k_novelty_before, k_novelty_after), null where the summary has null.
+    k_novelty: BTreeMap<u32, (Option<f64>, Option<f64>)>,
+    summaries: u64,
+    last_summary_episodes: Option<u64>,
+    populations: u64,
+    max_generation: Option<u32>,
+}
+
+fn kind_name(kind: Option<JobKind>) -> &'static str {
+    match kind {
+        Some(JobKind::Population) => "population",
+        Some(JobKind::Improved) => "improved",
+        Some(JobKind::Bench) => "bench",
+        None => "unknown",
+    }
+}
+
+fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
+    let mut c = Contents { info: rec.run_info(), ..Contents::default() };
+    c.env = c.info.as_ref().and_then(|i| i.env.parse::<EnvName>().ok());
+    for entry in rec.entries() {
+        match entry? {
+            Entry::Slab(s) => {
+                let h = s.slab.header;
+                let kind = JobKind::from_u32(h.job_kind);
+                if !matches!(kind, Some(JobKind::Population | JobKind::Improved)) {
+                    c.other_slabs += 1;
+                    continue;
+                }
+                if c.env.is_none() {
+                    c.env = env_from_code(h.env);
+                }
+                let improved = kind == Some(JobKind::Improved);
+                if improved {
+                    c.improved_episodes += 1;
+                } else {
+                    c.population_episodes += 1;
+                }
+                c.max_generation = c.max_generation.max(Some(h.generation));
+                c.points.push(Point { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved });
+                let ep = Episode {
+                    episode: c.population_episodes + c.improved_episodes,
+                    generation: h.generation,
+                    policy_id: h.policy_id,
+                    kind: kind_name(kind),
+                    goal_distance: h.goal_distance,
+                    bc: h.final_bc,
+                };
+                if c.best.is_none_or(|b| h.goal_distance < b.goal_distance) {
+                    c.best = Some(ep);
+                }
+                if h.success != 0 && c.first_success.is_none() {
+                    c.first_success = Some(ep);
+                }
+            }
+            Entry::Summary(s) => {
+                c.summaries += 1;
+                c.max_generation = c.max_generation.max(Some(s.generation));
+                c.k_novelty.insert(s.generation, (s.number("k_novelty_before"), s.number("k_novelty_after")));
+                if let Some(e) = s.fields.get("episodes").and_then(serde_json::Value::as_u64) {
+                    c.last_summary_episodes = Some(e);
+                }
+            }
+            Entry::Population(_) => c.populations += 1,
+        }
+    }
+    Ok(c)
+}
+
+#[derive(Serialize)]
+struct ReportJson {
+    recording: String,
+    complete: bool,
+    run: Option<RunInfoJson>,
+    episodes: u64,
+    population_episodes: u64,
+    improved_episodes: u64,
+    other_slabs: u64,
+    episodes_in_last_summary: Option<u64>,
+    generations: u32,
+    summaries: u64,
+    populations: u64,
+    best: Option<Episode>,
+    first_success: Option<Episode>,
+    figures: Vec<String>,
+    skipped: Vec<String>,
+}
+
+#[derive(Serialize)]
+struct RunInfoJson {
+    run_id: String,
+    env: String,
+    algo: String,
+    preset: String,
+    seed: u64,
+}
+
+fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
+    let rec = open(path)?;
+    let c = read_contents(&rec)?;
+    let generations = c.max_generation.map_or(0, |g| g + 1);
+    let Some(env) = c.env else {
+        bail!("{}: no slab of the search and no run metadata: nothing says which maze this is", path.display());
+    };
+    let spec = c
+        .info
+        .as_ref()
+        .and_then(|i| i.config())
+        .and_then(Result::ok)
+        .map(|cfg| cfg.run.env_spec())
+        .unwrap_or_else(|| env.spec());
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut figures = Vec::new();
+    let mut skipped = Vec::new();
+    let title = match &c.info {
+        Some(i) => format!("{} {} seed {}", i.env, i.algo, i.seed),
+        None => env.as_str().to_string(),
+    };
+    if c.points.is_empty() {
+        skipped.push("archive figures: the recording has no slab of the search".to_string());
+    } else {
+        for pct in [20u32, 40, 60, 80, 100] {
+            // The archive after the first ceil(pct% of G) generations.
+            let upto = (generations * pct).div_ceil(100).max(1);
+            let file = out.join(format!("archive_{pct:03}pct.png"));
+            draw_archive(&file, &spec, &c.points, upto, generations, pct, &title)?;
+            figures.push(file.display().to_string());
+        }
+    }
+    let k: Vec<(u32, f64, f64)> = c.k_novelty.iter().filter_map(|(&g, &(b, a))| Some((g, b?, a?))).collect();
+    if k.is_empty() {
+        let why = if c.summaries == 0 {
+            "the recording has no generation summaries".to_string()
+        } else {
+            format!("k_novelty_before/k_novelty_after are null in all {} summaries (no improvement step ran: an ns-ga run?)", c.summaries)
+        };
+        skipped.push(format!("k novelty figure (Fig. 4): {why}"));
+    } else {
+        let file = out.join("k_novelty.png");
+        draw_k_novelty(&file, &k, &title)?;
+        figures.push(file.display().to_string());
+    }
+
+    let episodes = c.population_episodes + c.improved_episodes;
+    println!("recording {}{}", path.display(), if rec.is_complete() { "" } else { " (not closed: read up to its last finished chunk)" });
+    if let Some(i) = &c.info {
+        println!("run {}: {} {} (preset {}), seed {}", i.run_id, i.env, i.algo, i.preset, i.seed);
+    }
+    println!(
+        "episodes: {episodes} recorded ({} population, {} improved){}{}",
+        c.population_episodes,
+        c.improved_episodes,
+        if c.other_slabs > 0 { format!(", and {} other slabs", c.other_slabs) } else { String::new() },
+        c.last_summary_episodes.map_or(String::new(), |e| format!("; the last summary counts {e}")),
+    );
+    println!("generations: {generations} ({} summaries, {} populations recorded)", c.summaries, c.populations);
+    match c.best {
+        Some(b) => println!("best goal distance: {:.3} (generation {}, policy {}, {})", b.goal_distance, b.generation, b.policy_id, b.kind),
+        None => println!("best goal distance: none (no episodes)"),
+    }
+    match c.first_success {
+        Some(s) => println!(
+            "first success: episode {} (generation {}, policy {}, {}), distance {:.3}",
+            s.episode, s.generation, s.policy_id, s.kind, s.goal_distance
+        ),
+        None => println!("first success: none (no episode reached the goal within {})", spec.success_threshold),
+    }
+    for f in &figures {
+        println!("wrote {f}");
+    }
+    for s in &skipped {
+        println!("skipped {s}");
+    }
+    let json = ReportJson {
+        recording: path.display().to_string(),
+        complete: rec.is_complete(),
+        run: c.info.as_ref().map(|i| RunInfoJson { run_id: i.run_id.clone(), env: i.env.clone(), algo: i.algo.clone(), preset: i.preset.clone(), seed: i.seed }),
+        episodes,
+        population_episodes: c.population_episodes,
+        improved_episodes: c.improved_episodes,
+        other_slabs: c.other_slabs,
+        episodes_in_last_summary: c.last_summary_episodes,
+        generations,
+        summaries: c.summaries,
+        populations: c.populations,
+        best: c.best,
+        first_success: c.first_success,
+        figures,
+        skipped,
+    };
+    let file = out.join("report.json");
+    std::fs::write(&file, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("cannot write {}", file.display()))?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------
+// Figures
+// ---------------------------------------------------------------------------------
+
+const INK: RGBColor = RGBColor(30, 30, 30);
+const GRID: RGBColor = RGBColor(225, 225, 225);
+const WALL: RGBColor = RGBColor(150, 150, 150);
+const CHASM: RGBColor = RGBColor(60, 60, 90);
+const BLOCK: RGBColor = RGBColor(215, 150, 60);
+const POPULATION: RGBColor = RGBColor(40, 100, 200);
+const IMPROVED: RGBColor = RGBColor(210, 40, 40);
+const GOAL: RGBColor = RGBColor(20, 150, 60);
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("drawing failed: {e:?}")
+}
+
+/// Text from the 8x8 bitmap font (ASCII), each font pixel a `scale` x `scale` square;
+/// (x, y) is the top-left corner.
+fn text(area: &Area, s: &str, (x, y): (i32, i32), scale: i32, color: RGBColor) -> anyhow::Result<()> {
+    for (i, ch) in s.chars().enumerate() {
+        let code = if ch.is_ascii() { ch as usize } else { b'?' as usize };
+        let glyph = font8x8::legacy::BASIC_LEGACY[code];
+        let x0 = x + i as i32 * 8 * scale;
+        for (row, bits) in glyph.iter().enumerate() {
+            for col in 0..8 {
+                if bits & (1 << col) != 0 {
+                    let (px, py) = (x0 + col * scale, y + row as i32 * scale);
+                    area.draw(&Rectangle::new([(px, py), (px + scale, py + scale)], color.filled())).map_err(plot_err)?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn text_width(s: &str, scale: i32) -> i32 {
+    s.chars().count() as i32 * 8 * scale
+}
+
+/// Round tick steps: 1, 2 or 5 times a power of ten, about `n` ticks over `span`.
+fn tick_step(span: f64, n: f64) -> f64 {
+    let raw = (span / n).max(f64::MIN_POSITIVE);
+    let mag = 10f64.powf(raw.log10().floor());
+    [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag)
+}
+
+fn ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
+    ticks_with_step(lo, hi, tick_step(hi - lo, n))
+}
+
+/// Whole-number ticks (generations).
+fn integer_ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
+    ticks_with_step(lo, hi, tick_step(hi - lo, n).max(1.0).round())
+}
+
+fn ticks_with_step(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let mut t = (lo / step).ceil() * step;
+    let mut out = Vec::new();
+    while t <= hi + step * 1e-9 {
+        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        t += step;
+    }
+    out
+}
+
+fn label(v: f64) -> String {
+    if v.fract().abs() < 1e-9 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v:.2}").trim_end_matches('0').to_string()
+    }
+}
+
+fn save_png(path: &Path, buf: &[u8], (w, h): (u32, u32)) -> anyhow::Result<()> {
+    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().with_context(|| format!("cannot write {}", path.display()))?;
+    writer.write_image_data(buf).with_context(|| format!("cannot write {}", path.display()))?;
+    writer.finish().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// Axis ticks and labels around a chart's plotting area, in pixels of `root`.
+fn axes<F: Fn(f64, f64) -> (i32, i32)>(root: &Area, to_px: F, x: (f64, f64), y: (f64, f64), names: (&str, &str), integer_x: bool) -> anyhow::Result<()> {
+    let (x0, y0) = to_px(x.0, y.0);
+    let (x1, y1) = to_px(x.1, y.1);
+    root.draw(&Rectangle::new([(x0, y1), (x1, y0)], INK.stroke_width(1))).map_err(plot_err)?;
+    let x_ticks = if integer_x { integer_ticks(x.0, x.1, 8.0) } else { ticks(x.0, x.1, 8.0) };
+    for t in x_ticks {
+        let (px, _) = to_px(t, y.0);
+        root.draw(&PathElement::new(vec![(px, y0), (px, y0 + 5)], INK)).map_err(plot_err)?;
+        let l = label(t);
+        text(root, &l, (px - text_width(&l, 1) / 2, y0 + 9), 1, INK)?;
+    }
+    for t in ticks(y.0, y.1, 8.0) {
+        let (_, py) = to_px(x.0, t);
+        root.draw(&PathElement::new(vec![(x0 - 5, py), (x0, py)], INK)).map_err(plot_err)?;
+        let l = label(t);
+        text(root, &l, (x0 - 9 - text_width(&l, 1), py - 4), 1, INK)?;
+    }
+    text(root, names.0, ((x0 + x1) / 2 - text_width(names.0, 1) / 2, y0 + 24), 1, INK)?;
+    // The y axis's name above its top end, where it has room.
+    text(root, names.1, (x0 - 9 - text_width("00", 1), y1 - 14), 1, INK)?;
+    Ok(())
+}
+
+/// A legend entry: a colour swatch and its text.
+fn legend(root: &Area, (x, y): (i32, i32), color: RGBColor, s: &str) -> anyhow::Result<i32> {
+    root.draw(&Rectangle::new([(x, y), (x + 10, y + 10)], color.filled())).map_err(plot_err)?;
+    text(root, s, (x + 15, y + 1), 1, INK)?;
+    Ok(x + 15 + text_width(s, 1) + 20)
+}
+
+/// Figs. 6-8: the archive's BCs over the maze, as they stood after `upto` generations.
+fn draw_archive(path: &Path, spec: &EnvSpec, points: &[Point], upto: u32, generations: u32, pct: u32, title: &str) -> anyhow::Result<()> {
+    const SIZE: (u32, u32) = (760, 820);
+    let walls = spec.walls();
+    // The maze's extent: the grid of cells, whatever the layout.
+    let (rows, cols) = (spec.layout.rows(), spec.layout.cols());
+    let [x_lo, y_lo] = spec.cell_center(0, 0);
+    let [x_hi, y_hi] = spec.cell_center(rows - 1, cols - 1);
+    let half = spec.cell_size / 2.0;
+    let (xr, yr) = ((x_lo - half, x_hi + half), (y_lo - half, y_hi + half));
+    let shown: Vec<&Point> = points.iter().filter(|p| p.generation < upto).collect();
+    let improved = shown.iter().filter(|p| p.improved).count();
+    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        // Square cells: the plot's pixel box follows the maze's aspect ratio.
+        let (left, top, plot_w) = (70i32, 80i32, 660i32);
+        let scale = plot_w as f64 / (xr.1 - xr.0);
+        let plot_h = ((yr.1 - yr.0) * scale).round() as i32;
+        let to_px = |x: f64, y: f64| (left + ((x - xr.0) * scale).round() as i32, top + plot_h - ((y - yr.0) * scale).round() as i32);
+        let plot = root.clone().shrink((left, top), (plot_w as u32, plot_h as u32));
+        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
+        // Cell grid lines, light.
+        let grid: Vec<f64> = (0..=cols).map(|j| xr.0 + j as f64 * spec.cell_size).collect();
+        for gx in &grid {
+            chart.draw_series(std::iter::once(PathElement::new(vec![(*gx, yr.0), (*gx, yr.1)], GRID))).map_err(plot_err)?;
+        }
+        for i in 0..=rows {
+            let gy = yr.0 + i as f64 * spec.cell_size;
+            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, gy), (xr.1, gy)], GRID))).map_err(plot_err)?;
+        }
+        let footprint = |c: [f64; 3], h: [f64; 3]| [(c[0] - h[0], c[1] - h[1]), (c[0] + h[0], c[1] + h[1])];
+        chart
+            .draw_series(walls.iter().map(|w| Rectangle::new(footprint(w.geom.center, w.geom.half), WALL.filled())))
+            .map_err(plot_err)?;
+        chart
+            .draw_series(spec.chasms().into_iter().map(|c| Rectangle::new([(c[0] - half, c[1] - half), (c[0] + half, c[1] + half)], CHASM.filled())))
+            .map_err(plot_err)?;
+        chart
+            .draw_series(spec.movable_blocks().into_iter().map(|(b, _)| Rectangle::new(footprint(b.geom.center, b.geom.half), BLOCK.stroke_width(3))))
+            .map_err(plot_err)?;
+        // The goal and its success radius (drawn in data units, so a polygon).
+        let ring: Vec<(f64, f64)> = (0..=72)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 72.0;
+                (spec.goal[0] + spec.success_threshold * a.cos(), spec.goal[1] + spec.success_threshold * a.sin())
+            })
+            .collect();
+        chart.draw_series(std::iter::once(PathElement::new(ring, GOAL.stroke_width(2)))).map_err(plot_err)?;
+        // Population first, improved on top: they are fewer.
+        for (want_improved, color) in [(false, POPULATION), (true, IMPROVED)] {
+            chart
+                .draw_series(shown.iter().filter(|p| p.improved == want_improved).map(|p| Circle::new((p.xy[0], p.xy[1]), 2, color.filled())))
+                .map_err(plot_err)?;
+        }
+        chart.draw_series(std::iter::once(Cross::new((spec.goal[0], spec.goal[1]), 6, GOAL.stroke_width(3)))).map_err(plot_err)?;
+        chart.draw_series(std::iter::once(TriangleMarker::new((0.0, 0.0), 7, INK.filled()))).map_err(plot_err)?;
+
+        axes(&root, to_px, xr, yr, ("torso x", "torso y"), false)?;
+        let head = format!("Archive at generation {upto} of {generations} ({pct}%)");
+        text(&root, &head, (left, 14), if text_width(&head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
+        let sub = format!("{title}: {} BCs ({} population, {} improved), each an episode's final torso (x, y)", shown.len(), shown.len() - improved, improved);
+        text(&root, &sub, (left, 40), 1, INK)?;
+        let mut x = left;
+        let y = top + plot_h + 44;
+        x = legend(&root, (x, y), POPULATION, "population")?;
+        x = legend(&root, (x, y), IMPROVED, "improved (RL)")?;
+        x = legend(&root, (x, y), WALL, "wall")?;
+        if !spec.chasms().is_empty() {
+            x = legend(&root, (x, y), CHASM, "chasm")?;
+        }
+        if !spec.movable_blocks().is_empty() {
+            x = legend(&root, (x, y), BLOCK, "movable block")?;
+        }
+        legend(&root, (x, y), GOAL, &format!("goal, success within {}", label(spec.success_threshold)))?;
+        root.present().map_err(plot_err)?;
+    }
+    save_png(path, &buf, SIZE)
+}
+
+/// Fig. 4: mean novelty of the k policies before and after improvement, per generation.
+fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow::Result<()> {
+    const SIZE: (u32, u32) = (900, 560);
+    let g_lo = k.first().map_or(0, |p| p.0) as f64;
+    let g_hi = (k.last().map_or(1, |p| p.0) as f64).max(g_lo + 1.0);
+    let v_hi = k.iter().map(|p| p.1.max(p.2)).fold(0.0f64, f64::max);
+    let v_hi = if v_hi > 0.0 { v_hi * 1.08 } else { 1.0 };
+    let (xr, yr) = ((g_lo, g_hi), (0.0, v_hi));
+    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let (left, top, w, h) = (80i32, 70i32, 790i32, 400i32);
+        let to_px = |x: f64, y: f64| {
+            (left + ((x - xr.0) / (xr.1 - xr.0) * w as f64).round() as i32, top + h - ((y - yr.0) / (yr.1 - yr.0) * h as f64).round() as i32)
+        };
+        let plot = root.clone().shrink((left, top), (w as u32, h as u32));
+        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
+        for t in ticks(yr.0, yr.1, 8.0) {
+            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, t), (xr.1, t)], GRID))).map_err(plot_err)?;
+        }
+        for (pick, color) in [(0usize, POPULATION), (1, IMPROVED)] {
+            let series: Vec<(f64, f64)> = k.iter().map(|p| (p.0 as f64, if pick == 0 { p.1 } else { p.2 })).collect();
+            chart.draw_series(LineSeries::new(series.clone(), color.stroke_width(2))).map_err(plot_err)?;
+            chart.draw_series(series.into_iter().map(|xy| Circle::new(xy, 3, color.filled()))).map_err(plot_err)?;
+        }
+        axes(&root, to_px, xr, yr, ("generation", "mean novelty"), true)?;
+        let head = "Novelty of the k improved policies";
+        text(&root, head, (left, 14), if text_width(head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
+        let gain = k.iter().filter(|p| p.2 > p.1).count();
+        let sub = format!("{title}: mean over the k, before and after improvement; after > before in {gain} of {} generations", k.len());
+        text(&root, &sub, (left, 40), 1, INK)?;
+        let y = top + h + 44;
+        let x = legend(&root, (left, y), POPULATION, "before improvement")?;
+        legend(&root, (x, y), IMPROVED, "after improvement")?;
+        root.present().map_err(plot_err)?;
+    }
+    save_png(path, &buf, SIZE)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::recording::{RecordingWriter, WriterOptions};
+    use shared::slab::{env_code, SlabHeader};
+
+    /// An NS-RL-like recording: 4 generations of 6 population and 2 improved slabs
+    /// spreading out from the start, and summaries with k novelty.
+    fn ns_rl_recording(dir: &Path) -> PathBuf {
+        let path = dir.join("recording.mcap");
+        let info = RunInfo { run_id: "0000beef".into(), env: "ant-maze".into(), algo: "ns-rl".into(), seed: 1, ..RunInfo::default() };
+        let mut w = RecordingWriter::create(&path, &info, WriterOptions::default()).unwrap();
+        let mut n = 0u64;
+        for g in 0..4u32 {
+            for i in 0..8u32 {
+                let mut slab: Box<TrajectorySlab> = bytemuck::zeroed_box();
+                let r = 1.0 + g as f32 * 2.0 + i as f32 * 0.3;
+                let a = i as f32 * 0.8;
+                let improved = i >= 6;
+                slab.header = SlabHeader {
+                    run_id: 0xbeef,
+                    sequence: n,
+                    generation: g,
+                    job_kind: if improved { JobKind::Improved } else { JobKind::Population } as u32,
+                    env: env_code(EnvName::AntMaze),
+                    steps: 500,
+                    final_bc: [r * a.cos(), r * a.sin()],
+                    goal_distance: 16.0 - r,
+                    success: (g == 3 && i == 7) as u32,
+                    ..bytemuck::Zeroable::zeroed()
+                };
+                w.write_slab(&slab, n).unwrap();
+                n += 1;
+            }
+            let line = format!("{{\"generation\":{g},\"episodes\":{},\"k_novelty_before\":{},\"k_novelty_after\":{}}}", (g + 1) * 8, 1.0 + g as f64, 1.5 + g as f64 * 1.2);
+            w.write_summary(&line, n).unwrap();
+        }
+        w.finish().unwrap();
+        path
+    }
+
+    /// Width, height and RGB pixels of a PNG.
+    fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
+        let decoder = png::Decoder::new(File::open(path).unwrap());
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        buf.truncate(info.buffer_size());
+        (info.width, info.height, buf)
+    }
+
+    fn count(pixels: &[u8], color: RGBColor) -> usize {
+        pixels.chunks_exact(3).filter(|p| *p == [color.0, color.1, color.2]).count()
+    }
+
+    #[test]
+    fn ns_rl_recordings_get_every_figure() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = ns_rl_recording(dir.path());
+        let out = dir.path().join("report");
+        report(&path, &out).unwrap();
+        let _ = std::fs::create_dir_all("/tmp/kfig"); for f in ["k_novelty.png", "archive_020pct.png", "archive_100pct.png"] { std::fs::copy(out.join(f), format!("/tmp/kfig/{f}")).unwrap(); } // DEBUG-REMOVE
+        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        assert_eq!(json["episodes"], 32);
+        assert_eq!(json["improved_episodes"], 8);
+        assert_eq!(json["generations"], 4);
+        assert_eq!(json["first_success"]["generation"], 3);
+        assert_eq!(json["skipped"].as_array().unwrap().len(), 0, "{json}");
+        assert_eq!(json["figures"].as_array().unwrap().len(), 6);
+
+        let (w, h, px) = decode(&out.join("k_novelty.png"));
+        assert_eq!((w, h), (900, 560));
+        // Both curves are drawn, and so is text (ink-coloured pixels beyond the frame).
+        assert!(count(&px, POPULATION) > 500 && count(&px, IMPROVED) > 500);
+        assert!(count(&px, INK) > 3000, "{}", count(&px, INK));
+
+        // 20% of 4 generations is the first one: its 8 points only; 100% shows all 32.
+        let (_, _, first) = decode(&out.join("archive_020pct.png"));
+        let (w, h, all) = decode(&out.join("archive_100pct.png"));
+        assert_eq!((w, h), (760, 820));
+        assert!(count(&all, IMPROVED) > count(&first, IMPROVED) && count(&all, POPULATION) > count(&first, POPULATION));
+        assert!(count(&all, WALL) > (w * h / 5) as usize, "the maze's walls are drawn");
+    }
+
+    #[test]
+    fn ticks_are_round_numbers() {
+        assert_eq!(ticks(-12.0, 28.0, 8.0), [-10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 25.0]);
+        assert_eq!(ticks(0.0, 1.0, 8.0), [0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]);
+        assert_eq!(label(0.6000000000000001), "0.6");
+        assert_eq!(label(-5.0), "-5");
+    }
+}

@@ -1,0 +1,42 @@
+//! NS-RL's improvement step (Algorithm 1, lines 13-31; SPEC.md §5), beside the DDPG
+//! that does the training.
+
+use serde::{Deserialize, Serialize};
+
+use super::preset::Preset;
+
+/// When an improved policy takes its original's place in the population.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Replacement {
+    /// The paper: only if its novelty is higher than the original's.
+    IfMoreNovel,
+    /// The authors' code: always.
+    Always,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlStepConfig {
+    /// The k lowest-novelty individuals are improved each generation.
+    pub k: usize,
+    pub replacement: Replacement,
+    /// Tournaments of the next generation see a replaced individual's new novelty
+    /// (paper) or the novelty it had before improvement (the authors' code swaps
+    /// policies after the scores are recorded).
+    pub select_on_improved_novelty: bool,
+}
+
+impl RlStepConfig {
+    pub fn for_preset(preset: Preset) -> RlStepConfig {
+        match preset {
+            Preset::Paper => RlStepConfig { k: 10, replacement: Replacement::IfMoreNovel, select_on_improved_novelty: true },
+            Preset::AuthorsCode => RlStepConfig { k: 10, replacement: Replacement::Always, select_on_improved_novelty: false },
+        }
+    }
+
+    pub fn validate(&self, population: usize) -> anyhow::Result<()> {
+        anyhow::ensure!(self.k <= population, "rl.k ({}) cannot exceed ga.population ({population})", self.k);
+        Ok(())
+    }
+}

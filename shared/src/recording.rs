@@ -1,0 +1,1526 @@
+//! The MCAP format of nsrl recordings, defined once: what the recorder writes, what
+//! `replay` and `learn-offline` read, and what other MCAP tools (the `mcap` Python
+//! package, Foxglove) can make sense of.
+//!
+//! A recording has three channels:
+//!
+//! | topic | schema name | schema encoding | message encoding | one message is |
+//! |---|---|---|---|---|
+//! | `/nsrl/slabs` | [`SLAB_TYPE_NAME`] | `nsrl-pod` | `nsrl-pod` | a [`TrajectorySlab`], byte for byte as it was in shared memory |
+//! | `/nsrl/generations` | `nsrl.GenerationSummary.v1` | `jsonschema` | `json` | one line of the run's metrics.jsonl |
+//! | `/nsrl/population` | `nsrl.Population.v1` | `nsrl-pod` | `nsrl-pod` | a generation's population: [`PopulationRecordHeader`], then `count` [`PopulationRow`]s |
+//!
+//! An `nsrl-pod` schema's data is a JSON description of the message's bytes (field
+//! names, types, byte offsets, sizes and shapes, little-endian): see [`slab_schema`]
+//! and [`population_schema`]. A reader checks a file's description against the one
+//! this build derives from its own structs, so a recording written by a build with
+//! another layout fails with a clear error instead of decoding garbage.
+//!
+//! Beside the channels, the file starts with a metadata record `nsrl.run` (run id,
+//! env, algorithm, preset, seed) and the run's config.toml as an attachment.
+//!
+//! Messages are written in chunks (lz4, or zstd level 1 on one thread), each chunk
+//! ending at [`WriterOptions::chunk_bytes`] or [`WriterOptions::max_chunk_age`],
+//! whichever comes first, and pushed to the file when it ends. A recorder killed
+//! mid-run therefore leaves a file whose every finished chunk is readable:
+//! [`Recording::open`] accepts it and reads up to the last complete chunk, and
+//! [`Recording::check`] says how much was recovered and how much was lost.
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use bytemuck::{Pod, Zeroable};
+use mcap::records::{op, Record};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::config::RunConfig;
+use crate::env::{EnvName, ACT_DIM, EPISODE_STEPS, OBS_DIM};
+use crate::policy::PARAM_COUNT;
+use crate::slab::{env_code, slab_layout, JobKind, TrajectorySlab, SLAB_TYPE_NAME};
+
+// Messages are the in-memory bytes of Pod structs; the schemas say little-endian.
+#[cfg(not(target_endian = "little"))]
+compile_error!("nsrl recordings hold little-endian Pod bytes; this target is big-endian");
+
+/// File name of a run's recording inside its run directory.
+pub const RECORDING_FILE: &str = "recording.mcap";
+/// The MCAP header's profile.
+pub const PROFILE: &str = "nsrl";
+/// Version of this format, in the `nsrl.run` metadata record.
+pub const FORMAT: &str = "nsrl-recording/1";
+
+pub const SLAB_TOPIC: &str = "/nsrl/slabs";
+pub const SUMMARY_TOPIC: &str = "/nsrl/generations";
+pub const POPULATION_TOPIC: &str = "/nsrl/population";
+
+/// Schema and message encoding of the Pod channels: raw little-endian struct bytes,
+/// described by the JSON layout in the schema's data.
+pub const POD_ENCODING: &str = "nsrl-pod";
+pub const SUMMARY_SCHEMA_NAME: &str = "nsrl.GenerationSummary.v1";
+pub const POPULATION_SCHEMA_NAME: &str = "nsrl.Population.v1";
+/// The metadata record with the run's identity.
+pub const RUN_METADATA: &str = "nsrl.run";
+/// The attachment holding the run's config.toml.
+pub const CONFIG_ATTACHMENT: &str = "config.toml";
+
+/// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
+/// with their JSON Schema types. The process test checks them against a real line.
+pub const SUMMARY_KEYS: [(&str, &str); 21] = [
+    ("generation", "integer"),
+    ("episodes", "integer"),
+    ("env_steps", "integer"),
+    ("wall_s", "number"),
+    ("best_novelty", "number"),
+    ("mean_novelty", "number"),
+    ("k_novelty_before", "number|null"),
+    ("k_novelty_after", "number|null"),
+    ("replaced", "integer"),
+    ("best_goal_distance", "number"),
+    ("reached", "boolean"),
+    ("sim_s", "number"),
+    ("learner_s", "number"),
+    ("evolver_s", "number"),
+    ("sims", "integer"),
+    ("learners", "integer"),
+    ("sim_episodes", "object"),
+    ("rl_step", "string"),
+    ("lost_slabs", "integer"),
+    ("reissued_jobs", "integer"),
+    ("duplicate_results", "integer"),
+];
+
+// ---------------------------------------------------------------------------------
+// Layout descriptions of the Pod messages
+// ---------------------------------------------------------------------------------
+
+/// One field of a Pod message, as its schema describes it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FieldLayout {
+    pub name: String,
+    /// u64, u32 or f32, little-endian.
+    #[serde(rename = "type")]
+    pub ty: String,
+    /// Byte offset from the start of the message (of the row, inside `rows`).
+    pub offset: usize,
+    /// Bytes the field takes.
+    pub size: usize,
+    /// Array dimensions, row-major; empty for a scalar.
+    pub shape: Vec<usize>,
+}
+
+/// Scalar types of the Pod messages.
+#[derive(Clone, Copy, Debug)]
+enum Scalar {
+    U64,
+    U32,
+    F32,
+}
+
+impl Scalar {
+    fn name(self) -> &'static str {
+        match self {
+            Scalar::U64 => "u64",
+            Scalar::U32 => "u32",
+            Scalar::F32 => "f32",
+        }
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Scalar::U64 => 8,
+            Scalar::U32 | Scalar::F32 => 4,
+        }
+    }
+}
+
+/// The slab header's fields in declaration order. Offsets follow from the order
+/// because the struct is `repr(C)` Pod (no padding); the tests hold both against
+/// `offset_of!`.
+const SLAB_HEADER_FIELDS: [(&str, Scalar, &[usize]); 16] = [
+    ("run_id", Scalar::U64, &[]),
+    ("job_id", Scalar::U64, &[]),
+    ("policy_id", Scalar::U64, &[]),
+    ("episode_seed", Scalar::U64, &[]),
+    ("sequence", Scalar::U64, &[]),
+    ("generation", Scalar::U32, &[]),
+    ("job_kind", Scalar::U32, &[]),
+    ("env", Scalar::U32, &[]),
+    ("steps", Scalar::U32, &[]),
+    ("sim_id", Scalar::U32, &[]),
+    ("success", Scalar::U32, &[]),
+    ("final_bc", Scalar::F32, &[2]),
+    ("final_torso_z", Scalar::F32, &[]),
+    ("goal_distance", Scalar::F32, &[]),
+    ("sim_seconds", Scalar::F32, &[]),
+    ("reserved", Scalar::U32, &[]),
+];
+
+/// Lays out fields one after the other from `start`, prefixing their names.
+fn sequential(prefix: &str, start: usize, fields: &[(&str, Scalar, &[usize])]) -> Vec<FieldLayout> {
+    let mut offset = start;
+    fields
+        .iter()
+        .map(|&(name, ty, shape)| {
+            let size = ty.size() * shape.iter().product::<usize>();
+            let f = FieldLayout { name: format!("{prefix}{name}"), ty: ty.name().into(), offset, size, shape: shape.to_vec() };
+            offset += size;
+            f
+        })
+        .collect()
+}
+
+/// Every field of a [`TrajectorySlab`]: the header's, then obs and act.
+pub fn slab_fields() -> Vec<FieldLayout> {
+    let [(_, header_at, _), (obs_name, obs_at, obs_size), (act_name, act_at, act_size)] = slab_layout();
+    let mut fields = sequential("header.", header_at, &SLAB_HEADER_FIELDS);
+    fields.push(FieldLayout { name: obs_name.into(), ty: "f32".into(), offset: obs_at, size: obs_size, shape: vec![EPISODE_STEPS + 1, OBS_DIM] });
+    fields.push(FieldLayout { name: act_name.into(), ty: "f32".into(), offset: act_at, size: act_size, shape: vec![EPISODE_STEPS, ACT_DIM] });
+    fields
+}
+
+fn job_kind_name(kind: JobKind) -> &'static str {
+    match kind {
+        JobKind::Population => "population",
+        JobKind::Improved => "improved",
+        JobKind::Bench => "bench",
+    }
+}
+
+/// The `/nsrl/slabs` schema's data: the slab's layout as JSON.
+pub fn slab_schema() -> Value {
+    let kinds: BTreeMap<String, &str> = [JobKind::Population, JobKind::Improved, JobKind::Bench]
+        .into_iter()
+        .map(|k| ((k as u32).to_string(), job_kind_name(k)))
+        .collect();
+    let envs: BTreeMap<String, &str> = EnvName::ALL.into_iter().map(|e| (env_code(e).to_string(), e.as_str())).collect();
+    json!({
+        "type": SLAB_TYPE_NAME,
+        "byte_order": "little",
+        "size": std::mem::size_of::<TrajectorySlab>(),
+        "fields": slab_fields(),
+        "codes": { "header.job_kind": kinds, "header.env": envs },
+        "notes": "One evaluated episode. obs[t] is the observation before action act[t]; s' of transition t is obs[t + 1]. \
+                  header.final_bc is the behaviour characteristic: the final torso (x, y). header.sequence counts per sim \
+                  (header.sim_id) from 0: gaps mean the recorder lost slabs.",
+    })
+}
+
+/// The fixed part of a `/nsrl/population` message; `count` [`PopulationRow`]s follow.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct PopulationRecordHeader {
+    pub run_id: u64,
+    pub generation: u32,
+    pub count: u32,
+}
+
+/// One member of a recorded population: its policy id (as in the slabs'
+/// `header.policy_id`) and its weights in `shared::policy`'s flat layout.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct PopulationRow {
+    pub policy_id: u64,
+    pub params: [f32; PARAM_COUNT],
+}
+
+const POPULATION_HEADER_FIELDS: [(&str, Scalar, &[usize]); 3] =
+    [("run_id", Scalar::U64, &[]), ("generation", Scalar::U32, &[]), ("count", Scalar::U32, &[])];
+const POPULATION_ROW_FIELDS: [(&str, Scalar, &[usize]); 2] = [("policy_id", Scalar::U64, &[]), ("params", Scalar::F32, &[PARAM_COUNT])];
+
+/// Fields of [`PopulationRecordHeader`] and of one [`PopulationRow`] (offsets within the row).
+pub fn population_fields() -> (Vec<FieldLayout>, Vec<FieldLayout>) {
+    (sequential("", 0, &POPULATION_HEADER_FIELDS), sequential("", 0, &POPULATION_ROW_FIELDS))
+}
+
+/// The `/nsrl/population` schema's data: its layout as JSON.
+pub fn population_schema() -> Value {
+    let (header, row) = population_fields();
+    json!({
+        "type": POPULATION_SCHEMA_NAME,
+        "byte_order": "little",
+        "header_size": std::mem::size_of::<PopulationRecordHeader>(),
+        "fields": header,
+        "rows": {
+            "offset": std::mem::size_of::<PopulationRecordHeader>(),
+            "count_field": "count",
+            "row_size": std::mem::size_of::<PopulationRow>(),
+            "fields": row,
+        },
+        "notes": "A generation's population after its GA step. params is the policy MLP 30-64-64-8 flat: W1[30x64], b1[64], \
+                  W2[64x64], b2[64], W3[64x8], b3[8], each W row-major with one row per input.",
+    })
+}
+
+/// The `/nsrl/generations` schema's data: a JSON Schema of a metrics.jsonl line.
+pub fn summary_schema() -> Value {
+    let properties: serde_json::Map<String, Value> = SUMMARY_KEYS
+        .iter()
+        .map(|&(key, ty)| {
+            let ty: Value = match ty.split_once('|') {
+                Some((a, b)) => json!([a, b]),
+                None => json!(ty),
+            };
+            (key.to_string(), json!({ "type": ty }))
+        })
+        .collect();
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": SUMMARY_SCHEMA_NAME,
+        "description": "One generation of an nsrl run: a line of RUN_DIR/metrics.jsonl as the evolver wrote it.",
+        "type": "object",
+        "properties": properties,
+        "required": ["generation"],
+    })
+}
+
+// ---------------------------------------------------------------------------------
+// Channels
+// ---------------------------------------------------------------------------------
+
+/// The channels of a recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Channel {
+    Slabs,
+    Generations,
+    Population,
+}
+
+/// How a channel is named and encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChannelFormat {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema_encoding: &'static str,
+    pub message_encoding: &'static str,
+}
+
+impl Channel {
+    pub const ALL: [Channel; 3] = [Channel::Slabs, Channel::Generations, Channel::Population];
+
+    pub fn format(self) -> ChannelFormat {
+        match self {
+            Channel::Slabs => ChannelFormat { topic: SLAB_TOPIC, schema_name: SLAB_TYPE_NAME, schema_encoding: POD_ENCODING, message_encoding: POD_ENCODING },
+            Channel::Generations => {
+                ChannelFormat { topic: SUMMARY_TOPIC, schema_name: SUMMARY_SCHEMA_NAME, schema_encoding: "jsonschema", message_encoding: "json" }
+            }
+            Channel::Population => ChannelFormat {
+                topic: POPULATION_TOPIC,
+                schema_name: POPULATION_SCHEMA_NAME,
+                schema_encoding: POD_ENCODING,
+                message_encoding: POD_ENCODING,
+            },
+        }
+    }
+
+    /// The schema's data as this build writes it.
+    pub fn schema(self) -> Value {
+        match self {
+            Channel::Slabs => slab_schema(),
+            Channel::Generations => summary_schema(),
+            Channel::Population => population_schema(),
+        }
+    }
+
+    fn known_list() -> String {
+        Channel::ALL
+            .iter()
+            .map(|c| {
+                let f = c.format();
+                format!("{} ({} / {})", f.topic, f.schema_name, f.schema_encoding)
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+// ---------------------------------------------------------------------------------
+// Errors
+// ---------------------------------------------------------------------------------
+
+/// What can be wrong with a recording. Every message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("{path}: not an MCAP file ({detail})")]
+    NotMcap { path: String, detail: String },
+    #[error(
+        "{path}: channel {topic:?} has schema {schema:?} (schema encoding {schema_encoding:?}, message encoding {message_encoding:?}), \
+         which nsrl recordings do not have; nsrl writes {known}"
+    )]
+    UnknownChannel { path: String, topic: String, schema: String, schema_encoding: String, message_encoding: String, known: String },
+    #[error("{path}: the recording's {schema} layout differs from this build's ({detail}); read it with the build that wrote it")]
+    LayoutMismatch { path: String, schema: String, detail: String },
+    #[error("{path}: bad {topic} message (log time {log_time}): {detail}")]
+    BadMessage { path: String, topic: String, log_time: u64, detail: String },
+    #[error("{path}: damaged at byte {offset}: {source}")]
+    Damaged { path: String, offset: usize, source: mcap::McapError },
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("recording: {0}")]
+    Write(#[from] mcap::McapError),
+    #[error("recording: {0}")]
+    Invalid(String),
+}
+
+pub type Result<T> = std::result::Result<T, RecordingError>;
+
+// ---------------------------------------------------------------------------------
+// Run identity
+// ---------------------------------------------------------------------------------
+
+/// Who made a recording: the `nsrl.run` metadata record and the config.toml attachment.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct RunInfo {
+    pub run_id: String,
+    pub env: String,
+    pub algo: String,
+    pub preset: String,
+    pub seed: u64,
+    pub generations: u32,
+    /// The run's config.toml, verbatim.
+    pub config_toml: Option<String>,
+}
+
+impl RunInfo {
+    pub fn from_config(cfg: &RunConfig) -> RunInfo {
+        RunInfo {
+            run_id: cfg.run.run_id.clone(),
+            env: cfg.run.env.as_str().into(),
+            algo: cfg.run.algo.as_str().into(),
+            preset: cfg.run.preset.clone(),
+            seed: cfg.run.seed,
+            generations: cfg.run.generations,
+            config_toml: toml::to_string_pretty(cfg).ok(),
+        }
+    }
+
+    fn to_metadata(&self) -> BTreeMap<String, String> {
+        BTreeMap::from([
+            ("format".to_string(), FORMAT.to_string()),
+            ("run_id".to_string(), self.run_id.clone()),
+            ("env".to_string(), self.env.clone()),
+            ("algo".to_string(), self.algo.clone()),
+            ("preset".to_string(), self.preset.clone()),
+            ("seed".to_string(), self.seed.to_string()),
+            ("generations".to_string(), self.generations.to_string()),
+        ])
+    }
+
+    fn from_metadata(map: &BTreeMap<String, String>) -> RunInfo {
+        let get = |k: &str| map.get(k).cloned().unwrap_or_default();
+        RunInfo {
+            run_id: get("run_id"),
+            env: get("env"),
+            algo: get("algo"),
+            preset: get("preset"),
+            seed: get("seed").parse().unwrap_or(0),
+            generations: get("generations").parse().unwrap_or(0),
+            config_toml: None,
+        }
+    }
+
+    /// The run's full configuration, where the recording carries its config.toml.
+    pub fn config(&self) -> Option<anyhow::Result<RunConfig>> {
+        self.config_toml.as_ref().map(|text| {
+            let cfg: RunConfig = toml::from_str(text).map_err(|e| anyhow::anyhow!("the recording's config.toml: {e}"))?;
+            cfg.validate()?;
+            Ok(cfg)
+        })
+    }
+}
+
+/// Nanoseconds since the Unix epoch: the recording's log times.
+pub fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+}
+
+// ---------------------------------------------------------------------------------
+// Writer
+// ---------------------------------------------------------------------------------
+
+/// Chunk compression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// lz4 at its default (fast) level: ~0.75 GB/s, ratio ~1.7 on slabs.
+    Lz4,
+    /// zstd level 1 on the writing thread: ~0.43 GB/s, ratio ~1.85.
+    Zstd,
+}
+
+impl Compression {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Compression::Lz4 => "lz4",
+            Compression::Zstd => "zstd",
+        }
+    }
+}
+
+impl std::str::FromStr for Compression {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Compression, String> {
+        match s {
+            "lz4" => Ok(Compression::Lz4),
+            "zstd" => Ok(Compression::Zstd),
+            _ => Err(format!("unknown compression {s:?}; valid choices: lz4, zstd")),
+        }
+    }
+}
+
+impl fmt::Display for Compression {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WriterOptions {
+    pub compression: Compression,
+    /// A chunk ends once this many uncompressed message bytes are in it: 2 MiB holds
+    /// ~27 slabs, about half a generation of 60.
+    pub chunk_bytes: u64,
+    /// A chunk also ends this long after its first message, so that a killed
+    /// recorder of a slow run loses at most this much.
+    pub max_chunk_age: Duration,
+}
+
+impl Default for WriterOptions {
+    fn default() -> WriterOptions {
+        WriterOptions { compression: Compression::Lz4, chunk_bytes: 2 << 20, max_chunk_age: Duration::from_secs(5) }
+    }
+}
+
+/// What a writer has written so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct WriteStats {
+    pub slabs: u64,
+    pub summaries: u64,
+    pub populations: u64,
+    /// Message payload bytes, before compression.
+    pub payload_bytes: u64,
+    /// Chunks ended so far (the first holds only the channel definitions).
+    pub chunks: u64,
+}
+
+/// Writes an nsrl recording.
+pub struct RecordingWriter<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    channel_ids: HashMap<Channel, u16>,
+    options: WriterOptions,
+    /// When the open chunk got its first message, and its payload bytes so far.
+    open_chunk: Option<(Instant, u64)>,
+    stats: WriteStats,
+}
+
+impl RecordingWriter<BufWriter<File>> {
+    /// Creates a new recording file; an existing file is never overwritten.
+    pub fn create(path: &Path, info: &RunInfo, options: WriterOptions) -> Result<RecordingWriter<BufWriter<File>>> {
+        let io = |source| RecordingError::Io { path: path.display().to_string(), source };
+        let file = File::options().write(true).create_new(true).open(path).map_err(io)?;
+        RecordingWriter::new(BufWriter::with_capacity(1 << 20, file), info, options)
+    }
+}
+
+impl<W: Write + Seek> RecordingWriter<W> {
+    /// Starts a recording on `w`: header, run metadata, config attachment, then the
+    /// channel definitions in a first chunk of their own, pushed out at once so that
+    /// even a recorder killed before its first full chunk leaves a readable file.
+    pub fn new(w: W, info: &RunInfo, options: WriterOptions) -> Result<RecordingWriter<W>> {
+        let mut opts = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            // Chunks end where this writer says (size or age), not at mcap's default size.
+            .chunk_size(None);
+        opts = match options.compression {
+            Compression::Lz4 => opts.compression(Some(mcap::Compression::Lz4)),
+            // Level 1 on this thread: mcap's default zstd-3 starts a worker per core.
+            Compression::Zstd => opts.compression(Some(mcap::Compression::Zstd)).compression_level(1).compression_threads(0),
+        };
+        let mut mcap = opts.create(w)?;
+        mcap.write_metadata(&mcap::records::Metadata { name: RUN_METADATA.into(), metadata: info.to_metadata() })?;
+        if let Some(config) = &info.config_toml {
+            let t = now_ns();
+            mcap.attach(&mcap::Attachment {
+                log_time: t,
+                create_time: t,
+                name: CONFIG_ATTACHMENT.into(),
+                media_type: "application/toml".into(),
+                data: Cow::Borrowed(config.as_bytes()),
+            })?;
+        }
+        let mut channel_ids = HashMap::new();
+        for channel in Channel::ALL {
+            let f = channel.format();
+            let data = serde_json::to_vec(&channel.schema()).expect("schemas serialise");
+            let schema = mcap.add_schema(f.schema_name, f.schema_encoding, &data)?;
+            channel_ids.insert(channel, mcap.add_channel(schema, f.topic, f.message_encoding, &BTreeMap::new())?);
+        }
+        mcap.flush()?;
+        let stats = WriteStats { chunks: 1, ..WriteStats::default() };
+        Ok(RecordingWriter { mcap, channel_ids, options, open_chunk: None, stats })
+    }
+
+    fn write(&mut self, channel: Channel, sequence: u32, log_time: u64, data: &[u8]) -> Result<()> {
+        let header = mcap::records::MessageHeader { channel_id: self.channel_ids[&channel], sequence, log_time, publish_time: log_time };
+        self.mcap.write_to_known_channel(&header, data)?;
+        self.stats.payload_bytes += data.len() as u64;
+        let (_, bytes) = self.open_chunk.get_or_insert((Instant::now(), 0));
+        *bytes += data.len() as u64;
+        if *bytes >= self.options.chunk_bytes {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Records a slab as it is, byte for byte.
+    pub fn write_slab(&mut self, slab: &TrajectorySlab, log_time: u64) -> Result<()> {
+        // MCAP's message sequence is 32 bits; the header keeps the full 64.
+        self.write(Channel::Slabs, slab.header.sequence as u32, log_time, slab.as_bytes())?;
+        self.stats.slabs += 1;
+        Ok(())
+    }
+
+    /// Records one metrics.jsonl line (a JSON object with a `generation`); returns the generation.
+    pub fn write_summary(&mut self, line: &str, log_time: u64) -> Result<u32> {
+        let line = line.trim();
+        let generation = parse_summary(line.as_bytes()).map_err(RecordingError::Invalid)?.0;
+        self.write(Channel::Generations, generation, log_time, line.as_bytes())?;
+        self.stats.summaries += 1;
+        Ok(generation)
+    }
+
+    /// Records a generation's population.
+    pub fn write_population(&mut self, run_id: u64, generation: u32, rows: &[PopulationRow], log_time: u64) -> Result<()> {
+        let count = u32::try_from(rows.len()).map_err(|_| RecordingError::Invalid(format!("a population of {} members", rows.len())))?;
+        let header = PopulationRecordHeader { run_id, generation, count };
+        let mut data = Vec::with_capacity(std::mem::size_of::<PopulationRecordHeader>() + std::mem::size_of_val(rows));
+        data.extend_from_slice(bytemuck::bytes_of(&header));
+        data.extend_from_slice(bytemuck::cast_slice(rows));
+        self.write(Channel::Population, generation, log_time, &data)?;
+        self.stats.populations += 1;
+        Ok(())
+    }
+
+    /// Ends the open chunk if it is older than [`WriterOptions::max_chunk_age`];
+    /// returns whether it did.
+    pub fn flush_if_due(&mut self) -> Result<bool> {
+        match self.open_chunk {
+            Some((since, _)) if since.elapsed() >= self.options.max_chunk_age => {
+                self.flush()?;
+                Ok(true)
+            }
+            _ => Ok(false),
+        }
+    }
+
+    /// How long until the open chunk is due, if one is open.
+    pub fn chunk_due_in(&self) -> Option<Duration> {
+        self.open_chunk.map(|(since, _)| self.options.max_chunk_age.saturating_sub(since.elapsed()))
+    }
+
+    /// Ends the open chunk and pushes everything written so far to the file, where
+    /// it survives the writer being killed.
+    pub fn flush(&mut self) -> Result<()> {
+        if self.open_chunk.take().is_some() {
+            self.mcap.flush()?;
+            self.stats.chunks += 1;
+        }
+        Ok(())
+    }
+
+    pub fn stats(&self) -> WriteStats {
+        self.stats
+    }
+
+    /// Ends the last chunk, writes the summary section (channels, statistics, chunk
+    /// and message indexes) and the footer, flushes, and hands back the stream.
+    pub fn finish(mut self) -> Result<(W, WriteStats)> {
+        self.flush()?;
+        self.mcap.finish()?;
+        let stats = self.stats;
+        let mut w = self.mcap.into_inner();
+        w.flush().map_err(mcap::McapError::Io)?;
+        Ok((w, stats))
+    }
+}
+
+/// A summary line's generation; Err says what is wrong with the line.
+fn parse_summary(data: &[u8]) -> std::result::Result<(u32, serde_json::Map<String, Value>), String> {
+    let value: Value = serde_json::from_slice(data).map_err(|e| format!("a generation summary is not JSON: {e}"))?;
+    let Value::Object(map) = value else { return Err("a generation summary is not a JSON object".into()) };
+    let generation = map
+        .get("generation")
+        .and_then(Value::as_u64)
+        .and_then(|g| u32::try_from(g).ok())
+        .ok_or_else(|| "a generation summary has no whole-number \"generation\"".to_string())?;
+    Ok((generation, map))
+}
+
+// ---------------------------------------------------------------------------------
+// Reader
+// ---------------------------------------------------------------------------------
+
+/// The bytes of a recording: the file mapped, or a buffer.
+enum Bytes {
+    Mapped(memmap2::Mmap),
+    Owned(Vec<u8>),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Mapped(m) => m,
+            Bytes::Owned(v) => v,
+        }
+    }
+}
+
+/// What the top-level scan of a file found.
+#[derive(Clone, Debug)]
+struct Scan {
+    /// End of the last complete record of the data section.
+    data_end: usize,
+    /// The file ends with its summary, footer and closing magic.
+    complete: bool,
+    /// The data section ended with its DataEnd record (only the summary may be cut).
+    data_whole: bool,
+    chunks: usize,
+    run: Option<RunInfo>,
+    config_toml: Option<String>,
+    profile: String,
+}
+
+/// An open recording, complete or cut short.
+pub struct Recording {
+    bytes: Bytes,
+    path: String,
+    scan: Scan,
+}
+
+/// A recorded slab and when the recorder received it.
+pub struct RecordedSlab {
+    pub log_time: u64,
+    pub slab: Box<TrajectorySlab>,
+}
+
+/// A recorded metrics.jsonl line.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedSummary {
+    pub log_time: u64,
+    pub generation: u32,
+    /// The line as the evolver wrote it (key order kept).
+    pub line: String,
+    pub fields: serde_json::Map<String, Value>,
+}
+
+impl RecordedSummary {
+    /// A numeric field; None where it is absent or null.
+    pub fn number(&self, key: &str) -> Option<f64> {
+        self.fields.get(key).and_then(Value::as_f64)
+    }
+}
+
+/// A recorded population.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedPopulation {
+    pub log_time: u64,
+    pub run_id: u64,
+    pub generation: u32,
+    pub members: Vec<PopulationRow>,
+}
+
+/// One message of a recording.
+pub enum Entry {
+    Slab(RecordedSlab),
+    Summary(RecordedSummary),
+    Population(RecordedPopulation),
+}
+
+/// How much of a recording could be read.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct RecoveryReport {
+    pub path: String,
+    /// The file was closed properly (summary, index and footer are there).
+    pub complete: bool,
+    pub file_bytes: u64,
+    /// The whole file when complete; else the bytes up to the end of the last
+    /// complete record of the data section.
+    pub recovered_bytes: u64,
+    /// Bytes after that: an unfinished chunk (or cut summary) of a killed recorder.
+    pub lost_bytes: u64,
+    pub chunks: u64,
+    pub messages: u64,
+    pub slabs: u64,
+    pub summaries: u64,
+    pub populations: u64,
+}
+
+impl fmt::Display for RecoveryReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let what = format!(
+            "{} chunks, {} messages ({} slabs, {} generation summaries, {} populations)",
+            self.chunks, self.messages, self.slabs, self.summaries, self.populations
+        );
+        if self.complete {
+            write!(f, "{}: complete, {what}, {} bytes", self.path, self.file_bytes)
+        } else {
+            write!(
+                f,
+                "{}: not closed (its recorder was killed or is still writing): recovered {what} from the first {} of {} bytes; \
+                 the last {} bytes (an unfinished chunk or index) are lost",
+                self.path, self.recovered_bytes, self.file_bytes, self.lost_bytes
+            )
+        }
+    }
+}
+
+/// Reads a little-endian u64 at `at`.
+fn le_u64(buf: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(buf[at..at + 8].try_into().expect("8 bytes"))
+}
+
+/// The bytes of the first 8, printable where they are.
+fn describe_start(buf: &[u8]) -> String {
+    if buf.is_empty() {
+        return "the file is empty".into();
+    }
+    let head = &buf[..buf.len().min(8)];
+    let hex: Vec<String> = head.iter().map(|b| format!("{b:02x}")).collect();
+    let text: String = head.iter().map(|&b| if (0x20..0x7f).contains(&b) { b as char } else { '.' }).collect();
+    format!("it starts with bytes {} ({text:?}), not the MCAP magic 89 4d 43 41 50 30 0d 0a", hex.join(" "))
+}
+
+impl Recording {
+    /// Opens a recording file: a closed one, or one a killed recorder left, which
+    /// reads up to its last complete chunk ([`Recording::check`] says how much).
+    /// A file that is not MCAP, or whose channels are not nsrl's (or have another
+    /// build's layout), is an error naming what is wrong.
+    pub fn open(path: &Path) -> Result<Recording> {
+        let name = path.display().to_string();
+        let io = |source| RecordingError::Io { path: name.clone(), source };
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let bytes = if len == 0 {
+            Bytes::Owned(Vec::new())
+        } else {
+            // SAFETY: the map is read-only. A recorder still writing the file only
+            // appends past the mapped length, which this map does not see; nothing in
+            // nsrl shrinks a recording while it is read.
+            Bytes::Mapped(unsafe { memmap2::Mmap::map(&file) }.map_err(io)?)
+        };
+        Recording::from_parts(bytes, name)
+    }
+
+    /// A recording held in memory; `name` stands for the path in messages.
+    pub fn from_bytes(bytes: Vec<u8>, name: &str) -> Result<Recording> {
+        Recording::from_parts(Bytes::Owned(bytes), name.to_string())
+    }
+
+    fn from_parts(bytes: Bytes, path: String) -> Result<Recording> {
+        if bytes.len() < mcap::MAGIC.len() || &bytes[..mcap::MAGIC.len()] != mcap::MAGIC {
+            return Err(RecordingError::NotMcap { detail: describe_start(&bytes), path });
+        }
+        let scan = scan(&bytes, &path)?;
+        let rec = Recording { bytes, path, scan };
+        // Channel definitions come before the first message: reading up to it finds a
+        // foreign or mismatched channel now, before a tool acts on the file.
+        // (A bad message itself is left to whoever reads it.)
+        match rec.entries().next() {
+            Some(Err(RecordingError::BadMessage { .. })) | Some(Ok(_)) | None => Ok(rec),
+            Some(Err(e)) => Err(e),
+        }
+    }
+
+    pub fn path(&self) -> &str {
+        &self.path
+    }
+
+    /// Whether the file was closed properly.
+    pub fn is_complete(&self) -> bool {
+        self.scan.complete
+    }
+
+    /// The MCAP header's profile ("nsrl" for recordings the recorder wrote).
+    pub fn profile(&self) -> &str {
+        &self.scan.profile
+    }
+
+    /// The run that made the recording, with its config.toml when it was attached.
+    pub fn run_info(&self) -> Option<RunInfo> {
+        self.scan.run.clone().map(|r| RunInfo { config_toml: self.scan.config_toml.clone(), ..r })
+    }
+
+    /// Every message, in file order (the order the recorder received them).
+    pub fn entries(&self) -> Entries<'_> {
+        Entries {
+            rec: self,
+            pos: mcap::MAGIC.len(),
+            chunk: None,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            chunks: 0,
+            messages: 0,
+            failed: false,
+        }
+    }
+
+    pub fn slabs(&self) -> impl Iterator<Item = Result<RecordedSlab>> + '_ {
+        self.entries().filter_map(|e| match e {
+            Ok(Entry::Slab(s)) => Some(Ok(s)),
+            Ok(_) => None,
+            Err(e) => Some(Err(e)),
+        })
+    }
+
+    pub fn summaries(&self) -> impl Iterator<Item = Result<RecordedSummary>> + '_ {
+        self.entries().filter_map(|e| match e {
+            Ok(Entry::Summary(s)) => Some(Ok(s)),
+            Ok(_) => None,
+            Err(e) => Some(Err(e)),
+        })
+    }
+
+    pub fn populations(&self) -> impl Iterator<Item = Result<RecordedPopulation>> + '_ {
+        self.entries().filter_map(|e| match e {
+            Ok(Entry::Population(p)) => Some(Ok(p)),
+            Ok(_) => None,
+            Err(e) => Some(Err(e)),
+        })
+    }
+
+    /// Reads every message (decompressing every chunk) and says how much of the
+    /// file was readable and how much at its end was lost.
+    pub fn check(&self) -> Result<RecoveryReport> {
+        let mut report = RecoveryReport {
+            path: self.path.clone(),
+            complete: self.scan.complete,
+            file_bytes: self.bytes.len() as u64,
+            recovered_bytes: self.scan.data_end as u64,
+            lost_bytes: 0,
+            chunks: 0,
+            messages: 0,
+            slabs: 0,
+            summaries: 0,
+            populations: 0,
+        };
+        let mut entries = self.entries();
+        for entry in entries.by_ref() {
+            match entry? {
+                Entry::Slab(_) => report.slabs += 1,
+                Entry::Summary(_) => report.summaries += 1,
+                Entry::Population(_) => report.populations += 1,
+            }
+        }
+        report.chunks = entries.chunks;
+        report.messages = entries.messages;
+        if self.scan.complete {
+            report.recovered_bytes = report.file_bytes;
+        } else {
+            report.lost_bytes = report.file_bytes - report.recovered_bytes;
+        }
+        Ok(report)
+    }
+}
+
+/// Walks the file's top-level records (headers only; chunks are not decompressed)
+/// to find where the readable data ends and whether the file was closed.
+fn scan(buf: &[u8], path: &str) -> Result<Scan> {
+    let mut s = Scan {
+        data_end: mcap::MAGIC.len(),
+        complete: false,
+        data_whole: false,
+        chunks: 0,
+        run: None,
+        config_toml: None,
+        profile: String::new(),
+    };
+    let mut pos = mcap::MAGIC.len();
+    // A record is an opcode, a u64 length and that many bytes; one that does not fit
+    // in the file is where a killed writer stopped (an unfinished chunk's length is
+    // still the placeholder u64::MAX).
+    while buf.len() - pos >= 9 {
+        let opcode = buf[pos];
+        let len = le_u64(buf, pos + 1);
+        if len > (buf.len() - pos - 9) as u64 {
+            break;
+        }
+        let body = &buf[pos + 9..pos + 9 + len as usize];
+        let damaged = |source| RecordingError::Damaged { path: path.to_string(), offset: pos, source };
+        match opcode {
+            op::HEADER => {
+                if let Record::Header(h) = mcap::parse_record(opcode, body).map_err(damaged)? {
+                    s.profile = h.profile;
+                }
+            }
+            op::METADATA => {
+                if let Record::Metadata(m) = mcap::parse_record(opcode, body).map_err(damaged)? {
+                    if m.name == RUN_METADATA {
+                        s.run = Some(RunInfo::from_metadata(&m.metadata));
+                    }
+                }
+            }
+            op::ATTACHMENT => {
+                if let Record::Attachment { header, data, .. } = mcap::parse_record(opcode, body).map_err(damaged)? {
+                    if header.name == CONFIG_ATTACHMENT {
+                        s.config_toml = Some(String::from_utf8_lossy(&data).into_owned());
+                    }
+                }
+            }
+            op::CHUNK => s.chunks += 1,
+            op::DATA_END => {
+                s.data_whole = true;
+                s.data_end = pos;
+                break;
+            }
+            _ => {}
+        }
+        pos += 9 + len as usize;
+        s.data_end = pos;
+    }
+    if s.data_whole {
+        // Closed properly: footer and magic at the very end.
+        s.complete = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC) && mcap::read::footer(buf).is_ok();
+    }
+    Ok(s)
+}
+
+/// What a channel id stands for while reading.
+#[derive(Clone, Copy)]
+struct ChannelKind {
+    channel: Channel,
+}
+
+/// The messages of a recording, in file order. Stops at the end of the data, or at
+/// the last complete chunk of a file that was not closed.
+pub struct Entries<'a> {
+    rec: &'a Recording,
+    pos: usize,
+    chunk: Option<mcap::read::ChunkReader<'a>>,
+    schemas: HashMap<u16, (String, String, Vec<u8>)>,
+    channels: HashMap<u16, ChannelKind>,
+    chunks: u64,
+    messages: u64,
+    failed: bool,
+}
+
+impl<'a> Entries<'a> {
+    /// Chunks read so far.
+    pub fn chunks(&self) -> u64 {
+        self.chunks
+    }
+
+    /// Messages read so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    fn path(&self) -> String {
+        self.rec.path.clone()
+    }
+
+    /// Takes one record (from a chunk or the top level); Some for a message.
+    fn handle(&mut self, record: Record<'_>) -> Result<Option<Entry>> {
+        match record {
+            Record::Schema { header, data } => {
+                self.schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+                Ok(None)
+            }
+            Record::Channel(c) => {
+                let kind = self.classify(&c)?;
+                self.channels.insert(c.id, kind);
+                Ok(None)
+            }
+            Record::Message { header, data } => {
+                let Some(kind) = self.channels.get(&header.channel_id).copied() else {
+                    return Err(RecordingError::Invalid(format!(
+                        "{}: a message refers to channel {}, which was never defined",
+                        self.rec.path, header.channel_id
+                    )));
+                };
+                self.messages += 1;
+                self.decode(kind.channel, header.log_time, &data).map(Some)
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Which nsrl channel a channel record is; an error naming it if none.
+    fn classify(&self, c: &mcap::records::Channel) -> Result<ChannelKind> {
+        let (schema, schema_encoding, data) = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
+        let unknown = || RecordingError::UnknownChannel {
+            path: self.path(),
+            topic: c.topic.clone(),
+            schema: schema.clone(),
+            schema_encoding: schema_encoding.clone(),
+            message_encoding: c.message_encoding.clone(),
+            known: Channel::known_list(),
+        };
+        let channel = Channel::ALL
+            .into_iter()
+            .find(|ch| {
+                let f = ch.format();
+                f.topic == c.topic && f.schema_name == schema && f.schema_encoding == schema_encoding && f.message_encoding == c.message_encoding
+            })
+            .ok_or_else(unknown)?;
+        // The Pod layouts must be this build's; the JSON Schema may grow keys freely.
+        if channel != Channel::Generations {
+            let theirs: Value = serde_json::from_slice(&data).map_err(|e| RecordingError::LayoutMismatch {
+                path: self.path(),
+                schema: schema.clone(),
+                detail: format!("its layout description is not JSON: {e}"),
+            })?;
+            let ours = channel.schema();
+            if let Some(detail) = layout_difference(&theirs, &ours) {
+                return Err(RecordingError::LayoutMismatch { path: self.path(), schema, detail });
+            }
+        }
+        Ok(ChannelKind { channel })
+    }
+
+    fn decode(&self, channel: Channel, log_time: u64, data: &[u8]) -> Result<Entry> {
+        let bad = |detail: String| RecordingError::BadMessage { path: self.path(), topic: channel.format().topic.into(), log_time, detail };
+        match channel {
+            Channel::Slabs => {
+                let size = std::mem::size_of::<TrajectorySlab>();
+                if data.len() != size {
+                    return Err(bad(format!("{} bytes, a slab is {size}", data.len())));
+                }
+                // Message data sits at any byte offset in the decompressed chunk: copy it
+                // (what bytemuck::pod_read_unaligned does) into a box, not onto the stack.
+                let mut slab: Box<TrajectorySlab> = bytemuck::zeroed_box();
+                bytemuck::bytes_of_mut(&mut *slab).copy_from_slice(data);
+                Ok(Entry::Slab(RecordedSlab { log_time, slab }))
+            }
+            Channel::Generations => {
+                let (generation, fields) = parse_summary(data).map_err(bad)?;
+                let line = String::from_utf8_lossy(data).into_owned();
+                Ok(Entry::Summary(RecordedSummary { log_time, generation, line, fields }))
+            }
+            Channel::Population => {
+                let head = std::mem::size_of::<PopulationRecordHeader>();
+                let row = std::mem::size_of::<PopulationRow>();
+                if data.len() < head {
+                    return Err(bad(format!("{} bytes, shorter than its {head}-byte header", data.len())));
+                }
+                let header: PopulationRecordHeader = bytemuck::pod_read_unaligned(&data[..head]);
+                let expected = head + header.count as usize * row;
+                if data.len() != expected {
+                    return Err(bad(format!("{} bytes, {} members take {expected}", data.len(), header.count)));
+                }
+                let members = data[head..].chunks_exact(row).map(bytemuck::pod_read_unaligned::<PopulationRow>).collect();
+                Ok(Entry::Population(RecordedPopulation { log_time, run_id: header.run_id, generation: header.generation, members }))
+            }
+        }
+    }
+
+    fn next_record(&mut self) -> Option<Result<Option<Entry>>> {
+        if let Some(chunk) = &mut self.chunk {
+            match chunk.next() {
+                Some(Ok(record)) => return Some(self.handle(record)),
+                Some(Err(source)) => {
+                    return Some(Err(RecordingError::Damaged { path: self.path(), offset: self.pos, source }));
+                }
+                None => {
+                    self.chunk = None;
+                    self.chunks += 1;
+                }
+            }
+        }
+        let rec: &'a Recording = self.rec;
+        let buf: &'a [u8] = &rec.bytes;
+        if self.pos >= rec.scan.data_end {
+            return None;
+        }
+        // The scan checked that every record before data_end is whole.
+        let at = self.pos;
+        let opcode = buf[at];
+        let len = le_u64(buf, at + 1) as usize;
+        let body = &buf[at + 9..at + 9 + len];
+        self.pos = at + 9 + len;
+        let damaged = |source| RecordingError::Damaged { path: rec.path.clone(), offset: at, source };
+        let record = match mcap::parse_record(opcode, body) {
+            Ok(r) => r,
+            Err(e) => return Some(Err(damaged(e))),
+        };
+        match record {
+            Record::Chunk { header, data } => {
+                let Cow::Borrowed(data) = data else { unreachable!("parse_record borrows from its input") };
+                match mcap::read::ChunkReader::new(header, data) {
+                    Ok(reader) => {
+                        self.chunk = Some(reader);
+                        Some(Ok(None))
+                    }
+                    Err(e) => Some(Err(damaged(e))),
+                }
+            }
+            other => Some(self.handle(other)),
+        }
+    }
+}
+
+impl Iterator for Entries<'_> {
+    type Item = Result<Entry>;
+
+    fn next(&mut self) -> Option<Result<Entry>> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            match self.next_record()? {
+                Ok(Some(entry)) => return Some(Ok(entry)),
+                Ok(None) => continue,
+                Err(e) => {
+                    // After an error the position is not trustworthy: end here.
+                    self.failed = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+    }
+}
+
+/// Where two layout descriptions differ, if they do: the first field that does.
+fn layout_difference(theirs: &Value, ours: &Value) -> Option<String> {
+    if theirs == ours {
+        return None;
+    }
+    let fields = |v: &Value| -> Vec<Value> { v.get("fields").and_then(Value::as_array).cloned().unwrap_or_default() };
+    let (a, b) = (fields(theirs), fields(ours));
+    for i in 0..a.len().max(b.len()) {
+        match (a.get(i), b.get(i)) {
+            (Some(x), Some(y)) if x == y => continue,
+            (x, y) => {
+                let show = |v: Option<&Value>| v.map_or("nothing".to_string(), |v| v.to_string());
+                return Some(format!("field {i}: the file has {}, this build {}", show(x), show(y)));
+            }
+        }
+    }
+    for key in ["type", "size", "header_size", "rows", "byte_order"] {
+        if theirs.get(key) != ours.get(key) {
+            return Some(format!("{key:?}: the file has {}, this build {}", theirs.get(key).unwrap_or(&Value::Null), ours.get(key).unwrap_or(&Value::Null)));
+        }
+    }
+    // Only the notes or the code tables differ: the bytes mean the same.
+    None
+}
+
+/// The path a new recording of `run_dir` goes to: recording.mcap, or
+/// recording-N.mcap where earlier ones exist (a resumed run keeps its first file).
+pub fn next_recording_path(run_dir: &Path) -> PathBuf {
+    let first = run_dir.join(RECORDING_FILE);
+    if !first.exists() {
+        return first;
+    }
+    (1..).map(|n| run_dir.join(format!("recording-{n}.mcap"))).find(|p| !p.exists()).expect("some free name")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Cursor;
+    use std::mem::offset_of;
+
+    use crate::slab::SlabHeader;
+
+    fn info() -> RunInfo {
+        RunInfo {
+            run_id: "0000abcd".into(),
+            env: "ant-maze".into(),
+            algo: "ns-rl".into(),
+            preset: "paper".into(),
+            seed: 7,
+            generations: 3,
+            config_toml: Some("[run]\nseed = 7\n".into()),
+        }
+    }
+
+    /// A slab whose every byte depends on `i`, so a mix-up shows.
+    fn slab(i: u64) -> Box<TrajectorySlab> {
+        let mut s: Box<TrajectorySlab> = bytemuck::zeroed_box();
+        s.header = SlabHeader {
+            run_id: 0xabcd,
+            job_id: i,
+            policy_id: 100 + i,
+            episode_seed: 7 * i,
+            sequence: i,
+            generation: (i / 4) as u32,
+            job_kind: if i % 5 == 4 { JobKind::Improved } else { JobKind::Population } as u32,
+            env: env_code(EnvName::AntMaze),
+            steps: EPISODE_STEPS as u32,
+            sim_id: (i % 2) as u32,
+            success: (i == 9) as u32,
+            final_bc: [i as f32, -(i as f32)],
+            final_torso_z: 0.5,
+            goal_distance: 20.0 - i as f32,
+            sim_seconds: 0.25,
+            reserved: 0,
+        };
+        for (t, row) in s.obs.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = ((t * 31 + k) as f32 * 0.01 + i as f32).sin();
+            }
+        }
+        for (t, row) in s.act.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = ((t + k) as f32 + i as f32).cos() * 30.0;
+            }
+        }
+        s
+    }
+
+    fn population(generation: u32, count: usize) -> Vec<PopulationRow> {
+        (0..count)
+            .map(|m| {
+                let mut row = PopulationRow { policy_id: (generation as u64) << 32 | m as u64, params: [0.0; PARAM_COUNT] };
+                for (p, v) in row.params.iter_mut().enumerate() {
+                    *v = (p as f32 * 0.001) + m as f32 + generation as f32 * 0.5;
+                }
+                row
+            })
+            .collect()
+    }
+
+    fn summary_line(g: u32) -> String {
+        format!("{{\"generation\":{g},\"episodes\":{},\"k_novelty_before\":null,\"k_novelty_after\":null,\"reached\":false}}", (g + 1) * 8)
+    }
+
+    /// A recording of 12 slabs, 3 summaries and 2 populations, chunks of ~3 slabs.
+    fn write_sample(compression: Compression) -> Vec<u8> {
+        let options = WriterOptions { compression, chunk_bytes: 3 * std::mem::size_of::<TrajectorySlab>() as u64, ..WriterOptions::default() };
+        let mut w = RecordingWriter::new(Cursor::new(Vec::new()), &info(), options).unwrap();
+        for i in 0..12 {
+            w.write_slab(&slab(i), 1_000 + i).unwrap();
+            if i % 4 == 3 {
+                let g = (i / 4) as u32;
+                assert_eq!(w.write_summary(&summary_line(g), 2_000 + i).unwrap(), g);
+                if g < 2 {
+                    w.write_population(0xabcd, g, &population(g, 3), 3_000 + i).unwrap();
+                }
+            }
+        }
+        let stats = w.stats();
+        assert_eq!((stats.slabs, stats.summaries, stats.populations), (12, 3, 2));
+        w.finish().unwrap().0.into_inner()
+    }
+
+    #[test]
+    fn slab_layout_matches_the_structs() {
+        let fields = slab_fields();
+        let find = |name: &str| fields.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("no field {name}"));
+        macro_rules! check {
+            ($($field:ident: $ty:ty),* $(,)?) => {$(
+                let f = find(concat!("header.", stringify!($field)));
+                assert_eq!(f.offset, offset_of!(TrajectorySlab, header) + offset_of!(SlabHeader, $field), "{}", f.name);
+                assert_eq!(f.size, std::mem::size_of::<$ty>(), "{}", f.name);
+            )*};
+        }
+        check!(
+            run_id: u64, job_id: u64, policy_id: u64, episode_seed: u64, sequence: u64, generation: u32, job_kind: u32, env: u32,
+            steps: u32, sim_id: u32, success: u32, final_bc: [f32; 2], final_torso_z: f32, goal_distance: f32, sim_seconds: f32,
+            reserved: u32,
+        );
+        assert_eq!(find("obs").offset, offset_of!(TrajectorySlab, obs));
+        assert_eq!(find("obs").size, std::mem::size_of::<[[f32; OBS_DIM]; EPISODE_STEPS + 1]>());
+        assert_eq!(find("act").offset, offset_of!(TrajectorySlab, act));
+        // The fields tile the slab exactly: nothing undescribed, nothing overlapping.
+        let mut end = 0;
+        for f in &fields {
+            assert_eq!(f.offset, end, "{} does not start where the previous field ends", f.name);
+            assert_eq!(f.size, 4 * f.shape.iter().product::<usize>() * if f.ty == "u64" { 2 } else { 1 });
+            end += f.size;
+        }
+        assert_eq!(end, std::mem::size_of::<TrajectorySlab>());
+        assert_eq!(slab_schema()["size"], std::mem::size_of::<TrajectorySlab>());
+    }
+
+    #[test]
+    fn population_layout_matches_the_structs() {
+        let (header, row) = population_fields();
+        assert_eq!(header.iter().map(|f| (f.name.as_str(), f.offset)).collect::<Vec<_>>(), [
+            ("run_id", offset_of!(PopulationRecordHeader, run_id)),
+            ("generation", offset_of!(PopulationRecordHeader, generation)),
+            ("count", offset_of!(PopulationRecordHeader, count)),
+        ]);
+        assert_eq!(header.iter().map(|f| f.size).sum::<usize>(), std::mem::size_of::<PopulationRecordHeader>());
+        assert_eq!(row[0].offset, offset_of!(PopulationRow, policy_id));
+        assert_eq!(row[1].offset, offset_of!(PopulationRow, params));
+        assert_eq!(row[1].size, PARAM_COUNT * 4);
+        assert_eq!(row.iter().map(|f| f.size).sum::<usize>(), std::mem::size_of::<PopulationRow>());
+        assert_eq!(population_schema()["rows"]["row_size"], std::mem::size_of::<PopulationRow>());
+    }
+
+    #[test]
+    fn summary_schema_lists_every_key() {
+        let schema = summary_schema();
+        let props = schema["properties"].as_object().unwrap();
+        assert_eq!(props.len(), SUMMARY_KEYS.len());
+        assert_eq!(props["k_novelty_before"]["type"], json!(["number", "null"]));
+        assert_eq!(props["generation"]["type"], "integer");
+    }
+
+    #[test]
+    fn written_messages_read_back_identical() {
+        for compression in [Compression::Lz4, Compression::Zstd] {
+            let bytes = write_sample(compression);
+            let rec = Recording::from_bytes(bytes, "sample.mcap").unwrap();
+            assert!(rec.is_complete());
+            assert_eq!(rec.profile(), PROFILE);
+            assert_eq!(rec.run_info().unwrap(), info());
+            let slabs: Vec<RecordedSlab> = rec.slabs().collect::<Result<_>>().unwrap();
+            assert_eq!(slabs.len(), 12);
+            for (i, s) in slabs.iter().enumerate() {
+                assert_eq!(s.slab.as_bytes(), slab(i as u64).as_bytes(), "slab {i} ({compression})");
+                assert_eq!(s.log_time, 1_000 + i as u64);
+            }
+            let summaries: Vec<RecordedSummary> = rec.summaries().collect::<Result<_>>().unwrap();
+            assert_eq!(summaries.iter().map(|s| s.generation).collect::<Vec<_>>(), [0, 1, 2]);
+            assert_eq!(summaries[1].number("episodes"), Some(16.0));
+            assert_eq!(summaries[1].number("k_novelty_before"), None);
+            assert_eq!(summaries[2].line, summary_line(2));
+            let pops: Vec<RecordedPopulation> = rec.populations().collect::<Result<_>>().unwrap();
+            assert_eq!(pops.len(), 2);
+            assert_eq!(pops[1].generation, 1);
+            assert_eq!(pops[1].members, population(1, 3));
+            let report = rec.check().unwrap();
+            assert!(report.complete && report.lost_bytes == 0, "{report}");
+            assert_eq!((report.messages, report.slabs, report.summaries, report.populations), (17, 12, 3, 2));
+            // The definitions' chunk, then chunks of 3 slabs (populations add to them).
+            assert!(report.chunks >= 5, "{report}");
+            // The summary section is one other MCAP readers use: its statistics agree.
+            let summary = mcap::Summary::read(&rec.bytes).unwrap().expect("a summary section");
+            assert_eq!(summary.stats.unwrap().message_count, 17);
+        }
+    }
+
+    #[test]
+    fn a_killed_writer_leaves_its_finished_chunks_readable() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("killed.mcap");
+        let options = WriterOptions { chunk_bytes: 2 * std::mem::size_of::<TrajectorySlab>() as u64, ..WriterOptions::default() };
+        // Straight onto the file, as the recorder's bytes are once a chunk ends.
+        let file = File::create(&path).unwrap();
+        let mut w = RecordingWriter::new(file, &info(), options).unwrap();
+        for i in 0..7 {
+            w.write_slab(&slab(i), i).unwrap();
+        }
+        // 6 slabs are in three finished chunks; the 7th is in an open one. Leaving
+        // without finish (no Drop either) is what SIGKILL does.
+        std::mem::forget(w);
+        let rec = Recording::open(&path).unwrap();
+        assert!(!rec.is_complete());
+        let report = rec.check().unwrap();
+        assert_eq!((report.slabs, report.messages, report.chunks), (6, 6, 4), "{report}");
+        let len = std::fs::metadata(&path).unwrap().len();
+        assert_eq!(report.file_bytes, len);
+        assert!(report.lost_bytes > 0 && report.recovered_bytes + report.lost_bytes == len, "{report}");
+        let text = report.to_string();
+        assert!(text.contains("not closed") && text.contains("6 slabs") && text.contains("lost"), "{text}");
+        for (i, s) in rec.slabs().enumerate() {
+            assert_eq!(s.unwrap().slab.as_bytes(), slab(i as u64).as_bytes());
+        }
+    }
+
+    #[test]
+    fn a_file_cut_anywhere_reads_up_to_its_last_whole_chunk() {
+        let bytes = write_sample(Compression::Lz4);
+        let full = Recording::from_bytes(bytes.clone(), "full.mcap").unwrap().check().unwrap();
+        let mut last_slabs = 0;
+        // Cut at many points, from inside the header to inside the summary.
+        for cut in (8..bytes.len()).step_by(bytes.len() / 97) {
+            let rec = Recording::from_bytes(bytes[..cut].to_vec(), "cut.mcap").unwrap();
+            assert!(!rec.is_complete());
+            let report = rec.check().unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+            assert!(report.slabs <= full.slabs && report.recovered_bytes + report.lost_bytes == cut as u64, "{report}");
+            // A longer prefix never recovers less.
+            assert!(report.slabs >= last_slabs, "cut at {cut}: {report}");
+            last_slabs = report.slabs;
+        }
+        assert!(last_slabs >= 9, "the last cuts hold nearly everything: {last_slabs}");
+    }
+
+    #[test]
+    fn not_mcap_files_get_a_clear_error() {
+        let err = Recording::from_bytes(b"{\"generation\": 0}\n".to_vec(), "metrics.jsonl").err().unwrap();
+        let text = err.to_string();
+        assert!(text.contains("metrics.jsonl") && text.contains("not an MCAP file") && text.contains("7b 22"), "{text}");
+        let err = Recording::from_bytes(Vec::new(), "empty.mcap").err().unwrap();
+        assert!(err.to_string().contains("empty"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        let err = Recording::open(&dir.path().join("absent.mcap")).err().unwrap();
+        assert!(err.to_string().contains("absent.mcap"), "{err}");
+    }
+
+    #[test]
+    fn unknown_schemas_and_encodings_are_named() {
+        let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
+        let schema = w.add_schema("geometry_msgs/Pose", "ros2msg", b"float64 x").unwrap();
+        let ch = w.add_channel(schema, "/pose", "cdr", &BTreeMap::new()).unwrap();
+        w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: ch, sequence: 0, log_time: 1, publish_time: 1 }, &[0; 8]).unwrap();
+        w.finish().unwrap();
+        let err = Recording::from_bytes(w.into_inner().into_inner(), "ros.mcap").err().expect("an error");
+        let text = err.to_string();
+        assert!(text.contains("ros.mcap") && text.contains("geometry_msgs/Pose") && text.contains("ros2msg") && text.contains("/nsrl/slabs"), "{text}");
+
+        // The right topic with another encoding is just as unknown.
+        let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
+        let schema = w.add_schema(SLAB_TYPE_NAME, "protobuf", b"").unwrap();
+        w.add_channel(schema, SLAB_TOPIC, "protobuf", &BTreeMap::new()).unwrap();
+        w.finish().unwrap();
+        let text = Recording::from_bytes(w.into_inner().into_inner(), "proto.mcap").err().expect("an error").to_string();
+        assert!(text.contains("protobuf") && text.contains(SLAB_TOPIC), "{text}");
+    }
+
+    #[test]
+    fn another_builds_slab_layout_is_refused() {
+        let mut layout = slab_schema();
+        layout["fields"][4]["offset"] = json!(36);
+        let mut w = mcap::Writer::new(Cursor::new(Vec::new())).unwrap();
+        let schema = w.add_schema(SLAB_TYPE_NAME, POD_ENCODING, &serde_json::to_vec(&layout).unwrap()).unwrap();
+        w.add_channel(schema, SLAB_TOPIC, POD_ENCODING, &BTreeMap::new()).unwrap();
+        w.finish().unwrap();
+        let text = Recording::from_bytes(w.into_inner().into_inner(), "old.mcap").err().expect("an error").to_string();
+        assert!(text.contains("layout differs") && text.contains("header.sequence"), "{text}");
+    }
+
+    #[test]
+    fn bad_messages_are_refused_with_their_topic() {
+        let mut w = RecordingWriter::new(Cursor::new(Vec::new()), &info(), WriterOptions::default()).unwrap();
+        assert!(w.write_summary("[1, 2]", 0).is_err());
+        assert!(w.write_summary("{\"episodes\": 3}", 0).unwrap_err().to_string().contains("generation"));
+        // A slab channel message of the wrong size, written around the API.
+        let id = w.channel_ids[&Channel::Slabs];
+        w.mcap.write_to_known_channel(&mcap::records::MessageHeader { channel_id: id, sequence: 0, log_time: 5, publish_time: 5 }, &[1, 2, 3]).unwrap();
+        let rec = Recording::from_bytes(w.finish().unwrap().0.into_inner(), "short.mcap").unwrap();
+        let text = rec.slabs().find_map(|e| e.err()).expect("an error").to_string();
+        assert!(text.contains(SLAB_TOPIC) && text.contains("3 bytes"), "{text}");
+    }
+
+    #[test]
+    fn chunks_end_by_age_too() {
+        let options = WriterOptions { max_chunk_age: Duration::from_millis(30), ..WriterOptions::default() };
+        let mut w = RecordingWriter::new(Cursor::new(Vec::new()), &info(), options).unwrap();
+        assert_eq!(w.chunk_due_in(), None);
+        w.write_slab(&slab(0), 0).unwrap();
+        assert!(!w.flush_if_due().unwrap());
+        std::thread::sleep(Duration::from_millis(40));
+        assert!(w.flush_if_due().unwrap());
+        assert_eq!(w.stats().chunks, 2);
+        assert_eq!(w.chunk_due_in(), None);
+    }
+
+    #[test]
+    fn recordings_never_overwrite_each_other() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = next_recording_path(dir.path());
+        assert_eq!(first.file_name().unwrap(), RECORDING_FILE);
+        RecordingWriter::create(&first, &info(), WriterOptions::default()).unwrap().finish().unwrap();
+        assert!(RecordingWriter::create(&first, &info(), WriterOptions::default()).is_err());
+        assert_eq!(next_recording_path(dir.path()).file_name().unwrap(), "recording-1.mcap");
+    }
+}

@@ -1,0 +1,498 @@
+//! Recordings: a real recorder process over real shared memory, and the tools that
+//! read what it wrote (replay, learn-offline, launch/replay.sh).
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use common::*;
+use serde_json::Value;
+
+const GENERATIONS: u32 = 3;
+const POPULATION: usize = 8;
+const TIMEOUT: Duration = Duration::from_secs(180);
+/// Where `sequence` sits in a slab's header (checked against the exported layout).
+const SEQUENCE_FIELD: &str = "header.sequence";
+
+/// TINY's settings, and an improvement step small enough for its population.
+fn sets() -> Vec<&'static str> {
+    let mut sets = TINY.to_vec();
+    if !sets.iter().any(|s| s.starts_with("rl.k=")) {
+        sets.push("rl.k=2");
+    }
+    sets
+}
+
+/// A run directory made by `evolver init`, under cargo's tmp dir so that a fixture can outlive a test.
+fn init_run(dir: &Path, seed: u64, generations: u32) -> String {
+    let mut cmd = Command::new(bin("evolver"));
+    cmd.args(["init", "--run-dir"]).arg(dir).args(["--env", "ant-maze", "--algo", "ns-ga", "--no-stop-at-goal"]);
+    cmd.args(["--seed", &seed.to_string(), "--generations", &generations.to_string()]);
+    for s in sets() {
+        cmd.args(["--set", s]);
+    }
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "init: {}", stderr(&out));
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
+fn spawn(name: &str, args: &[&str], run_dir: &Path) -> Child {
+    Command::new(bin(name)).args(args).arg("--run-dir").arg(run_dir).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// Starts a recorder and returns once it has joined the run (its first line), so
+/// that nothing published afterwards can miss it.
+fn start_recorder(run_dir: &Path, extra: &[&str]) -> Child {
+    let mut args = vec![];
+    args.extend_from_slice(extra);
+    let mut child = spawn("recorder", &args, run_dir);
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    err.read_line(&mut line).unwrap();
+    assert!(line.contains("recording run"), "recorder did not start: {line}");
+    // Keep draining its stderr so that it never blocks on a full pipe.
+    std::thread::spawn(move || {
+        let mut rest = String::new();
+        let _ = err.read_to_string(&mut rest);
+    });
+    child
+}
+
+fn sim(run_dir: &Path, id: u32) -> Child {
+    Command::new(bin("sim-pool"))
+        .args(["serve", "--sim-id", &id.to_string(), "--run-dir"])
+        .arg(run_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn cleanup(run_dir: &Path) {
+    let out = Command::new(bin("evolver")).args(["cleanup", "--run-dir"]).arg(run_dir).output().unwrap();
+    assert!(out.status.success(), "cleanup: {}", stderr(&out));
+}
+
+fn last_json(out: &Output) -> Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or_else(|| panic!("no output; stderr: {}", stderr(out)));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"))
+}
+
+fn replay(args: &[&str]) -> Output {
+    Command::new(bin("replay")).args(args).output().unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A recorded run shared by the tests that only read it: 3 generations of 8 on two sims.
+struct Fixture {
+    dir: PathBuf,
+    recording: PathBuf,
+    /// The recorder's last line: its own count of what it wrote and missed.
+    recorder: Value,
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let _serial = serial();
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("recording-fixture-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        init_run(&dir, 11, GENERATIONS);
+        let recorder = start_recorder(&dir, &[]);
+        let sims = [sim(&dir, 0), sim(&dir, 1)];
+        let evolver = spawn("evolver", &["run"], &dir);
+        let out = wait_with_timeout(evolver, TIMEOUT);
+        assert!(out.status.success(), "evolver: {}", stderr(&out));
+        for s in sims {
+            assert!(wait_with_timeout(s, TIMEOUT).status.success());
+        }
+        let out = wait_with_timeout(recorder, TIMEOUT);
+        assert!(out.status.success(), "recorder failed");
+        let recorder = last_json(&out);
+        cleanup(&dir);
+        Fixture { recording: dir.join("recording.mcap"), dir, recorder }
+    })
+}
+
+/// The exported slabs of a recording, and the byte offset and size of a header field.
+struct Export {
+    slabs: Vec<u8>,
+    slab_size: usize,
+    layout: Value,
+    summaries: String,
+}
+
+impl Export {
+    fn field(&self, name: &str) -> (usize, usize) {
+        let f = self.layout["fields"].as_array().unwrap().iter().find(|f| f["name"] == name).unwrap_or_else(|| panic!("no field {name}"));
+        (f["offset"].as_u64().unwrap() as usize, f["size"].as_u64().unwrap() as usize)
+    }
+
+    fn count(&self) -> usize {
+        self.slabs.len() / self.slab_size
+    }
+
+    fn slab(&self, i: usize) -> &[u8] {
+        &self.slabs[i * self.slab_size..][..self.slab_size]
+    }
+
+    fn u32_of(&self, i: usize, name: &str) -> u32 {
+        let (at, size) = self.field(name);
+        assert_eq!(size, 4);
+        u32::from_le_bytes(self.slab(i)[at..at + 4].try_into().unwrap())
+    }
+
+    fn f32s_of(&self, i: usize, name: &str) -> Vec<f32> {
+        let (at, size) = self.field(name);
+        self.slab(i)[at..at + size].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+    }
+}
+
+fn export(recording: &Path, dir: &Path) -> Export {
+    let out = replay(&[s(recording), "--export", s(dir)]);
+    assert!(out.status.success(), "export: {}", stderr(&out));
+    let layout: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("slabs.layout.json")).unwrap()).unwrap();
+    let slab_size = layout["size"].as_u64().unwrap() as usize;
+    let slabs = std::fs::read(dir.join("slabs.bin")).unwrap();
+    assert_eq!(slabs.len() % slab_size, 0);
+    Export { slabs, slab_size, layout, summaries: std::fs::read_to_string(dir.join("summaries.jsonl")).unwrap() }
+}
+
+#[test]
+fn a_recorded_run_holds_every_slab_and_summary() {
+    let f = fixture();
+    let episodes = GENERATIONS as u64 * POPULATION as u64;
+    assert_eq!(f.recorder["exit"], "run-over", "{}", f.recorder);
+    assert_eq!(f.recorder["slabs"], episodes, "{}", f.recorder);
+    assert_eq!(f.recorder["summaries"], GENERATIONS, "{}", f.recorder);
+    assert_eq!(f.recorder["missed_slabs"], 0, "{}", f.recorder);
+
+    // The file is closed, and reading it finds what the recorder says it wrote.
+    let out = replay(&[s(&f.recording), "--check"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let check = last_json(&out);
+    assert_eq!(check["complete"], true, "{check}");
+    assert_eq!(check["lost_bytes"], 0, "{check}");
+    assert_eq!(check["slabs"], episodes, "{check}");
+    assert_eq!(check["summaries"], GENERATIONS, "{check}");
+    assert_eq!(check["file_bytes"], f.recorder["file_bytes"], "{check}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    let ex = export(&f.recording, tmp.path());
+    assert_eq!(ex.count() as u64, episodes);
+    // The summaries are metrics.jsonl's lines, byte for byte.
+    assert_eq!(ex.summaries, std::fs::read_to_string(f.dir.join("metrics.jsonl")).unwrap());
+    // ... and the summary schema names exactly the keys those lines have.
+    let schema: Value = serde_json::from_str(&std::fs::read_to_string(tmp.path().join("summaries.schema.json")).unwrap()).unwrap();
+    let first: BTreeMap<String, Value> = serde_json::from_str(ex.summaries.lines().next().unwrap()).unwrap();
+    let schema_keys: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+    assert_eq!(first.keys().collect::<Vec<_>>(), schema_keys, "metrics.jsonl and the recording's summary schema disagree");
+
+    // Every BC the evolver put in its archive is a recorded slab's final (x, y), and
+    // the other way round: the slabs are the ones the sims published.
+    let mut recorded: Vec<(u32, u32, u32)> =
+        (0..ex.count()).map(|i| {
+            let bc = ex.f32s_of(i, "header.final_bc");
+            (ex.u32_of(i, "header.generation"), bc[0].to_bits(), bc[1].to_bits())
+        }).collect();
+    let archive = std::fs::read_to_string(f.dir.join("archive.csv")).unwrap();
+    let mut archived: Vec<(u32, u32, u32)> = archive
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            let x: f64 = c[0].parse().unwrap();
+            let y: f64 = c[1].parse().unwrap();
+            (c[2].parse().unwrap(), (x as f32).to_bits(), (y as f32).to_bits())
+        })
+        .collect();
+    recorded.sort();
+    archived.sort();
+    assert_eq!(recorded, archived);
+    // Each sim's slabs come in order, numbered from 0: nothing lost, nothing twice.
+    let mut per_sim: BTreeMap<u32, Vec<u64>> = BTreeMap::new();
+    let (seq_at, _) = ex.field(SEQUENCE_FIELD);
+    for i in 0..ex.count() {
+        let seq = u64::from_le_bytes(ex.slab(i)[seq_at..seq_at + 8].try_into().unwrap());
+        per_sim.entry(ex.u32_of(i, "header.sim_id")).or_default().push(seq);
+    }
+    for (sim, seqs) in &per_sim {
+        assert_eq!(*seqs, (0..seqs.len() as u64).collect::<Vec<_>>(), "sim {sim}");
+    }
+}
+
+#[test]
+fn republished_slabs_are_recorded_byte_for_byte() {
+    let f = fixture();
+    let _serial = serial();
+    let original = tempfile::tempdir().unwrap();
+    let original = export(&f.recording, original.path());
+
+    // A live run with no sims: its evolver waits, its recorder records what the replay publishes.
+    let live = tempfile::tempdir().unwrap();
+    init_run(live.path(), 12, GENERATIONS);
+    let recorder = start_recorder(live.path(), &[]);
+    let evolver = spawn("evolver", &["run"], live.path());
+    let out = Command::new(bin("replay"))
+        .args([s(&f.recording), "--republish", "--pace", "max", "--run-dir", s(live.path())])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "republish: {}", stderr(&out));
+    assert_eq!(last_json(&out)["republished"], original.count());
+    kill(&evolver, libc::SIGTERM);
+    wait_with_timeout(evolver, TIMEOUT);
+    let out = wait_with_timeout(recorder, TIMEOUT);
+    assert!(out.status.success());
+    let rec = last_json(&out);
+    assert_eq!(rec["slabs"], original.count(), "{rec}");
+    assert_eq!(rec["missed_slabs"], 0, "{rec}");
+    cleanup(live.path());
+
+    // The original sims numbered their slabs 0, 1, ... each (the fixture checks it),
+    // and the replay numbers them the same way: so the bytes are equal throughout.
+    let again = tempfile::tempdir().unwrap();
+    let again = export(&live.path().join("recording.mcap"), again.path());
+    assert_eq!(again.count(), original.count());
+    for i in 0..original.count() {
+        assert!(again.slab(i) == original.slab(i), "slab {i} differs");
+    }
+
+    // Replaying a run into itself would hand the evolver its own old results: refused.
+    let out = replay(&[s(&f.recording), "--republish", "--run-dir", s(&f.dir)]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("into itself"), "{}", stderr(&out));
+}
+
+/// Width, height, share of non-white pixels and number of colours of a PNG, decoded
+/// by Python's zlib (this machine's Python; the figures are 8-bit RGB).
+fn png_stats(path: &Path) -> Value {
+    const DECODE: &str = r#"
+import json, struct, sys, zlib
+data = open(sys.argv[1], 'rb').read()
+assert data[:8] == b'\x89PNG\r\n\x1a\n', 'not a PNG'
+pos, idat, w, h = 8, b'', 0, 0
+while pos < len(data):
+    n, kind = struct.unpack('>I4s', data[pos:pos + 8])
+    body = data[pos + 8:pos + 8 + n]
+    if kind == b'IHDR':
+        w, h, depth, color = struct.unpack('>IIBB', body[:10])
+        assert (depth, color) == (8, 2), (depth, color)
+    elif kind == b'IDAT':
+        idat += body
+    pos += 12 + n
+raw, stride, prev, rows = zlib.decompress(idat), 3 * w, bytearray(3 * w), []
+for y in range(h):
+    f, line = raw[y * (stride + 1)], bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
+    for i in range(stride):
+        a = line[i - 3] if i >= 3 else 0
+        b, c = prev[i], prev[i - 3] if i >= 3 else 0
+        if f == 1: line[i] = (line[i] + a) & 255
+        elif f == 2: line[i] = (line[i] + b) & 255
+        elif f == 3: line[i] = (line[i] + (a + b) // 2) & 255
+        elif f == 4:
+            p = a + b - c
+            pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+            line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
+    rows.append(bytes(line))
+    prev = line
+pixels = [r[i:i + 3] for r in rows for i in range(0, stride, 3)]
+white = sum(1 for p in pixels if p == b'\xff\xff\xff')
+print(json.dumps({'width': w, 'height': h, 'non_white': 1 - white / len(pixels), 'colours': len(set(pixels))}))
+"#;
+    let out = Command::new("python3").arg("-c").arg(DECODE).arg(path).output().expect("python3 (part of this machine) decodes the PNGs");
+    assert!(out.status.success(), "{}: {}", path.display(), stderr(&out));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn report_prints_a_summary_and_draws_the_figures() {
+    let f = fixture();
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = Command::new(repo_root().join("launch/replay.sh")).arg(&f.recording).args(["--report", "--out"]).arg(out_dir.path()).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let episodes = GENERATIONS as usize * POPULATION;
+    assert!(text.contains(&format!("episodes: {episodes} recorded")), "{text}");
+    assert!(text.contains(&format!("generations: {GENERATIONS}")), "{text}");
+    assert!(text.contains("best goal distance: ") && text.contains("first success: "), "{text}");
+    // An ns-ga run has no improvement step: Fig. 4 is skipped, and it says why.
+    assert!(text.contains("skipped k novelty figure") && text.contains("null"), "{text}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.path().join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["episodes"], episodes);
+    let best = report["best"]["goal_distance"].as_f64().unwrap();
+    let metrics = std::fs::read_to_string(f.dir.join("metrics.jsonl")).unwrap();
+    let last: Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
+    assert!((best - last["best_goal_distance"].as_f64().unwrap()).abs() < 1e-4, "{best} vs {last}");
+
+    let figures = report["figures"].as_array().unwrap();
+    assert_eq!(figures.len(), 5, "{report}");
+    for (fig, pct) in figures.iter().zip(["020", "040", "060", "080", "100"]) {
+        let path = PathBuf::from(fig.as_str().unwrap());
+        assert!(path.ends_with(format!("archive_{pct}pct.png")), "{}", path.display());
+        let st = png_stats(&path);
+        assert_eq!((st["width"].as_u64(), st["height"].as_u64()), (Some(760), Some(820)), "{st}");
+        // Walls, points, text and legend: far from blank, and in several colours.
+        let share = st["non_white"].as_f64().unwrap();
+        assert!(share > 0.2 && share < 0.9, "{}: {st}", path.display());
+        assert!(st["colours"].as_u64().unwrap() >= 5, "{st}");
+    }
+}
+
+#[test]
+fn learn_offline_trains_from_the_recording() {
+    let f = fixture();
+    let save = tempfile::tempdir().unwrap();
+    let out = Command::new(repo_root().join("launch/replay.sh"))
+        .arg(&f.recording)
+        .args(["--to-learner", "--steps", "10", "--policies", "2", "--device", "cpu", "--save"])
+        .arg(save.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines[0]["event"], "replay");
+    let episodes = GENERATIONS as u64 * POPULATION as u64;
+    assert_eq!(lines[0]["episodes"], episodes);
+    assert_eq!(lines[0]["transitions"], episodes * 500);
+    let improved: Vec<&Value> = lines.iter().filter(|l| l["event"] == "improve").collect();
+    assert_eq!(improved.len(), 2);
+    for l in &improved {
+        assert_eq!(l["updates"], 10, "{l}");
+        assert!(l["critic_loss"].as_f64().unwrap().is_finite(), "{l}");
+        assert!(l["param_change_l2"].as_f64().unwrap() > 0.0, "training changed nothing: {l}");
+        // The goal defaults to the maze's.
+        assert_eq!(l["goal"], serde_json::json!([0.0, 16.0]), "{l}");
+    }
+    assert_eq!(lines.last().unwrap()["event"], "done");
+    // The improved policies are files sim-pool evaluates.
+    let csv = save.path().join("rollout.csv");
+    let out = Command::new(bin("sim-pool"))
+        .args(["rollout", "--env", "ant-maze", "--seed", "1", "--policy"])
+        .arg(save.path().join("improved-0.f32"))
+        .arg("--out")
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 502);
+}
+
+#[test]
+fn a_killed_recorder_leaves_a_recoverable_file() {
+    let _serial = serial();
+    let run = tempfile::tempdir().unwrap();
+    init_run(run.path(), 13, 5);
+    // Short chunks, so that some have ended when the recorder dies.
+    let recorder = start_recorder(run.path(), &["--chunk-seconds", "0.5"]);
+    let sim = sim(run.path(), 0);
+    let evolver = spawn("evolver", &["run"], run.path());
+    let recording = run.path().join("recording.mcap");
+    // Once the file holds a generation's slabs in finished chunks, kill -9 the recorder.
+    let start = Instant::now();
+    let seen = loop {
+        assert!(start.elapsed() < TIMEOUT, "the recorder finished no chunk with slabs");
+        std::thread::sleep(Duration::from_millis(200));
+        let out = replay(&[s(&recording), "--check"]);
+        if out.status.success() {
+            let n = last_json(&out)["slabs"].as_u64().unwrap();
+            if n >= POPULATION as u64 {
+                break n;
+            }
+        }
+    };
+    kill(&recorder, libc::SIGKILL);
+    wait_with_timeout(recorder, TIMEOUT);
+    // The run goes on without its recorder.
+    let out = wait_with_timeout(evolver, TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    wait_with_timeout(sim, TIMEOUT);
+    cleanup(run.path());
+
+    let out = replay(&[s(&recording), "--check"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report = last_json(&out);
+    let file_bytes = std::fs::metadata(&recording).unwrap().len();
+    assert_eq!(report["complete"], false, "{report}");
+    assert!(report["slabs"].as_u64().unwrap() >= seen, "{report}");
+    assert!(report["slabs"].as_u64().unwrap() < 5 * POPULATION as u64, "the recorder died before the run ended: {report}");
+    assert!(report["chunks"].as_u64().unwrap() >= 2, "{report}");
+    assert_eq!(report["file_bytes"], file_bytes);
+    assert_eq!(report["recovered_bytes"].as_u64().unwrap() + report["lost_bytes"].as_u64().unwrap(), file_bytes, "{report}");
+    let text = stderr(&out);
+    assert!(text.contains("not closed") && text.contains("recovered") && text.contains("lost"), "{text}");
+    // The other tools read it as far as it goes, and say so.
+    let dir = tempfile::tempdir().unwrap();
+    let out = replay(&[s(&recording), "--report", "--out", s(dir.path())]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("was not closed"), "{}", stderr(&out));
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("episodes: {} recorded", report["slabs"])));
+}
+
+/// One MCAP record: opcode, u64 length, body.
+fn record(op: u8, body: &[u8]) -> Vec<u8> {
+    let mut r = vec![op];
+    r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    r.extend_from_slice(body);
+    r
+}
+
+fn string(s: &str) -> Vec<u8> {
+    let mut v = (s.len() as u32).to_le_bytes().to_vec();
+    v.extend_from_slice(s.as_bytes());
+    v
+}
+
+/// A valid MCAP file with one channel of another program, written by hand from the spec.
+fn foreign_mcap() -> Vec<u8> {
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    let mut f = MAGIC.to_vec();
+    f.extend(record(0x01, &[string("ros2"), string("hand-made")].concat()));
+    let schema = [1u16.to_le_bytes().to_vec(), string("geometry_msgs/Pose"), string("ros2msg"), string("float64 x")].concat();
+    f.extend(record(0x03, &schema));
+    let channel = [1u16.to_le_bytes().to_vec(), 1u16.to_le_bytes().to_vec(), string("/pose"), string("cdr"), 0u32.to_le_bytes().to_vec()].concat();
+    f.extend(record(0x04, &channel));
+    f.extend(record(0x0f, &0u32.to_le_bytes()));
+    // Footer: no summary section (summary start and summary offset start 0, CRC 0).
+    f.extend(record(0x02, &[&0u64.to_le_bytes()[..], &0u64.to_le_bytes(), &0u32.to_le_bytes()].concat()));
+    f.extend_from_slice(MAGIC);
+    f
+}
+
+#[test]
+fn files_that_are_not_nsrl_recordings_get_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let text_file = dir.path().join("metrics.jsonl");
+    std::fs::write(&text_file, "{\"generation\": 0}\n").unwrap();
+    let out = replay(&[s(&text_file), "--check"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("metrics.jsonl") && err.contains("not an MCAP file"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+
+    let foreign = dir.path().join("pose.mcap");
+    std::fs::write(&foreign, foreign_mcap()).unwrap();
+    for args in [vec!["--check"], vec!["--report", "--out", s(dir.path())]] {
+        let out = replay(&[&[s(&foreign)], args.as_slice()].concat());
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+        let err = stderr(&out);
+        assert!(err.contains("pose.mcap") && err.contains("geometry_msgs/Pose") && err.contains("ros2msg") && err.contains("/nsrl/slabs"), "{err}");
+    }
+    let out = Command::new(bin("learn-offline")).arg(&foreign).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("geometry_msgs/Pose"), "{}", stderr(&out));
+
+    // The launcher refuses what it cannot do before starting anything.
+    let out = Command::new(repo_root().join("launch/replay.sh")).arg(&foreign).arg("--fly").output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("unknown mode '--fly'"), "{}", stderr(&out));
+}
