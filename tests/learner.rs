@@ -12,18 +12,10 @@ use common::*;
 const TIMEOUT: Duration = Duration::from_secs(120);
 const EPISODE_STEPS: u64 = 500;
 
-/// TINY, with NS-RL's k within the tiny population (config validation requires it
-/// whatever the algorithm).
-fn tiny() -> Vec<&'static str> {
-    let mut sets = TINY.to_vec();
-    sets.push("rl.k=2");
-    sets
-}
-
 #[test]
 fn a_learner_takes_every_episode_of_a_run_and_leaves_when_it_ends() {
     let _serial = serial();
-    let run = Run::init("ant-maze", 9, 3, &tiny());
+    let run = Run::init("ant-maze", 9, 3, TINY);
     let learner = run.learner(0);
     // Subscribed before the first episode is published, it must see every one.
     wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);
@@ -77,7 +69,7 @@ fn attach_learner_refuses_what_is_not_a_running_run() {
     assert!(stderr(&out).contains("valid choices: auto, cpu, cuda"), "{}", stderr(&out));
 
     // A run directory whose evolver is not running: nothing is started.
-    let run = Run::init("ant-maze", 1, 1, &tiny());
+    let run = Run::init("ant-maze", 1, 1, TINY);
     let out = attach(&[run.path().to_str().unwrap(), "--device", "cpu"]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     assert!(stderr(&out).contains("no evolver is running"), "{}", stderr(&out));

@@ -55,6 +55,11 @@ impl Dispatcher {
         self.remaining == 0
     }
 
+    /// Jobs sent and not yet complete.
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.len()
+    }
+
     pub fn remaining(&self) -> usize {
         self.remaining
     }

@@ -32,6 +32,18 @@ struct Cli {
 enum Command {
     /// Create a run directory: the resolved config.toml and the run's iceoryx2 settings.
     Init(InitArgs),
+    /// Keep a run's sims busy with random policies for a while and report the
+    /// throughput through the pipeline (what `sim-pool bench --pipeline` drives).
+    Feed {
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+        /// Seconds of measurement, once `--sims` sims are attached.
+        #[arg(long, default_value_t = 10.0, value_parser = shared::cli::positive)]
+        seconds: f64,
+        /// Sims to wait for before measuring.
+        #[arg(long, default_value_t = 1, value_parser = shared::cli::count)]
+        sims: usize,
+    },
     /// After a run's processes have ended: remove what is left of it in shared memory.
     Cleanup {
         #[arg(long, value_name = "DIR")]
@@ -222,10 +234,61 @@ fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
     }
 }
 
+/// `evolver feed`: the evolver's side of the pipeline benchmark.
+fn feed(run_dir: &std::path::Path, seconds: f64, sims: usize) -> anyhow::Result<()> {
+    use rand::SeedableRng;
+    const POLICIES: usize = 16;
+    let config = RunConfig::load(run_dir)?;
+    let iox = transport::load_iceoryx_config(run_dir)?;
+    let node = transport::create_node(iox, "evolver")?;
+    let mut hub = Hub::new(Endpoint::new(node, config.transport.clone()), config.run.run_id()?.0)?;
+    let mut pool = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
+    let wait_start = std::time::Instant::now();
+    while hub.count(shared::messages::Role::Sim) < sims {
+        anyhow::ensure!(wait_start.elapsed().as_secs() < 60, "only {} of {sims} sims attached within 60 s", hub.count(shared::messages::Role::Sim));
+        hub.pump()?;
+        hub.wait(std::time::Duration::from_millis(20));
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.run.seed);
+    let policies: Vec<shared::policy::Policy> = (0..POLICIES).map(|_| shared::policy::Policy::random(&mut rng)).collect();
+    // More jobs than the window can finish, so the sims never wait for work.
+    let jobs = 1_000 * sims + (seconds as usize) * 100 * sims;
+    let start = std::time::Instant::now();
+    let until = start + std::time::Duration::from_secs_f64(seconds);
+    let results = pool.stream(
+        &mut hub,
+        jobs,
+        |i| evolver::pool::EvalRequest {
+            policy_id: (i % POLICIES) as u64,
+            params: policies[i % POLICIES].params(),
+            episode_seed: evolver::ns_rl::episode_seed(config.run.seed, i as u64),
+            kind: shared::slab::JobKind::Bench,
+        },
+        until,
+    )?;
+    let elapsed = start.elapsed().as_secs_f64();
+    hub.finish(RunState::Finished)?;
+    let env_steps = pool.totals.env_steps;
+    println!(
+        "{}",
+        serde_json::json!({
+            "episodes": results.len(),
+            "env_steps": env_steps,
+            "seconds": elapsed,
+            "env_steps_per_s": env_steps as f64 / elapsed,
+            "lost_slabs": pool.totals.lost_slabs,
+            "duplicates": pool.totals.dispatch.duplicates,
+            "sims": sims,
+        })
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Init(args) => init(args)?,
         Command::Run { run_dir, resume } => run_search(&run_dir, resume)?,
+        Command::Feed { run_dir, seconds, sims } => feed(&run_dir, seconds, sims)?,
         Command::Cleanup { run_dir } => {
             let config = shared::config::RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;

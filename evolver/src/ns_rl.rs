@@ -138,7 +138,7 @@ impl Search<'_> {
             let generation = state.generation;
             let gen_start = Instant::now();
             let at_start = self.counters(state);
-            match self.generation(state, generation, gen_start, wall(state)) {
+            match self.generation(state, generation, gen_start, started) {
                 Ok(()) => {}
                 Err(e) if e.is::<Interrupted>() => {
                     // Population, archive and RNG change only once a generation is
@@ -169,7 +169,7 @@ impl Search<'_> {
     }
 
     /// One generation of Algorithm 1.
-    fn generation(&mut self, state: &mut State, generation: u32, gen_start: Instant, wall_s: f64) -> anyhow::Result<()> {
+    fn generation(&mut self, state: &mut State, generation: u32, gen_start: Instant, run_start: Instant) -> anyhow::Result<()> {
         let cfg = self.cfg;
         // Lines 4-6: evaluate every individual once; BC = final torso (x, y).
         let results = self.evaluate(generation, &state.population, JobKind::Population)?;
@@ -210,7 +210,7 @@ impl Search<'_> {
             generation,
             episodes: totals.episodes,
             env_steps: totals.env_steps,
-            wall_s,
+            wall_s: state.wall_s_before + run_start.elapsed().as_secs_f64(),
             best_novelty: novelty.iter().copied().fold(0.0, f64::max),
             mean_novelty: novelty.iter().sum::<f64>() / novelty.len() as f64,
             k_novelty_before: rl.k_novelty_before,

@@ -96,7 +96,27 @@ impl SimPool {
     /// Runs every request once on the attached sims; blocks until all are done.
     /// Sims may join, die or leave meanwhile: their unfinished jobs go to others.
     pub fn evaluate(&mut self, hub: &mut Hub, generation: u32, requests: &[EvalRequest]) -> anyhow::Result<Vec<EvalResult>> {
-        let n = requests.len();
+        let results = self.run_jobs(hub, generation, requests.len(), |i| requests[i], None)?;
+        Ok(results.into_iter().map(|r| r.expect("every job completed")).collect())
+    }
+
+    /// Keeps the sims busy with up to `jobs` jobs until `until`, without the barrier a
+    /// generation has, then lets the jobs already sent finish; returns their results
+    /// (the pipeline benchmark).
+    pub fn stream<'a>(&mut self, hub: &mut Hub, jobs: usize, request: impl Fn(usize) -> EvalRequest<'a>, until: Instant) -> anyhow::Result<Vec<EvalResult>> {
+        Ok(self.run_jobs(hub, 0, jobs, request, Some(until))?.into_iter().flatten().collect())
+    }
+
+    /// The dispatch loop: jobs 0..n go to whichever sims are attached, topped up to
+    /// their credits; results are accepted once each, by job id.
+    fn run_jobs<'a>(
+        &mut self,
+        hub: &mut Hub,
+        generation: u32,
+        n: usize,
+        request: impl Fn(usize) -> EvalRequest<'a>,
+        until: Option<Instant>,
+    ) -> anyhow::Result<Vec<Option<EvalResult>>> {
         let base = self.next_job_id;
         self.next_job_id += n as u64;
         let cfg = hub.ep.cfg.clone();
@@ -106,6 +126,10 @@ impl SimPool {
         }
         let mut results: Vec<Option<EvalResult>> = vec![None; n];
         while !dispatch.is_done() {
+            let draining = until.is_some_and(|t| Instant::now() >= t);
+            if draining && dispatch.in_flight() == 0 {
+                break;
+            }
             let changes = hub.pump()?;
             for &(role, id) in &changes.joined {
                 if role == Role::Sim {
@@ -123,9 +147,9 @@ impl SimPool {
             }
             let now = Instant::now();
             dispatch.expire(now);
-            let sends = dispatch.assign(now);
+            let sends = if draining { Vec::new() } else { dispatch.assign(now) };
             for &(sim, index) in &sends {
-                self.send_job(hub.run_id, generation, sim, base + index as u64, &requests[index])?;
+                self.send_job(hub.run_id, generation, sim, base + index as u64, &request(index))?;
             }
             if !sends.is_empty() {
                 hub.wake_sims();
@@ -136,7 +160,7 @@ impl SimPool {
         self.totals.dispatch.reissued += stats.reissued;
         self.totals.dispatch.duplicates += stats.duplicates;
         self.totals.dispatch.strays += stats.strays;
-        Ok(results.into_iter().map(|r| r.expect("every job completed")).collect())
+        Ok(results)
     }
 
     /// Reads the slabs that arrived (headers only, in shared memory).

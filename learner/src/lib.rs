@@ -7,6 +7,7 @@
 //! - [`ddpg`]: the update and the improvement step.
 //! - [`device`]: device choice (CUDA loading) and torch threads.
 //! - [`bench`]: update throughput against a bare tch loop.
+//! - [`serve`]: the learner process of a run (`learner serve`).
 
 pub mod actor;
 pub mod bench;
@@ -15,6 +16,7 @@ pub mod ddpg;
 pub mod device;
 pub mod params;
 pub mod replay;
+pub mod serve;
 
 pub use actor::TchActor;
 pub use critic::Critic;

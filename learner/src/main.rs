@@ -1,9 +1,12 @@
-//! `learner`: the DDPG learner's command line (benchmarks and environment facts).
+//! `learner`: the DDPG learner's command line: the learner process of a run
+//! (`serve`), benchmarks and environment facts.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use learner::bench;
+use learner::serve::Learner;
 use shared::config::{DdpgConfig, Preset};
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
 
@@ -41,6 +44,16 @@ enum Command {
     },
     /// Prints tch/libtorch versions, CUDA availability, the device auto picks and the thread count as JSON.
     Info,
+    /// Join a run as one learner process: keep its replay, answer its improvement jobs.
+    /// Prints one JSON summary line when it stops.
+    Serve {
+        /// The run directory (holds config.toml and iceoryx2.toml).
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+        /// This learner's id within the run; defaults to the process id.
+        #[arg(long)]
+        learner_id: Option<u32>,
+    },
 }
 
 fn at_least_one(s: &str) -> Result<usize, String> {
@@ -97,6 +110,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "threads": tch::get_num_threads(),
             });
             println!("{info}");
+        }
+        Command::Serve { run_dir, learner_id } => {
+            let id = learner_id.unwrap_or_else(std::process::id);
+            let device = settings.apply()?;
+            let mut learner = Learner::join(&run_dir, id, device)?;
+            eprintln!(
+                "learner {id}: joined run {:08x} on {} with {} torch thread(s), replay capacity {} ({:?})",
+                learner.run_id(),
+                device::device_name(device),
+                tch::get_num_threads(),
+                learner.ddpg().replay().capacity(),
+                learner.ddpg().replay().kind(),
+            );
+            let served = learner.serve();
+            let summary = learner.summary(served.as_ref().ok().copied());
+            // The summary also goes out when the learner stops on an error.
+            println!("{}", serde_json::to_string(&summary)?);
+            let exit = served?;
+            eprintln!("learner {id}: {exit:?}");
         }
     }
     Ok(())

@@ -58,3 +58,14 @@ fn bench_prints_one_json_line_per_batch() {
         assert!((ratio - real / bare).abs() < 1e-9, "{line}");
     }
 }
+
+#[test]
+fn serve_outside_a_run_directory_fails_in_one_line() {
+    let dir = std::env::temp_dir().join(format!("nsrl-no-run-{}", std::process::id()));
+    let out = learner(&["serve", "--device", "cpu", "--run-dir", dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("error: ") && err.contains("run directory"), "{err}");
+    assert!(out.stdout.is_empty(), "no summary before joining: {}", text(&out.stdout));
+}

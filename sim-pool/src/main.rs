@@ -77,9 +77,24 @@ struct BenchArgs {
     /// Environments to measure (repeat the flag); all three when omitted.
     #[arg(long, value_parser = shared::cli::env_name)]
     env: Vec<EnvName>,
-    /// Seconds of measurement per env (split between the two paths).
+    /// Seconds of measurement per env (split between the two paths), or per phase with --pipeline.
     #[arg(long, default_value_t = 10.0, value_parser = shared::cli::positive)]
     seconds: f64,
+    /// Measure the whole pipeline (sims -> slabs -> evolver) against the same sims without IPC.
+    #[arg(long, conflicts_with = "local")]
+    pipeline: bool,
+    /// Sim processes for --pipeline (default: the number of cores).
+    #[arg(long, value_parser = shared::cli::count)]
+    sims: Option<usize>,
+    /// Alternating rounds of the two phases for --pipeline.
+    #[arg(long, default_value_t = 2, value_parser = shared::cli::count)]
+    rounds: usize,
+    /// One process's no-IPC share of --pipeline (internal).
+    #[arg(long, hide = true)]
+    local: bool,
+    /// Seed of --local's episodes (internal).
+    #[arg(long, hide = true, default_value_t = 0)]
+    seed: u64,
 }
 
 
@@ -105,6 +120,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
             let exit = worker.serve()?;
             eprintln!("sim {sim_id}: {exit:?}");
+        }
+        Command::Bench(args) if args.local => {
+            let env = args.env.first().copied().unwrap_or(EnvName::AntMaze);
+            println!("{}", serde_json::to_string(&bench::local(env.spec(), args.seconds, args.seed)?)?);
+        }
+        Command::Bench(args) if args.pipeline => {
+            let sims = args.sims.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let envs = if args.env.is_empty() { vec![EnvName::AntMaze] } else { args.env };
+            for env in envs {
+                for round in 0..args.rounds {
+                    let result = bench::pipeline(env, args.seconds, sims, round)?;
+                    println!("{}", serde_json::to_string(&result).context("serialise bench result")?);
+                }
+            }
         }
         Command::Bench(args) => {
             let envs = if args.env.is_empty() { EnvName::ALL.to_vec() } else { args.env };

@@ -588,11 +588,26 @@ fn axes<F: Fn(f64, f64) -> (i32, i32)>(root: &Area, to_px: F, x: (f64, f64), y: 
     Ok(())
 }
 
-/// A legend entry: a colour swatch and its text.
-fn legend(root: &Area, (x, y): (i32, i32), color: RGBColor, s: &str) -> anyhow::Result<i32> {
-    root.draw(&Rectangle::new([(x, y), (x + 10, y + 10)], color.filled())).map_err(plot_err)?;
-    text(root, s, (x + 15, y + 1), 1, INK)?;
-    Ok(x + 15 + text_width(s, 1) + 20)
+/// Legend entries, a colour swatch and its text each, left to right, wrapping
+/// before `right`.
+struct Legend {
+    left: i32,
+    right: i32,
+    at: (i32, i32),
+}
+
+impl Legend {
+    fn add(&mut self, root: &Area, color: RGBColor, s: &str) -> anyhow::Result<()> {
+        let width = 15 + text_width(s, 1);
+        if self.at.0 + width > self.right && self.at.0 > self.left {
+            self.at = (self.left, self.at.1 + 18);
+        }
+        let (x, y) = self.at;
+        root.draw(&Rectangle::new([(x, y), (x + 10, y + 10)], color.filled())).map_err(plot_err)?;
+        text(root, s, (x + 15, y + 1), 1, INK)?;
+        self.at.0 = x + width + 20;
+        Ok(())
+    }
 }
 
 /// Figs. 6-8: the archive's BCs over the maze, as they stood after `upto` generations.
@@ -612,8 +627,10 @@ fn draw_archive(path: &Path, spec: &EnvSpec, points: &[Point], upto: u32, genera
         let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(plot_err)?;
         // Square cells: the plot's pixel box follows the maze's aspect ratio.
-        let (left, top, plot_w) = (70i32, 80i32, 660i32);
-        let scale = plot_w as f64 / (xr.1 - xr.0);
+        // The plot fits a 660-pixel square whatever the maze's shape (Ant-Fall is 6 x 4).
+        let (left, top, side) = (70i32, 80i32, 660.0);
+        let scale = (side / (xr.1 - xr.0)).min(side / (yr.1 - yr.0));
+        let plot_w = ((xr.1 - xr.0) * scale).round() as i32;
         let plot_h = ((yr.1 - yr.0) * scale).round() as i32;
         let to_px = |x: f64, y: f64| (left + ((x - xr.0) * scale).round() as i32, top + plot_h - ((y - yr.0) * scale).round() as i32);
         let plot = root.clone().shrink((left, top), (plot_w as u32, plot_h as u32));
@@ -657,20 +674,19 @@ fn draw_archive(path: &Path, spec: &EnvSpec, points: &[Point], upto: u32, genera
         axes(&root, to_px, xr, yr, ("torso x", "torso y"), false)?;
         let head = format!("Archive at generation {upto} of {generations} ({pct}%)");
         text(&root, &head, (left, 14), if text_width(&head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
-        let sub = format!("{title}: {} BCs ({} population, {} improved), each an episode's final torso (x, y)", shown.len(), shown.len() - improved, improved);
+        let sub = format!("{title}: {} BCs ({} population, {} improved), final torso x, y", shown.len(), shown.len() - improved, improved);
         text(&root, &sub, (left, 40), 1, INK)?;
-        let mut x = left;
-        let y = top + plot_h + 44;
-        x = legend(&root, (x, y), POPULATION, "population")?;
-        x = legend(&root, (x, y), IMPROVED, "improved (RL)")?;
-        x = legend(&root, (x, y), WALL, "wall")?;
+        let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + plot_h + 44) };
+        legend.add(&root, POPULATION, "population")?;
+        legend.add(&root, IMPROVED, "improved (RL)")?;
+        legend.add(&root, WALL, "wall")?;
         if !spec.chasms().is_empty() {
-            x = legend(&root, (x, y), CHASM, "chasm")?;
+            legend.add(&root, CHASM, "chasm")?;
         }
         if !spec.movable_blocks().is_empty() {
-            x = legend(&root, (x, y), BLOCK, "movable block")?;
+            legend.add(&root, BLOCK, "movable block")?;
         }
-        legend(&root, (x, y), GOAL, &format!("goal, success within {}", label(spec.success_threshold)))?;
+        legend.add(&root, GOAL, &format!("goal, success within {}", label(spec.success_threshold)))?;
         root.present().map_err(plot_err)?;
     }
     save_png(path, &buf, SIZE)
@@ -706,11 +722,11 @@ fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow::Re
         let head = "Novelty of the k improved policies";
         text(&root, head, (left, 14), if text_width(head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
         let gain = k.iter().filter(|p| p.2 > p.1).count();
-        let sub = format!("{title}: mean over the k, before and after improvement; after > before in {gain} of {} generations", k.len());
+        let sub = format!("{title}: mean over the k; after > before in {gain} of {} generations", k.len());
         text(&root, &sub, (left, 40), 1, INK)?;
-        let y = top + h + 44;
-        let x = legend(&root, (left, y), POPULATION, "before improvement")?;
-        legend(&root, (x, y), IMPROVED, "after improvement")?;
+        let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + h + 44) };
+        legend.add(&root, POPULATION, "before improvement")?;
+        legend.add(&root, IMPROVED, "after improvement")?;
         root.present().map_err(plot_err)?;
     }
     save_png(path, &buf, SIZE)
@@ -724,9 +740,9 @@ mod tests {
 
     /// An NS-RL-like recording: 4 generations of 6 population and 2 improved slabs
     /// spreading out from the start, and summaries with k novelty.
-    fn ns_rl_recording(dir: &Path) -> PathBuf {
-        let path = dir.join("recording.mcap");
-        let info = RunInfo { run_id: "0000beef".into(), env: "ant-maze".into(), algo: "ns-rl".into(), seed: 1, ..RunInfo::default() };
+    fn ns_rl_recording(dir: &Path, env: EnvName) -> PathBuf {
+        let path = dir.join(format!("{}.mcap", env.as_str()));
+        let info = RunInfo { run_id: "0000beef".into(), env: env.as_str().into(), algo: "ns-rl".into(), seed: 1, ..RunInfo::default() };
         let mut w = RecordingWriter::create(&path, &info, WriterOptions::default()).unwrap();
         let mut n = 0u64;
         for g in 0..4u32 {
@@ -740,7 +756,7 @@ mod tests {
                     sequence: n,
                     generation: g,
                     job_kind: if improved { JobKind::Improved } else { JobKind::Population } as u32,
-                    env: env_code(EnvName::AntMaze),
+                    env: env_code(env),
                     steps: 500,
                     final_bc: [r * a.cos(), r * a.sin()],
                     goal_distance: 16.0 - r,
@@ -775,10 +791,9 @@ mod tests {
     #[test]
     fn ns_rl_recordings_get_every_figure() {
         let dir = tempfile::tempdir().unwrap();
-        let path = ns_rl_recording(dir.path());
+        let path = ns_rl_recording(dir.path(), EnvName::AntMaze);
         let out = dir.path().join("report");
         report(&path, &out).unwrap();
-        let _ = std::fs::create_dir_all("/tmp/kfig"); for f in ["k_novelty.png", "archive_020pct.png", "archive_100pct.png"] { std::fs::copy(out.join(f), format!("/tmp/kfig/{f}")).unwrap(); } // DEBUG-REMOVE
         let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
         assert_eq!(json["episodes"], 32);
         assert_eq!(json["improved_episodes"], 8);
@@ -799,6 +814,25 @@ mod tests {
         assert_eq!((w, h), (760, 820));
         assert!(count(&all, IMPROVED) > count(&first, IMPROVED) && count(&all, POPULATION) > count(&first, POPULATION));
         assert!(count(&all, WALL) > (w * h / 5) as usize, "the maze's walls are drawn");
+    }
+
+    #[test]
+    fn every_maze_fits_its_figure() {
+        let dir = tempfile::tempdir().unwrap();
+        for env in EnvName::ALL {
+            let out = dir.path().join(env.as_str());
+            report(&ns_rl_recording(dir.path(), env), &out).unwrap();
+            let (w, h, px) = decode(&out.join("archive_100pct.png"));
+            assert_eq!((w, h), (760, 820));
+            // The frame's bottom-right corner lies inside the image, above the legend.
+            let spec = env.spec();
+            let walls = count(&px, WALL);
+            assert!(walls > 50_000, "{env}: {walls} wall pixels");
+            assert_eq!(count(&px, CHASM) > 0, !spec.chasms().is_empty(), "{env}");
+            assert_eq!(count(&px, BLOCK) > 0, !spec.movable_blocks().is_empty(), "{env}");
+            // Nothing drawn is cut at the image's bottom edge: the last rows are white.
+            assert!(px[px.len() - 3 * w as usize * 4..].iter().all(|&b| b == 255), "{env}: drawn past the bottom");
+        }
     }
 
     #[test]

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Use a run's recording (RUN_DIR/recording.mcap, written by the recorder that
+# launch/run.sh starts): report on it, train a learner from it, or publish it into
+# a live run. The work is done by target/release/replay and learn-offline.
+set -euo pipefail
+
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+bin="$root/target/release"
+
+usage() {
+  cat <<'USAGE'
+usage: launch/replay.sh RECORDING MODE [options]
+
+RECORDING              an nsrl recording, e.g. runs/RUN/recording.mcap (one a killed
+                       recorder left is read up to its last finished chunk)
+
+modes:
+  --report [--out DIR]   print a summary (episodes, generations, best goal distance,
+                         first success) and write PNGs: the archive's BCs over the maze
+                         at 20/40/60/80/100% of the generations (the paper's Figs. 6-8)
+                         and the k policies' novelty before/after improvement (Fig. 4,
+                         NS-RL runs only). DIR defaults to a `report` folder beside
+                         RECORDING; report.json there holds the summary.
+  --to-learner [...]     train NS-RL's DDPG learner from the recorded episodes and
+                         improve policies towards a goal; prints JSON lines. Options:
+                         --goal X,Y --policies N --steps M --preset P --max-episodes N
+                         --seed S --save DIR --device auto|cpu|cuda --threads N
+                         (see target/release/learn-offline --help)
+  --republish --run-dir DIR [--pace recorded|max]
+                         publish the recorded slabs into the live run of DIR (the run
+                         directory of a run that is going on; not the recorded run
+                         itself), numbered by the replay's own publisher. recorded
+                         (default) keeps the recorded gaps between slabs; max sends as
+                         fast as possible (slow consumers then lose the oldest slabs).
+  --check                how much of the file is readable, as one JSON line
+  --export DIR           the messages as plain files: slabs.bin (+ slabs.layout.json),
+                         summaries.jsonl, populations.bin (+ populations.layout.json)
+  -h, --help             this text
+USAGE
+}
+
+die() { printf 'replay.sh: %s (see launch/replay.sh --help)\n' "$*" >&2; exit 2; }
+
+[ $# -ge 1 ] || { usage >&2; exit 2; }
+case "$1" in -h|--help) usage; exit 0 ;; esac
+recording=$1; shift
+case "$recording" in -*) die "the first argument must be the recording, got '$recording'" ;; esac
+[ -f "$recording" ] || die "no recording at '$recording'"
+[ $# -ge 1 ] || die "say what to do: --report, --to-learner, --republish, --check or --export"
+
+need() {
+  [ -x "$bin/$1" ] || die "$bin/$1 is not built: run launch/setup.sh (or cargo build --release --workspace --bins)"
+}
+
+case "$1" in
+  --to-learner)
+    shift
+    need learn-offline
+    exec "$bin/learn-offline" "$recording" "$@" ;;
+  --report|--republish|--check|--export)
+    need replay
+    exec "$bin/replay" "$recording" "$@" ;;
+  -h|--help) usage; exit 0 ;;
+  *) die "unknown mode '$1'; valid modes: --report, --to-learner, --republish, --check, --export" ;;
+esac
