@@ -100,13 +100,22 @@ struct Fixture {
     recorder: Value,
 }
 
+static FIXTURE_DIR: OnceLock<PathBuf> = OnceLock::new();
+
+/// Removes the fixture's directory when the test binary exits (statics are never dropped).
+extern "C" fn remove_fixture_dir() {
+    if let Some(dir) = FIXTURE_DIR.get() {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
         let _serial = serial();
-        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("recording-fixture-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = FIXTURE_DIR.get_or_init(|| tempfile::tempdir().unwrap().keep()).clone();
+        // SAFETY: registers a plain function with no arguments to run at exit.
+        assert_eq!(unsafe { libc::atexit(remove_fixture_dir) }, 0);
         init_run(&dir, 11, GENERATIONS);
         let recorder = start_recorder(&dir, &[]);
         let sims = [sim(&dir, 0), sim(&dir, 1)];

@@ -1,6 +1,7 @@
 //! The generation loop of NS-RL, mirroring the paper's Algorithm 1 (SPEC.md §4-5).
 //! NS-GA is the same loop without the improvement step (lines 13-31).
 
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 use rand::SeedableRng;
@@ -110,11 +111,12 @@ struct RlStep {
     k_novelty_after: Option<f64>,
     replaced: usize,
     seconds: f64,
+    learner_jobs: BTreeMap<u32, u64>,
 }
 
 impl RlStep {
     fn skipped(status: &'static str) -> RlStep {
-        RlStep { status, k_novelty_before: None, k_novelty_after: None, replaced: 0, seconds: 0.0 }
+        RlStep { status, k_novelty_before: None, k_novelty_after: None, replaced: 0, seconds: 0.0, learner_jobs: BTreeMap::new() }
     }
 }
 
@@ -228,6 +230,7 @@ impl Search<'_> {
                 m
             }),
             rl_step: rl.status,
+            learner_jobs: rl.learner_jobs,
             lost_slabs: totals.lost_slabs,
             reissued_jobs: totals.dispatch.reissued,
             duplicate_results: totals.dispatch.duplicates,
@@ -273,6 +276,10 @@ impl Search<'_> {
             .collect();
         let improved = self.learners.improve(self.hub, generation, &requests)?;
         let learner_s = learn_start.elapsed().as_secs_f64();
+        let mut learner_jobs = BTreeMap::new();
+        for imp in improved.iter().flatten() {
+            *learner_jobs.entry(imp.learner_id).or_insert(0) += 1;
+        }
 
         let done: Vec<(usize, Individual)> = least_novel
             .iter()
@@ -309,7 +316,14 @@ impl Search<'_> {
         all_results.extend(results);
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         let status = if before.len() == least_novel.len() { "ran" } else { "ran for some: a learner left mid-job" };
-        Ok(RlStep { status, k_novelty_before: Some(mean(&before)), k_novelty_after: Some(mean(&new_novelty)), replaced, seconds: learner_s })
+        Ok(RlStep {
+            status,
+            k_novelty_before: Some(mean(&before)),
+            k_novelty_after: Some(mean(&new_novelty)),
+            replaced,
+            seconds: learner_s,
+            learner_jobs,
+        })
     }
 
     fn evaluate(&mut self, generation: u32, individuals: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {

@@ -44,6 +44,8 @@ pub struct GenerationMetrics {
     pub learners: usize,
     /// This generation's episodes by the sim that ran them.
     pub sim_episodes: BTreeMap<u32, u64>,
+    /// This generation's improvement jobs by the learner that did them.
+    pub learner_jobs: BTreeMap<u32, u64>,
     /// Why the RL step did not run this generation, if it did not.
     pub rl_step: &'static str,
     pub lost_slabs: u64,

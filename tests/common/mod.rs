@@ -41,10 +41,15 @@ pub struct Run {
 pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "rl.k=3", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
 
 impl Run {
+    /// An NS-GA run that goes on for all its generations.
     pub fn init(env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        Run::init_algo(env, "ns-ga", seed, generations, sets)
+    }
+
+    pub fn init_algo(env: &str, algo: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
         let dir = tempfile::tempdir().unwrap();
         let mut cmd = Command::new(bin("evolver"));
-        cmd.args(["init", "--run-dir"]).arg(dir.path()).args(["--env", env, "--algo", "ns-ga", "--no-stop-at-goal"]);
+        cmd.args(["init", "--run-dir"]).arg(dir.path()).args(["--env", env, "--algo", algo, "--no-stop-at-goal"]);
         cmd.args(["--seed", &seed.to_string(), "--generations", &generations.to_string()]);
         for s in sets {
             cmd.args(["--set", s]);

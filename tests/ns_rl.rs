@@ -1,0 +1,103 @@
+//! NS-RL over real processes: the improvement step with learners that come and go.
+
+mod common;
+
+use std::process::Command;
+use std::time::Duration;
+
+use common::*;
+
+const TIMEOUT: Duration = Duration::from_secs(240);
+/// k = 3 improvements of 20 DDPG steps: enough to exercise the step, quick on CPU.
+const RL: &[&str] = &["ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
+
+fn sets() -> Vec<&'static str> {
+    [TINY, RL].concat()
+}
+
+fn learner_jobs(m: &serde_json::Value, id: &str) -> u64 {
+    m["learner_jobs"].get(id).and_then(|v| v.as_u64()).unwrap_or(0)
+}
+
+#[test]
+fn without_learners_ns_rl_runs_as_ns_ga_and_says_so() {
+    let _serial = serial();
+    let run = Run::init_algo("ant-maze", "ns-rl", 2, 2, &sets());
+    let sim = run.sim(0);
+    let out = wait_with_timeout(run.evolver(), TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    wait_with_timeout(sim, TIMEOUT);
+    for m in run.metrics() {
+        assert!(m["rl_step"].as_str().unwrap().contains("no learner attached"), "{m}");
+        assert_eq!(m["k_novelty_before"], serde_json::Value::Null);
+    }
+    assert_eq!(run.metrics().last().unwrap()["episodes"], 16);
+    assert!(run.cleanup().status.success());
+}
+
+#[test]
+fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
+    let _serial = serial();
+    let generations = 7;
+    let run = Run::init_algo("ant-maze", "ns-rl", 3, generations, &sets());
+    let sims = [run.sim(0), run.sim(1)];
+    let first = run.learner(0);
+    let evolver = run.evolver();
+    run.wait_generations(2, TIMEOUT);
+
+    // Attach a second learner with the user's script, to the running run.
+    let attach = Command::new(repo_root().join("launch/attach-learner.sh"))
+        .arg(run.path())
+        .args(["--learner-id", "1", "--device", "cpu"])
+        .output()
+        .unwrap();
+    assert!(attach.status.success(), "attach: {}", stderr(&attach));
+    let pid: i32 = String::from_utf8_lossy(&attach.stdout).split_whitespace().last().unwrap().parse().expect("attach prints the pid");
+
+    // Wait for a generation in which both learners did improvement jobs.
+    let start = std::time::Instant::now();
+    loop {
+        let m = run.metrics();
+        if m.iter().any(|m| learner_jobs(m, "0") > 0 && learner_jobs(m, "1") > 0) {
+            break;
+        }
+        assert!(start.elapsed() < TIMEOUT, "the two learners never shared a generation: {m:?}");
+        assert!(m.len() < generations as usize - 1, "run ended before both learners worked: {m:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill(&first, libc::SIGKILL);
+
+    let out = wait_with_timeout(evolver, TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for s in sims {
+        wait_with_timeout(s, TIMEOUT);
+    }
+    wait_with_timeout(first, TIMEOUT);
+    // The attached learner leaves on its own when the run ends.
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while unsafe { libc::kill(pid, 0) } == 0 {
+        assert!(std::time::Instant::now() < deadline, "attached learner {pid} did not leave");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    let metrics = run.metrics();
+    assert_eq!(metrics.len(), generations as usize);
+    // Every generation: 8 individuals, plus one episode per improved policy.
+    let mut episodes = 0;
+    for m in &metrics {
+        let improved: u64 = m["learner_jobs"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        episodes += 8 + improved;
+        assert_eq!(m["episodes"], episodes, "{m}");
+        if m["rl_step"] == "ran" {
+            assert_eq!(improved, 3, "{m}");
+            assert!(m["k_novelty_after"].is_number());
+        }
+    }
+    let rows = archive_rows(&run.archive()) as u64;
+    assert_eq!(rows, episodes, "every evaluated BC joins the archive");
+    assert!(run.archive().contains(",rl-improved,"));
+    // After the kill, the survivor carried the RL step alone.
+    let last = metrics.last().unwrap();
+    assert!(learner_jobs(last, "1") == 3 && learner_jobs(last, "0") == 0, "{last}");
+    assert!(run.cleanup().status.success());
+}
