@@ -9,8 +9,11 @@ bin="$root/target/release"
 usage() {
   cat <<'USAGE'
 usage: launch/run.sh ENV [options]
+       launch/run.sh --resume RUN_DIR [--sims N] [--learners N] [--no-record]
 
 ENV                  ant-maze, ant-push or ant-fall
+--resume RUN_DIR     continue a stopped run from its last checkpoint, as if it had
+                     never stopped (its config.toml decides env, algorithm, seed...)
 
 options:
   --algo A           ns-rl (default) or ns-ga
@@ -36,7 +39,16 @@ is_count() { [[ "$1" =~ ^[0-9]+$ ]]; }
 
 [ $# -ge 1 ] || { usage >&2; exit 2; }
 case "$1" in -h|--help) usage; exit 0 ;; esac
-env_name=$1; shift
+resume=
+if [ "$1" = --resume ]; then
+  [ $# -ge 2 ] || die "--resume needs a run directory"
+  resume=$2; shift 2
+  [ -f "$resume/config.toml" ] || die "$resume is not a run directory (no config.toml)"
+  [ -f "$resume/checkpoint.json" ] || die "$resume has no checkpoint.json to resume from"
+  env_name=$(sed -n 's/^env = "\(.*\)"$/\1/p' "$resume/config.toml" | head -n 1)
+else
+  env_name=$1; shift
+fi
 case "$env_name" in
   ant-maze|ant-push|ant-fall) ;;
   *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
@@ -55,6 +67,8 @@ while [ $# -gt 0 ]; do
     *) die "unknown option '$opt'" ;;
   esac
   case "$opt" in
+    --algo|--preset|--generations|--seed|--run-dir|--set)
+      [ -z "$resume" ] || die "$opt cannot change a resumed run (edit nothing: it continues as configured)" ;;&
     --algo) case "$val" in ns-ga|ns-rl) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl" ;; esac ;;
     --preset) case "$val" in paper|authors-code) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code" ;; esac ;;
     --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val ;;
@@ -65,19 +79,32 @@ while [ $# -gt 0 ]; do
     --set) overrides+=(--set "$val") ;;
   esac
 done
+if [ -n "$resume" ]; then
+  run_dir=$resume
+  algo=$(sed -n 's/^algo = "\(.*\)"$/\1/p' "$run_dir/config.toml" | head -n 1)
+fi
 if [ -z "$learners" ]; then
   if [ "$algo" = ns-rl ]; then learners=1; else learners=0; fi
 fi
 [ -n "$run_dir" ] || run_dir="$root/runs/$(date +%Y%m%d-%H%M%S)-$env_name-$algo"
-[ -e "$run_dir/config.toml" ] && die "$run_dir already holds a run; pick another --run-dir"
+[ -z "$resume" ] && [ -e "$run_dir/config.toml" ] && die "$run_dir already holds a run; pick another --run-dir (or --resume it)"
 
 # Tests that already built the binaries skip the set-up.
 [ "${NSRL_SKIP_SETUP:-0}" = 1 ] || "$root/launch/setup.sh"
 
-# Writes config.toml and the run's iceoryx2 settings; rejects bad --set values
-# before any process starts.
-run_id=$("$bin/evolver" init --run-dir "$run_dir" --env "$env_name" --algo "$algo" --preset "$preset" \
-  --seed "$seed" --generations "$generations" ${overrides[@]+"${overrides[@]}"}) || exit 2
+# Shared memory left by crashed runs of this machine (no live process) goes first.
+"$bin/evolver" cleanup --stale || true
+
+if [ -n "$resume" ]; then
+  run_id=$(sed -n 's/^run_id = "\(.*\)"$/\1/p' "$run_dir/config.toml" | head -n 1)
+  resume_flag=--resume
+else
+  # Writes config.toml and the run's iceoryx2 settings; rejects bad --set values
+  # before any process starts.
+  run_id=$("$bin/evolver" init --run-dir "$run_dir" --env "$env_name" --algo "$algo" --preset "$preset" \
+    --seed "$seed" --generations "$generations" ${overrides[@]+"${overrides[@]}"}) || exit 2
+  resume_flag=
+fi
 run_dir=$(cd "$run_dir" && pwd)
 mkdir -p "$run_dir/logs"
 echo "run $run_id lives in $run_dir" >&2
@@ -123,7 +150,7 @@ if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
 fi
 
 # The evolver shows the progress: one line per generation, and who attaches or leaves.
-"$bin/evolver" run --run-dir "$run_dir" 2> >(tee "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
+"$bin/evolver" run --run-dir "$run_dir" $resume_flag 2> >(tee -a "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
 evolver_pid=$!
 status=0
 wait "$evolver_pid" || status=$?

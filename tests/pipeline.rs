@@ -172,3 +172,39 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     let alive = Command::new("pgrep").args(["-f", dirs.path().join("stopped").to_str().unwrap()]).output().unwrap();
     assert!(alive.stdout.is_empty(), "processes of the run are still alive: {}", String::from_utf8_lossy(&alive.stdout));
 }
+
+/// A crashed run (every process SIGKILLed) leaves shared memory; the next run.sh's
+/// start-up sweep (`evolver cleanup --stale`) removes it, and leaves live runs alone.
+#[test]
+fn stale_shared_memory_of_a_crashed_run_is_swept() {
+    let _serial = serial();
+    let crashed = Run::init("ant-maze", 1, 50, TINY);
+    let sim = crashed.sim(0);
+    let evolver = crashed.evolver();
+    crashed.wait_generations(1, TIMEOUT);
+    kill(&evolver, libc::SIGKILL);
+    kill(&sim, libc::SIGKILL);
+    let _ = wait_with_timeout(evolver, TIMEOUT);
+    let _ = wait_with_timeout(sim, TIMEOUT);
+    assert!(!crashed.shm_files().is_empty(), "a SIGKILLed run should leave shared memory behind");
+
+    let live = Run::init("ant-maze", 1, 50, TINY);
+    let live_sim = live.sim(0);
+    let live_evolver = live.evolver();
+    live.wait_generations(1, TIMEOUT);
+
+    let out = Command::new(bin("evolver")).args(["cleanup", "--stale"]).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains(&crashed.id), "{}", stderr(&out));
+    assert!(crashed.shm_files().is_empty(), "{:?}", crashed.shm_files());
+    assert!(!std::path::Path::new(&format!("/tmp/nsrl/{}", crashed.id)).exists());
+    // The live run is untouched and goes on.
+    assert!(!live.shm_files().is_empty());
+    let n = live.metrics().len();
+    live.wait_generations(n + 1, TIMEOUT);
+    kill(&live_evolver, libc::SIGTERM);
+    assert_eq!(wait_with_timeout(live_evolver, TIMEOUT).status.code(), Some(130));
+    wait_with_timeout(live_sim, TIMEOUT);
+    assert!(live.cleanup().status.success());
+    assert!(live.shm_files().is_empty());
+}

@@ -205,7 +205,7 @@ fn a_recorded_run_holds_every_slab_and_summary() {
     let schema: Value = serde_json::from_str(&std::fs::read_to_string(tmp.path().join("summaries.schema.json")).unwrap()).unwrap();
     let first: BTreeMap<String, Value> = serde_json::from_str(ex.summaries.lines().next().unwrap()).unwrap();
     let schema_keys: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
-    assert_eq!(first.keys().collect::<Vec<_>>(), schema_keys, "metrics.jsonl and the recording's summary schema disagree");
+    assert_eq!(first.keys().collect::<Vec<_>>(), schema_keys, "metrics.jsonl and the recording's summary schema disagree: update shared::recording::SUMMARY_KEYS");
 
     // Every BC the evolver put in its archive is a recorded slab's final (x, y), and
     // the other way round: the slabs are the ones the sims published.

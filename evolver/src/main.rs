@@ -46,8 +46,11 @@ enum Command {
     },
     /// After a run's processes have ended: remove what is left of it in shared memory.
     Cleanup {
-        #[arg(long, value_name = "DIR")]
-        run_dir: PathBuf,
+        #[arg(long, value_name = "DIR", required_unless_present = "stale")]
+        run_dir: Option<PathBuf>,
+        /// Instead: remove the debris of every crashed run of this machine (no live process).
+        #[arg(long, conflicts_with = "run_dir")]
+        stale: bool,
     },
     /// Run the search of an initialised run directory (sims and learners attach to it).
     Run {
@@ -289,12 +292,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Init(args) => init(args)?,
         Command::Run { run_dir, resume } => run_search(&run_dir, resume)?,
         Command::Feed { run_dir, seconds, sims } => feed(&run_dir, seconds, sims)?,
-        Command::Cleanup { run_dir } => {
+        Command::Cleanup { stale: true, .. } => {
+            for run in transport::sweep_stale_runs()? {
+                eprintln!("removed the shared memory left by crashed run {}", run.hex());
+            }
+        }
+        Command::Cleanup { run_dir: Some(run_dir), .. } => {
             let config = shared::config::RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
             let removed = transport::remove_run_leftovers(iox, config.run.run_id()?)?;
             eprintln!("run {}: removed {removed} leftover file(s) from /dev/shm", config.run.run_id);
         }
+        Command::Cleanup { run_dir: None, stale: false } => unreachable!("clap requires one"),
         Command::Bench(args) => {
             let layouts = if args.layout.is_empty() { vec![Layout::Uniform, Layout::Clustered] } else { args.layout };
             for layout in layouts {

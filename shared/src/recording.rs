@@ -70,8 +70,9 @@ pub const RUN_METADATA: &str = "nsrl.run";
 pub const CONFIG_ATTACHMENT: &str = "config.toml";
 
 /// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
-/// with their JSON Schema types. The process test checks them against a real line.
-pub const SUMMARY_KEYS: [(&str, &str); 21] = [
+/// with their JSON Schema types. When that struct changes, change this list: the
+/// recorder's unit test and the recording process test compare the two.
+pub const SUMMARY_KEYS: [(&str, &str); 22] = [
     ("generation", "integer"),
     ("episodes", "integer"),
     ("env_steps", "integer"),
@@ -89,6 +90,7 @@ pub const SUMMARY_KEYS: [(&str, &str); 21] = [
     ("sims", "integer"),
     ("learners", "integer"),
     ("sim_episodes", "object"),
+    ("learner_jobs", "object"),
     ("rl_step", "string"),
     ("lost_slabs", "integer"),
     ("reissued_jobs", "integer"),

@@ -23,7 +23,7 @@ pub const ROOT_PARENT: &str = "/tmp/nsrl";
 pub const SHM_PREFIX: &str = "nsrl_";
 
 /// A run's identity: 32 random bits, written as 8 hex digits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub struct RunId(pub u64);
 
 impl RunId {
@@ -230,6 +230,31 @@ pub fn remove_run_leftovers(config: &Config, run: RunId) -> anyhow::Result<usize
         std::fs::remove_dir_all(&root).with_context(|| format!("cannot remove {}", root.display()))?;
     }
     Ok(files.len())
+}
+
+/// Runs of this machine that left something behind (a root path under ROOT_PARENT
+/// or files in /dev/shm) and have no live process: a crashed run's debris.
+/// Removes it and returns the ids cleaned.
+pub fn sweep_stale_runs() -> anyhow::Result<Vec<RunId>> {
+    let mut ids = std::collections::BTreeSet::new();
+    if let Ok(dir) = std::fs::read_dir(ROOT_PARENT) {
+        ids.extend(dir.filter_map(Result::ok).filter_map(|e| RunId::parse(&e.file_name().to_string_lossy()).ok()));
+    }
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        ids.extend(dir.filter_map(Result::ok).filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.strip_prefix(SHM_PREFIX).and_then(|rest| rest.get(..8)).and_then(|hex| RunId::parse(hex).ok())
+        }));
+    }
+    let mut cleaned = Vec::new();
+    for run in ids {
+        let config = iceoryx_config(run)?;
+        if live_nodes(&config)? == 0 {
+            remove_run_leftovers(&config, run)?;
+            cleaned.push(run);
+        }
+    }
+    Ok(cleaned)
 }
 
 #[cfg(test)]

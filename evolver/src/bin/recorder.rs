@@ -586,3 +586,68 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::recording::SUMMARY_KEYS;
+
+    /// The recording's summary schema must describe the lines this evolver writes.
+    #[test]
+    fn summary_schema_matches_the_evolvers_metrics() {
+        let line = serde_json::to_value(evolver::run_dir::GenerationMetrics::default()).unwrap();
+        let line = line.as_object().unwrap();
+        let mut keys: Vec<&str> = line.keys().map(String::as_str).collect();
+        let mut declared: Vec<&str> = SUMMARY_KEYS.iter().map(|(k, _)| *k).collect();
+        keys.sort();
+        declared.sort();
+        assert_eq!(keys, declared, "GenerationMetrics changed: update shared::recording::SUMMARY_KEYS");
+        for (key, ty) in SUMMARY_KEYS {
+            let v = &line[key];
+            let actual = match v {
+                serde_json::Value::Null => "null",
+                serde_json::Value::Bool(_) => "boolean",
+                serde_json::Value::Number(n) if n.is_f64() => "number",
+                serde_json::Value::Number(_) => "integer",
+                serde_json::Value::String(_) => "string",
+                serde_json::Value::Array(_) => "array",
+                serde_json::Value::Object(_) => "object",
+            };
+            assert!(ty.split('|').any(|t| t == actual), "{key}: SUMMARY_KEYS says {ty}, the evolver writes {v} ({actual})");
+        }
+    }
+
+    #[test]
+    fn sequence_gaps_are_counted_per_stream() {
+        let mut g = Gaps::default();
+        for (sim, seq) in [(0, 0), (1, 0), (0, 1), (0, 3), (1, 1), (2, 2), (0, 0), (0, 1)] {
+            g.see((7, sim), seq);
+        }
+        // sim 0 lost its slab 2, sim 2 was first seen at 2 (two before we attached), and
+        // sim 0's restart from 0 is a new stream, not a loss.
+        assert_eq!((g.between, g.at_start, g.total()), (1, 2, 3));
+    }
+
+    #[test]
+    fn populations_are_put_back_together() {
+        let member = |generation, index, count, seq| PopulationMember {
+            run_id: 1,
+            sequence: seq,
+            policy_id: 100 * generation as u64 + index as u64,
+            generation,
+            index,
+            count,
+            reserved: 0,
+            params: [index as f32; shared::policy::PARAM_COUNT],
+        };
+        let mut p = Populations::default();
+        assert!(p.add(&member(0, 1, 2, 0)).is_none());
+        let (run, generation, rows) = p.add(&member(0, 0, 2, 1)).expect("complete");
+        assert_eq!((run, generation, rows.len()), (1, 0, 2));
+        assert_eq!((rows[0].policy_id, rows[1].params[0]), (0, 1.0));
+        // Generation 1 loses a member; generation 3 arriving gives it up.
+        assert!(p.add(&member(1, 0, 2, 2)).is_none());
+        assert!(p.add(&member(3, 0, 2, 4)).is_none());
+        assert_eq!((p.incomplete, p.gaps.total()), (1, 1));
+    }
+}
