@@ -134,7 +134,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     let launch = |name: &str, generations: &str| {
         Command::new(root.join("launch/run.sh"))
             .args(["ant-maze", "--algo", "ns-ga", "--sims", "2", "--no-record", "--generations", generations])
-            .args(["--set", "ga.population=6", "--set", "ga.elites=1", "--set", "run.stop_at_goal=false"])
+            .args(["--set", "ga.population=6", "--set", "ga.elites=1", "--set", "rl.k=1", "--set", "run.stop_at_goal=false"])
             .arg("--run-dir")
             .arg(dirs.path().join(name))
             .env("NSRL_SKIP_SETUP", "1")

@@ -25,28 +25,26 @@
 
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{bail, Context};
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shared::config::RunConfig;
 use shared::env::EPISODE_STEPS;
-use shared::messages::{Heartbeat, LearnJob, LearnResult, Role, RunControl, RunState};
-use shared::services::{send, send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::messages::{LearnJob, LearnResult, Role};
+use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
 use shared::slab::TrajectorySlab;
 use shared::transport;
+pub use shared::worker_link::Exit;
+use shared::worker_link::WorkerLink;
 use tch::Device;
 
 use crate::ddpg::{Ddpg, ImproveStats};
 
-/// How long a learner waits for the evolver's first word before it gives up
-/// (the same grace as a sim's).
-pub const STARTUP_GRACE: Duration = Duration::from_secs(60);
 /// Job ids remembered to drop duplicates of re-sent jobs.
 const REMEMBERED_JOBS: usize = 4096;
 /// DDPG updates between two looks at the wire during a job: ~10 ms on CPU at
@@ -203,16 +201,6 @@ pub fn improve_in_chunks(
     Ok(Some((ddpg.actor().to_flat()?, sum.mean())))
 }
 
-/// Why a learner stopped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Exit {
-    /// The evolver said the run is over.
-    RunOver,
-    /// SIGINT or SIGTERM.
-    Signal,
-}
-
 /// What a learner did, printed as one JSON line when it stops.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Summary {
@@ -233,45 +221,26 @@ pub struct Summary {
     pub jobs_without_data: u64,
 }
 
-/// The learner's ports and its own heartbeat.
+/// The learner's ports; heartbeats, run control and signals go through the link.
 struct Wire {
-    ep: Endpoint,
+    link: WorkerLink,
     slabs: Sub<TrajectorySlab>,
     jobs: Sub<LearnJob>,
-    control: Sub<RunControl>,
     results: Pub<LearnResult>,
-    heartbeats: Pub<Heartbeat>,
     wake_me: Listener<ipc::Service>,
-    wake_evolver: Notifier<ipc::Service>,
-    beat: Heartbeat,
-    last_beat: Instant,
-    /// iceoryx2 reports a termination request once; remembered here.
-    signalled: bool,
 }
 
 impl Wire {
-    fn signalled(&mut self) -> bool {
-        if !self.signalled && self.ep.node.wait(Duration::ZERO).is_err() {
-            self.signalled = true;
-        }
-        self.signalled
-    }
-
     fn heartbeat(&mut self, replay_len: usize, lost: u64) -> anyhow::Result<()> {
-        self.beat.sequence += 1;
-        self.beat.work_units = replay_len as u64;
-        self.beat.lost_samples = lost;
-        send(&self.heartbeats, &self.beat)?;
-        self.last_beat = Instant::now();
-        wake(&self.wake_evolver);
-        Ok(())
+        self.link.beat.work_units = replay_len as u64;
+        self.link.beat.lost_samples = lost;
+        self.link.heartbeat()
     }
 
     fn heartbeat_if_due(&mut self, replay_len: usize, lost: u64) -> anyhow::Result<()> {
-        if self.last_beat.elapsed() >= self.ep.cfg.heartbeat() {
-            self.heartbeat(replay_len, lost)?;
-        }
-        Ok(())
+        self.link.beat.work_units = replay_len as u64;
+        self.link.beat.lost_samples = lost;
+        self.link.heartbeat_if_due()
     }
 }
 
@@ -285,8 +254,6 @@ pub struct Learner {
     recent: RecentIds,
     duplicate_jobs: u64,
     jobs_without_data: u64,
-    last_control: Option<Instant>,
-    started: Instant,
 }
 
 impl Learner {
@@ -313,26 +280,11 @@ impl Learner {
         // to us can precede our subscribers.
         let slabs = ep.subscriber::<TrajectorySlab>()?;
         let jobs = ep.subscriber::<LearnJob>()?;
-        let control = ep.subscriber::<RunControl>()?;
         let results = ep.publisher::<LearnResult>()?;
-        let heartbeats = ep.publisher::<Heartbeat>()?;
         let wake_me = ep.listener(Wake::Learners)?;
-        let wake_evolver = ep.notifier(Wake::Evolver)?;
         let ddpg = Ddpg::new(cfg.ddpg.clone(), device, learner_seed(cfg.run.seed, learner_id))?;
-        let beat = Heartbeat { run_id: run.0, role: Role::Learner as u32, worker_id: learner_id, pid: std::process::id(), ..Heartbeat::default() };
-        let wire = Wire {
-            ep,
-            slabs,
-            jobs,
-            control,
-            results,
-            heartbeats,
-            wake_me,
-            wake_evolver,
-            beat,
-            last_beat: Instant::now() - Duration::from_secs(3600),
-            signalled: false,
-        };
+        let link = WorkerLink::new(ep, run.0, Role::Learner, learner_id)?;
+        let wire = Wire { link, slabs, jobs, results, wake_me };
         Ok(Learner {
             id: learner_id,
             run_id: run.0,
@@ -343,8 +295,6 @@ impl Learner {
             recent: RecentIds::default(),
             duplicate_jobs: 0,
             jobs_without_data: 0,
-            last_control: None,
-            started: Instant::now(),
         })
     }
 
@@ -370,7 +320,7 @@ impl Learner {
     }
 
     pub fn summary(&self, exit: Option<Exit>) -> Summary {
-        let beat = &self.wire.beat;
+        let beat = &self.wire.link.beat;
         Summary {
             learner_id: self.id,
             run_id: format!("{:08x}", self.run_id),
@@ -392,33 +342,26 @@ impl Learner {
         if served.is_err() {
             // Stopping on an error: say so at once rather than let the evolver wait
             // a peer timeout before it re-issues our jobs.
-            self.wire.beat.leaving = 1;
+            self.wire.link.beat.leaving = 1;
             let _ = self.heartbeat();
         }
         served
     }
 
     fn serve_loop(&mut self) -> anyhow::Result<Exit> {
-        let heartbeat = self.wire.ep.cfg.heartbeat();
+        let heartbeat = self.wire.link.ep.cfg.heartbeat();
         loop {
-            if self.wire.signalled() {
+            if let Some(exit) = self.wire.link.should_leave()? {
                 self.leave()?;
-                return Ok(Exit::Signal);
+                return Ok(exit);
             }
-            if let Some(state) = self.drain_control()? {
-                if state != RunState::Running {
-                    self.leave()?;
-                    return Ok(Exit::RunOver);
-                }
-            }
-            self.check_evolver_alive()?;
             self.drain_slabs()?;
             self.drain_jobs()?;
             self.heartbeat_if_due()?;
             match self.queue.pop_front() {
                 Some(job) => {
                     if self.run_job(&job)? {
-                        self.wire.beat.jobs_done += 1;
+                        self.wire.link.beat.jobs_done += 1;
                         self.heartbeat()?;
                     }
                 }
@@ -435,28 +378,6 @@ impl Learner {
         self.wire.heartbeat_if_due(self.ddpg.replay().len(), self.ingest.lost())
     }
 
-    /// The latest run state the evolver gave, if it spoke since the last look.
-    fn drain_control(&mut self) -> anyhow::Result<Option<RunState>> {
-        let mut latest = None;
-        while let Some(sample) = self.wire.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
-            let c = *sample.payload();
-            if c.run_id == self.run_id {
-                self.last_control = Some(Instant::now());
-                latest = RunState::from_u32(c.state).or(latest);
-            }
-        }
-        Ok(latest)
-    }
-
-    fn check_evolver_alive(&self) -> anyhow::Result<()> {
-        let timeout = self.wire.ep.cfg.peer_timeout();
-        match self.last_control {
-            Some(t) if t.elapsed() > timeout => bail!("the evolver has been silent for {:.1} s: leaving", t.elapsed().as_secs_f64()),
-            None if self.started.elapsed() > STARTUP_GRACE => bail!("no evolver appeared within {} s", STARTUP_GRACE.as_secs()),
-            _ => Ok(()),
-        }
-    }
-
     /// Queues the jobs addressed to this learner, each job id once.
     fn drain_jobs(&mut self) -> anyhow::Result<()> {
         while let Some(sample) = self.wire.jobs.receive().map_err(|e| anyhow::anyhow!("receive learn jobs: {e:?}"))? {
@@ -464,7 +385,7 @@ impl Learner {
             if job.learner_id != self.id || job.run_id != self.run_id {
                 continue;
             }
-            self.wire.beat.jobs_received += 1;
+            self.wire.link.beat.jobs_received += 1;
             if !self.recent.insert(job.job_id) {
                 self.duplicate_jobs += 1;
                 continue;
@@ -491,7 +412,7 @@ impl Learner {
         } else {
             let (ingest, wire) = (&mut self.ingest, &mut self.wire);
             let trained = improve_in_chunks(&mut self.ddpg, &job.params, job.goal, job.steps as usize, |ddpg| {
-                if wire.signalled() {
+                if wire.link.signalled() {
                     return Ok(false);
                 }
                 ingest.drain(&wire.slabs, ddpg)?;
@@ -521,7 +442,7 @@ impl Learner {
                 None => r.params = job.params,
             }
         })?;
-        wake(&self.wire.wake_evolver);
+        self.wire.link.wake_evolver();
         Ok(true)
     }
 
@@ -529,7 +450,7 @@ impl Learner {
     fn leave(&mut self) -> anyhow::Result<()> {
         // Slabs already delivered still count in the summary.
         self.drain_slabs()?;
-        self.wire.beat.leaving = 1;
+        self.wire.link.beat.leaving = 1;
         self.heartbeat().context("send leaving heartbeat")
     }
 }

@@ -16,3 +16,4 @@ pub mod recording;
 pub mod services;
 pub mod slab;
 pub mod transport;
+pub mod worker_link;

@@ -351,10 +351,11 @@ pub enum RecordingError {
     #[error("{path}: not an MCAP file ({detail})")]
     NotMcap { path: String, detail: String },
     #[error(
-        "{path}: channel {topic:?} has schema {schema:?} (schema encoding {schema_encoding:?}, message encoding {message_encoding:?}), \
-         which nsrl recordings do not have; nsrl writes {known}"
+        "{path}: channel {:?} has schema {:?} (schema encoding {:?}, message encoding {:?}), which nsrl recordings do not have; \
+         nsrl writes {}",
+        channel.topic, channel.schema, channel.schema_encoding, channel.message_encoding, Channel::known_list()
     )]
-    UnknownChannel { path: String, topic: String, schema: String, schema_encoding: String, message_encoding: String, known: String },
+    UnknownChannel { path: String, channel: Box<ForeignChannel> },
     #[error("{path}: the recording's {schema} layout differs from this build's ({detail}); read it with the build that wrote it")]
     LayoutMismatch { path: String, schema: String, detail: String },
     #[error("{path}: bad {topic} message (log time {log_time}): {detail}")]
@@ -367,6 +368,15 @@ pub enum RecordingError {
     Write(#[from] mcap::McapError),
     #[error("recording: {0}")]
     Invalid(String),
+}
+
+/// A channel of a file that is not one of nsrl's.
+#[derive(Debug)]
+pub struct ForeignChannel {
+    pub topic: String,
+    pub schema: String,
+    pub schema_encoding: String,
+    pub message_encoding: String,
 }
 
 pub type Result<T> = std::result::Result<T, RecordingError>;
@@ -692,7 +702,6 @@ struct Scan {
     complete: bool,
     /// The data section ended with its DataEnd record (only the summary may be cut).
     data_whole: bool,
-    chunks: usize,
     run: Option<RunInfo>,
     config_toml: Option<String>,
     profile: String,
@@ -937,7 +946,6 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
         data_end: mcap::MAGIC.len(),
         complete: false,
         data_whole: false,
-        chunks: 0,
         run: None,
         config_toml: None,
         profile: String::new(),
@@ -974,7 +982,6 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
                     }
                 }
             }
-            op::CHUNK => s.chunks += 1,
             op::DATA_END => {
                 s.data_whole = true;
                 s.data_end = pos;
@@ -992,12 +999,6 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
     Ok(s)
 }
 
-/// What a channel id stands for while reading.
-#[derive(Clone, Copy)]
-struct ChannelKind {
-    channel: Channel,
-}
-
 /// The messages of a recording, in file order. Stops at the end of the data, or at
 /// the last complete chunk of a file that was not closed.
 pub struct Entries<'a> {
@@ -1005,7 +1006,8 @@ pub struct Entries<'a> {
     pos: usize,
     chunk: Option<mcap::read::ChunkReader<'a>>,
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
-    channels: HashMap<u16, ChannelKind>,
+    /// What each channel id of the file stands for.
+    channels: HashMap<u16, Channel>,
     chunks: u64,
     messages: u64,
     failed: bool,
@@ -1034,34 +1036,35 @@ impl<'a> Entries<'a> {
                 Ok(None)
             }
             Record::Channel(c) => {
-                let kind = self.classify(&c)?;
-                self.channels.insert(c.id, kind);
+                let channel = self.classify(&c)?;
+                self.channels.insert(c.id, channel);
                 Ok(None)
             }
             Record::Message { header, data } => {
-                let Some(kind) = self.channels.get(&header.channel_id).copied() else {
+                let Some(channel) = self.channels.get(&header.channel_id).copied() else {
                     return Err(RecordingError::Invalid(format!(
                         "{}: a message refers to channel {}, which was never defined",
                         self.rec.path, header.channel_id
                     )));
                 };
                 self.messages += 1;
-                self.decode(kind.channel, header.log_time, &data).map(Some)
+                self.decode(channel, header.log_time, &data).map(Some)
             }
             _ => Ok(None),
         }
     }
 
     /// Which nsrl channel a channel record is; an error naming it if none.
-    fn classify(&self, c: &mcap::records::Channel) -> Result<ChannelKind> {
+    fn classify(&self, c: &mcap::records::Channel) -> Result<Channel> {
         let (schema, schema_encoding, data) = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
         let unknown = || RecordingError::UnknownChannel {
             path: self.path(),
-            topic: c.topic.clone(),
-            schema: schema.clone(),
-            schema_encoding: schema_encoding.clone(),
-            message_encoding: c.message_encoding.clone(),
-            known: Channel::known_list(),
+            channel: Box::new(ForeignChannel {
+                topic: c.topic.clone(),
+                schema: schema.clone(),
+                schema_encoding: schema_encoding.clone(),
+                message_encoding: c.message_encoding.clone(),
+            }),
         };
         let channel = Channel::ALL
             .into_iter()
@@ -1082,7 +1085,7 @@ impl<'a> Entries<'a> {
                 return Err(RecordingError::LayoutMismatch { path: self.path(), schema, detail });
             }
         }
-        Ok(ChannelKind { channel })
+        Ok(channel)
     }
 
     fn decode(&self, channel: Channel, log_time: u64, data: &[u8]) -> Result<Entry> {

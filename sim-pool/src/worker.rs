@@ -4,22 +4,22 @@
 
 use std::collections::{HashSet, VecDeque};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use shared::config::RunConfig;
 use shared::env::EnvName;
-use shared::messages::{EvalJob, Heartbeat, Role, RunControl, RunState};
+use shared::messages::{EvalJob, Role};
 use shared::policy::Policy;
 use shared::env::EPISODE_STEPS;
-use shared::services::{send, send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::services::{send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
 use shared::slab::{env_code, SlabHeader, TrajectorySlab};
 use shared::transport;
+pub use shared::worker_link::Exit;
+use shared::worker_link::WorkerLink;
 
 use crate::env::AntEnv;
 
-/// How long a sim waits for the evolver's first word before it gives up.
-const STARTUP_GRACE: Duration = Duration::from_secs(60);
 /// Job ids remembered to drop duplicates of re-issued jobs.
 const REMEMBERED_JOBS: usize = 4096;
 
@@ -44,31 +44,16 @@ pub struct SimWorker {
     run_id: u64,
     env_name: EnvName,
     env: AntEnv,
-    ep: Endpoint,
+    link: WorkerLink,
     jobs: Sub<EvalJob>,
-    control: Sub<RunControl>,
     slabs: Pub<TrajectorySlab>,
-    heartbeats: Pub<Heartbeat>,
     wake_me: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
-    /// Everyone who reads slabs or heartbeats.
+    /// The other readers of slabs (the evolver is woken by the link).
     wake_consumers: Vec<iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>>,
     queue: VecDeque<QueuedJob>,
     seen: HashSet<u64>,
     seen_order: VecDeque<u64>,
-    beat: Heartbeat,
     slab_sequence: u64,
-    last_beat: Instant,
-    last_control: Option<Instant>,
-    started: Instant,
-}
-
-/// Why a sim stopped.
-#[derive(Debug, PartialEq, Eq)]
-pub enum Exit {
-    /// The evolver said the run is over.
-    RunOver,
-    /// SIGINT or SIGTERM.
-    Signal,
 }
 
 impl SimWorker {
@@ -80,87 +65,52 @@ impl SimWorker {
         let env = AntEnv::new(cfg.run.env_spec())?;
         // Subscribe before announcing ourselves, so no job addressed to us can precede our subscriber.
         let jobs = ep.subscriber::<EvalJob>()?;
-        let control = ep.subscriber::<RunControl>()?;
         let slabs = ep.publisher::<TrajectorySlab>()?;
-        let heartbeats = ep.publisher::<Heartbeat>()?;
         let wake_me = ep.listener(Wake::Sims)?;
-        let wake_consumers = [Wake::Evolver, Wake::Learners, Wake::Recorder]
-            .into_iter()
-            .map(|w| ep.notifier(w))
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let wake_consumers = [Wake::Learners, Wake::Recorder].into_iter().map(|w| ep.notifier(w)).collect::<anyhow::Result<Vec<_>>>()?;
         let run_id = cfg.run.run_id()?.0;
-        let beat = Heartbeat { run_id, role: Role::Sim as u32, worker_id: sim_id, pid: std::process::id(), ..Heartbeat::default() };
+        let link = WorkerLink::new(ep, run_id, Role::Sim, sim_id)?;
         Ok(SimWorker {
             sim_id,
             run_id,
             env_name: cfg.run.env,
             env,
-            ep,
+            link,
             jobs,
-            control,
             slabs,
-            heartbeats,
             wake_me,
             wake_consumers,
             queue: VecDeque::new(),
             seen: HashSet::new(),
             seen_order: VecDeque::new(),
-            beat,
             slab_sequence: 0,
-            last_beat: Instant::now() - Duration::from_secs(3600),
-            last_control: None,
-            started: Instant::now(),
         })
     }
 
     /// Serves jobs until the run ends, a signal arrives or the evolver disappears.
     pub fn serve(&mut self) -> anyhow::Result<Exit> {
-        let heartbeat = self.ep.cfg.heartbeat();
+        let served = self.serve_loop();
+        // Leaving on an error too: the evolver re-issues our jobs at once.
+        let _ = self.link.leave();
+        served
+    }
+
+    fn serve_loop(&mut self) -> anyhow::Result<Exit> {
+        let heartbeat = self.link.ep.cfg.heartbeat();
         loop {
-            if self.ep.node.wait(Duration::ZERO).is_err() {
-                self.leave()?;
-                return Ok(Exit::Signal);
+            if let Some(exit) = self.link.should_leave()? {
+                return Ok(exit);
             }
-            if let Some(state) = self.drain_control()? {
-                if state != RunState::Running {
-                    self.leave()?;
-                    return Ok(Exit::RunOver);
-                }
-            }
-            self.check_evolver_alive()?;
             self.drain_jobs()?;
-            if self.last_beat.elapsed() >= heartbeat {
-                self.send_heartbeat()?;
-            }
+            self.link.heartbeat_if_due()?;
             match self.queue.pop_front() {
                 Some(job) => {
                     self.run_job(&job)?;
-                    self.beat.jobs_done += 1;
-                    self.send_heartbeat()?;
+                    self.link.beat.jobs_done += 1;
+                    self.link.heartbeat()?;
                 }
                 None => wait_for_wake(&self.wake_me, heartbeat),
             }
-        }
-    }
-
-    fn drain_control(&mut self) -> anyhow::Result<Option<RunState>> {
-        let mut latest = None;
-        while let Some(sample) = self.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
-            let c = *sample.payload();
-            if c.run_id == self.run_id {
-                self.last_control = Some(Instant::now());
-                latest = RunState::from_u32(c.state);
-            }
-        }
-        Ok(latest)
-    }
-
-    fn check_evolver_alive(&self) -> anyhow::Result<()> {
-        let timeout = self.ep.cfg.peer_timeout();
-        match self.last_control {
-            Some(t) if t.elapsed() > timeout => bail!("the evolver has been silent for {:.1} s: leaving", t.elapsed().as_secs_f64()),
-            None if self.started.elapsed() > STARTUP_GRACE => bail!("no evolver appeared within {} s", STARTUP_GRACE.as_secs()),
-            _ => Ok(()),
         }
     }
 
@@ -170,7 +120,7 @@ impl SimWorker {
             if job.sim_id != self.sim_id || job.run_id != self.run_id {
                 continue;
             }
-            self.beat.jobs_received += 1;
+            self.link.beat.jobs_received += 1;
             if !self.seen.insert(job.job_id) {
                 continue;
             }
@@ -222,22 +172,9 @@ impl SimWorker {
             };
         })?;
         self.slab_sequence += 1;
-        self.beat.work_units += EPISODE_STEPS as u64;
+        self.link.beat.work_units += EPISODE_STEPS as u64;
+        self.link.wake_evolver();
         self.wake_consumers.iter().for_each(wake);
         Ok(())
-    }
-
-    fn send_heartbeat(&mut self) -> anyhow::Result<()> {
-        self.beat.sequence += 1;
-        send(&self.heartbeats, &self.beat)?;
-        self.last_beat = Instant::now();
-        wake(&self.wake_consumers[0]);
-        Ok(())
-    }
-
-    /// Tells the evolver not to wait for us; unfinished jobs get re-issued.
-    fn leave(&mut self) -> anyhow::Result<()> {
-        self.beat.leaving = 1;
-        self.send_heartbeat().context("send leaving heartbeat")
     }
 }

@@ -11,10 +11,12 @@
 //!   slabs.layout.json says where each field is, e.g. for numpy), summaries.jsonl
 //!   (the metrics.jsonl lines), populations.bin with populations.layout.json.
 //! - `replay RECORDING --republish --run-dir DIR [--pace recorded|max]`: publishes the
-//!   recorded slabs into a live run's slab topic, for the run's consumers (learners,
-//!   recorder) to take in. They keep every recorded field (their run id too, so the
-//!   live evolver, which takes only its own run's slabs as results, ignores them) but
-//!   their sequence numbers, which this publisher gives afresh per recorded sim.
+//!   recorded slabs into a live run's slab topic. They keep every recorded field but
+//!   their sequence numbers, which this publisher gives afresh per recorded sim; their
+//!   run id stays the recording's, so the live evolver does not take them for results
+//!   of its own jobs (it keys results by job id within its run). That also means the
+//!   live run's own learners, which take only their run's slabs, pass them over
+//!   today; the run's recorder (and any tool on the topic) takes them.
 //!
 //! Training a learner from a recording is `learn-offline` in the learner crate
 //! (launch/replay.sh --to-learner runs it).
