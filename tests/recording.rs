@@ -185,6 +185,9 @@ fn a_recorded_run_holds_every_slab_and_summary() {
     assert_eq!(f.recorder["slabs"], episodes, "{}", f.recorder);
     assert_eq!(f.recorder["summaries"], GENERATIONS, "{}", f.recorder);
     assert_eq!(f.recorder["missed_slabs"], 0, "{}", f.recorder);
+    // Each generation's population, as the evolver published it.
+    assert_eq!(f.recorder["populations"], GENERATIONS, "{}", f.recorder);
+    assert_eq!(f.recorder["incomplete_populations"], 0, "{}", f.recorder);
 
     // The file is closed, and reading it finds what the recorder says it wrote.
     let out = replay(&[s(&f.recording), "--check"]);
@@ -194,6 +197,7 @@ fn a_recorded_run_holds_every_slab_and_summary() {
     assert_eq!(check["lost_bytes"], 0, "{check}");
     assert_eq!(check["slabs"], episodes, "{check}");
     assert_eq!(check["summaries"], GENERATIONS, "{check}");
+    assert_eq!(check["populations"], GENERATIONS, "{check}");
     assert_eq!(check["file_bytes"], f.recorder["file_bytes"], "{check}");
 
     let tmp = tempfile::tempdir().unwrap();

@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
-use shared::messages::{Heartbeat, Role, RunControl, RunState};
-use shared::services::{send, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::messages::{Heartbeat, PopulationMember, Role, RunControl, RunState};
+use shared::services::{send, send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
 
 /// The run was interrupted (SIGINT/SIGTERM): stop, keeping what is computed.
 #[derive(Debug, thiserror::Error)]
@@ -36,6 +36,8 @@ pub struct Hub {
     pub run_id: u64,
     heartbeats: Sub<Heartbeat>,
     control: Pub<RunControl>,
+    population: Pub<PopulationMember>,
+    population_sequence: u64,
     wake_me: Listener<ipc::Service>,
     wake_sims: Notifier<ipc::Service>,
     wake_learners: Notifier<ipc::Service>,
@@ -54,6 +56,8 @@ impl Hub {
         Ok(Hub {
             heartbeats: ep.subscriber::<Heartbeat>()?,
             control: ep.publisher::<RunControl>()?,
+            population: ep.publisher::<PopulationMember>()?,
+            population_sequence: 0,
             wake_me: ep.listener(Wake::Evolver)?,
             wake_sims: ep.notifier(Wake::Sims)?,
             wake_learners: ep.notifier(Wake::Learners)?,
@@ -121,6 +125,26 @@ impl Hub {
         send(&self.control, &self.status)?;
         self.last_control = Some(Instant::now());
         self.wake_all();
+        Ok(())
+    }
+
+    /// Publishes a generation's population (for the recorder), member by member.
+    pub fn publish_population<'a>(&mut self, generation: u32, members: impl ExactSizeIterator<Item = (u64, &'a [f32])>) -> anyhow::Result<()> {
+        let count = members.len() as u32;
+        for (index, (policy_id, params)) in members.enumerate() {
+            let (run_id, sequence) = (self.run_id, self.population_sequence);
+            send_in_place(&self.population, |m: &mut PopulationMember| {
+                m.run_id = run_id;
+                m.sequence = sequence;
+                m.policy_id = policy_id;
+                m.generation = generation;
+                m.index = index as u32;
+                m.count = count;
+                m.params.copy_from_slice(params);
+            })?;
+            self.population_sequence += 1;
+        }
+        wake(&self.wake_recorder);
         Ok(())
     }
 

@@ -176,6 +176,7 @@ impl Search<'_> {
         // Lines 4-6: evaluate every individual once; BC = final torso (x, y).
         let results = self.evaluate(generation, &state.population, JobKind::Population)?;
         let mut sim_s = gen_start.elapsed().as_secs_f64();
+        self.hub.publish_population(generation, state.population.iter().map(|i| (i.id, i.policy.params())))?;
         let bcs: Vec<Bc> = results.iter().map(|r| r.bc).collect();
         // Line 7: novelty against the archive of earlier generations.
         let mut novelty = state.archive.novelty_batch(&bcs);

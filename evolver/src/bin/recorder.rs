@@ -27,26 +27,23 @@ use anyhow::{bail, Context};
 use bytemuck::Zeroable;
 use clap::Parser;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use shared::config::RunConfig;
 use shared::env::{EnvName, EPISODE_STEPS, TIME_OBS_SCALE};
-use shared::messages::{Heartbeat, PopulationMember, Role, RunControl, RunState};
+use shared::messages::{PopulationMember, Role};
 use shared::policy::Policy;
 use shared::recording::{
     next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
 };
-use shared::services::{send, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
+use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab};
+use evolver::run_dir::METRICS_FILE;
 use shared::transport;
+use shared::worker_link::{Exit as WorkerExit, WorkerLink};
 
-/// The run's per-generation lines, written by the evolver.
-const METRICS_FILE: &str = "metrics.jsonl";
-/// How long the recorder waits for the evolver's first word before it gives up (as a sim does).
-const STARTUP_GRACE: Duration = Duration::from_secs(60);
 /// A sim's pace on this machine: ~2000 env steps/s, so 4 slabs/s. The bench compares with it.
 const SIM_STEPS_PER_S: f64 = 2000.0;
 
@@ -213,14 +210,10 @@ impl MetricsTail {
 }
 
 struct Recorder {
-    run_id: u64,
-    ep: Endpoint,
+    link: WorkerLink,
     slabs: Sub<TrajectorySlab>,
-    control: Sub<RunControl>,
     population: Sub<PopulationMember>,
-    heartbeats: Pub<Heartbeat>,
     wake_me: Listener<ipc::Service>,
-    wake_evolver: Notifier<ipc::Service>,
     writer: RecordingWriter<BufWriter<File>>,
     path: PathBuf,
     metrics: MetricsTail,
@@ -228,10 +221,7 @@ struct Recorder {
     populations: Populations,
     transitions: u64,
     bad_summaries: u64,
-    beat: Heartbeat,
-    last_beat: Instant,
     last_tail: Instant,
-    last_control: Option<Instant>,
     started: Instant,
 }
 
@@ -262,11 +252,8 @@ impl Recorder {
         let run_id = cfg.run.run_id()?.0;
         // Subscribers first: every slab published from now on reaches us.
         let slabs = ep.subscriber::<TrajectorySlab>()?;
-        let control = ep.subscriber::<RunControl>()?;
         let population = ep.subscriber::<PopulationMember>()?;
-        let heartbeats = ep.publisher::<Heartbeat>()?;
         let wake_me = ep.listener(Wake::Recorder)?;
-        let wake_evolver = ep.notifier(Wake::Evolver)?;
         let path = out.unwrap_or_else(|| next_recording_path(run_dir));
         let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
         eprintln!(
@@ -277,17 +264,12 @@ impl Recorder {
             options.chunk_bytes / 1024,
             options.max_chunk_age.as_secs_f64()
         );
-        let beat = Heartbeat { run_id, role: Role::Recorder as u32, worker_id: 0, pid: std::process::id(), ..Heartbeat::default() };
         let long_ago = Instant::now() - Duration::from_secs(3600);
         Ok(Recorder {
-            run_id,
-            ep,
+            link: WorkerLink::new(ep, run_id, Role::Recorder, 0)?,
             slabs,
-            control,
             population,
-            heartbeats,
             wake_me,
-            wake_evolver,
             writer,
             path,
             metrics: MetricsTail { path: run_dir.join(METRICS_FILE), offset: 0 },
@@ -295,35 +277,29 @@ impl Recorder {
             populations: Populations::default(),
             transitions: 0,
             bad_summaries: 0,
-            beat,
-            last_beat: long_ago,
             last_tail: long_ago,
-            last_control: None,
             started: Instant::now(),
         })
     }
 
     fn serve(&mut self) -> anyhow::Result<Exit> {
-        let heartbeat = self.ep.cfg.heartbeat();
+        let heartbeat = self.link.ep.cfg.heartbeat();
         let exit = loop {
-            let signalled = self.ep.node.wait(Duration::ZERO).is_err();
+            // Decide first, drain after: what arrived before the decision is written.
+            let leave = self.link.should_leave();
             self.drain()?;
-            let state = self.drain_control()?;
             if self.last_tail.elapsed() >= heartbeat {
                 self.tail_metrics()?;
             }
             self.writer.flush_if_due()?;
-            if self.last_beat.elapsed() >= heartbeat {
-                self.send_heartbeat()?;
-            }
-            if signalled {
-                break Exit::Signal;
-            }
-            if state.is_some_and(|s| s != RunState::Running) {
-                break Exit::RunOver;
-            }
-            if self.evolver_silent() {
-                break Exit::EvolverSilent;
+            self.update_beat();
+            self.link.heartbeat_if_due()?;
+            match leave {
+                Ok(Some(WorkerExit::Signal)) => break Exit::Signal,
+                Ok(Some(WorkerExit::RunOver)) => break Exit::RunOver,
+                // The evolver went silent: keep the file, close it cleanly.
+                Err(_) => break Exit::EvolverSilent,
+                Ok(None) => {}
             }
             let wait = self.writer.chunk_due_in().map_or(heartbeat, |due| due.min(heartbeat));
             wait_for_wake(&self.wake_me, wait.max(Duration::from_millis(1)));
@@ -352,18 +328,6 @@ impl Recorder {
         Ok(())
     }
 
-    fn drain_control(&mut self) -> anyhow::Result<Option<RunState>> {
-        let mut latest = None;
-        while let Some(sample) = self.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
-            let c = *sample.payload();
-            if c.run_id == self.run_id {
-                self.last_control = Some(Instant::now());
-                latest = RunState::from_u32(c.state);
-            }
-        }
-        Ok(latest)
-    }
-
     fn tail_metrics(&mut self) -> anyhow::Result<()> {
         self.last_tail = Instant::now();
         for line in self.metrics.poll()? {
@@ -376,29 +340,19 @@ impl Recorder {
         Ok(())
     }
 
-    fn evolver_silent(&self) -> bool {
-        match self.last_control {
-            Some(t) => t.elapsed() > self.ep.cfg.peer_timeout(),
-            None => self.started.elapsed() > STARTUP_GRACE,
-        }
-    }
-
-    fn send_heartbeat(&mut self) -> anyhow::Result<()> {
+    /// The heartbeat's counters: what was written, and what we know we missed.
+    fn update_beat(&mut self) {
         let stats = self.writer.stats();
-        self.beat.sequence += 1;
-        self.beat.jobs_done = stats.slabs + stats.summaries + stats.populations;
-        self.beat.work_units = self.transitions;
-        self.beat.lost_samples = self.slab_gaps.total() + self.populations.gaps.total();
-        send(&self.heartbeats, &self.beat)?;
-        self.last_beat = Instant::now();
-        wake(&self.wake_evolver);
-        Ok(())
+        let beat = &mut self.link.beat;
+        beat.jobs_done = stats.slabs + stats.summaries + stats.populations;
+        beat.work_units = self.transitions;
+        beat.lost_samples = self.slab_gaps.total() + self.populations.gaps.total();
     }
 
     /// Says goodbye to the evolver and closes the file (summary and index written).
     fn close(mut self, exit: Exit) -> anyhow::Result<Report> {
-        self.beat.leaving = 1;
-        if let Err(e) = self.send_heartbeat() {
+        self.update_beat();
+        if let Err(e) = self.link.leave() {
             eprintln!("recorder: could not send the leaving heartbeat: {e:#}");
         }
         let incomplete = self.populations.incomplete + self.populations.open.len() as u64;
@@ -440,7 +394,7 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
             return Err(e);
         }
     };
-    let peer_timeout_ms = recorder.ep.cfg.peer_timeout_ms;
+    let peer_timeout_ms = recorder.link.ep.cfg.peer_timeout_ms;
     let report = recorder.close(exit)?;
     eprintln!(
         "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}",
