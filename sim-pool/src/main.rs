@@ -129,10 +129,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let sims = args.sims.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let envs = if args.env.is_empty() { vec![EnvName::AntMaze] } else { args.env };
             for env in envs {
+                let mut ratios = Vec::new();
                 for round in 0..args.rounds {
                     let result = bench::pipeline(env, args.seconds, sims, round)?;
                     println!("{}", serde_json::to_string(&result).context("serialise bench result")?);
+                    ratios.push(result.ratio);
                 }
+                // Rounds alternate the two phases; the median shrugs off a round a noisy neighbour hit.
+                ratios.sort_by(f64::total_cmp);
+                let summary = serde_json::json!({
+                    "bench": "pipeline-summary",
+                    "env": env.as_str(),
+                    "rounds": ratios.len(),
+                    "median_ratio": ratios[ratios.len() / 2],
+                    "min_ratio": ratios[0],
+                    "max_ratio": ratios[ratios.len() - 1],
+                    "target_ratio": bench::PIPELINE_TARGET_RATIO,
+                });
+                println!("{summary}");
             }
         }
         Command::Bench(args) => {
