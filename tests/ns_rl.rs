@@ -101,3 +101,41 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     assert!(learner_jobs(last, "1") == 3 && learner_jobs(last, "0") == 0, "{last}");
     assert!(run.cleanup().status.success());
 }
+
+#[test]
+fn a_learner_attached_mid_run_warms_its_replay_from_the_recording() {
+    let _serial = serial();
+    let run = Run::init_algo("ant-maze", "ns-rl", 4, 5, &sets());
+    let sims = [run.sim(0), run.sim(1)];
+    // Chunks end every 0.2 s, so the recording on disk is never far behind the run.
+    let recorder = Command::new(bin("recorder"))
+        .args(["--chunk-seconds", "0.2", "--run-dir"])
+        .arg(run.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let evolver = run.evolver();
+    run.wait_generations(2, TIMEOUT);
+    std::thread::sleep(Duration::from_millis(500));
+    let learner = run.learner(3);
+    let log = wait_for_text(&run.learner_log(3), "warmed the replay", TIMEOUT);
+    let slabs: u64 = log.split("recording(s): ").nth(1).and_then(|t| t.split(' ').next()).and_then(|n| n.parse().ok()).expect("slab count in the log");
+    // Two whole generations of 8 were done before the learner started.
+    assert!(slabs >= 16, "{log}");
+    let out = wait_with_timeout(evolver, TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let learner_out = wait_with_timeout(learner, TIMEOUT);
+    let summary: serde_json::Value = serde_json::from_slice(&learner_out.stdout).unwrap();
+    // What the recording had is not taken twice from the live stream.
+    assert_eq!(summary["lost_slabs"], 0, "{summary}");
+    let replay = summary["replay"].as_u64().unwrap();
+    let episodes = run.metrics().last().unwrap()["episodes"].as_u64().unwrap();
+    assert!(replay <= episodes * 500, "replay {replay} holds more than the run's {episodes} episodes: {summary}");
+    assert!(run.metrics().iter().any(|m| learner_jobs(m, "3") > 0), "the warm learner never got a job");
+    for s in sims {
+        wait_with_timeout(s, TIMEOUT);
+    }
+    wait_with_timeout(recorder, TIMEOUT);
+    assert!(run.cleanup().status.success());
+}

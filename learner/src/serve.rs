@@ -17,11 +17,11 @@
 //! learner drains slabs (the slab service drops a slow subscriber's oldest samples)
 //! and heartbeats when due, so a long job neither loses data nor looks dead.
 //!
-//! A learner that attaches to a running run starts with an empty replay: it sees
-//! only the episodes published after it joined. Warming the replay from
-//! RUN_DIR/recording.mcap is not part of this build yet. Until the first slab
-//! arrives, jobs are answered with the policy unchanged and NaN losses
-//! (`replay_size` 0 says why).
+//! A learner that attaches to a running run first warms its replay from the run's
+//! recordings (RUN_DIR/recording*.mcap, read up to the last complete chunk), then
+//! takes the live slabs, skipping those the recording already had. Without a
+//! recording (`--no-record`) it starts empty; until the first slab arrives, jobs are
+//! answered with the policy unchanged and NaN losses (`replay_size` 0 says why).
 
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::Path;
@@ -37,7 +37,8 @@ use shared::config::RunConfig;
 use shared::env::EPISODE_STEPS;
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
-use shared::slab::TrajectorySlab;
+use shared::recording::Recording;
+use shared::slab::{JobKind, TrajectorySlab};
 use shared::transport;
 pub use shared::worker_link::Exit;
 use shared::worker_link::WorkerLink;
@@ -72,8 +73,13 @@ pub struct SlabIngest {
     run_id: u64,
     /// Per publishing sim, the sequence number expected next.
     next_sequence: HashMap<u32, u64>,
+    /// Per sim, the sequence number after the last slab the warm-up read from the
+    /// run's recording: live slabs below it are already in the replay.
+    recorded: HashMap<u32, u64>,
     slabs: u64,
     lost: u64,
+    /// Live slabs skipped because the warm-up had them.
+    already_recorded: u64,
 }
 
 impl SlabIngest {
@@ -103,6 +109,11 @@ impl SlabIngest {
         self.slabs += 1;
     }
 
+    /// Live slabs skipped because the warm-up had read them from the recording.
+    pub fn already_recorded(&self) -> u64 {
+        self.already_recorded
+    }
+
     /// Moves every slab that has arrived into `ddpg`'s replay, reading each in
     /// place in shared memory. Returns the number of slabs of this run taken.
     pub fn drain(&mut self, slabs: &Sub<TrajectorySlab>, ddpg: &mut Ddpg) -> anyhow::Result<usize> {
@@ -117,12 +128,24 @@ impl SlabIngest {
             if steps > EPISODE_STEPS {
                 bail!("slab {} from sim {} claims {steps} steps; a slab holds at most {EPISODE_STEPS}", h.sequence, h.sim_id);
             }
+            if self.recorded.get(&h.sim_id).is_some_and(|&next| h.sequence < next) {
+                self.already_recorded += 1;
+                continue;
+            }
             self.count(h.sim_id, h.sequence);
             ddpg.push_episode(&slab.obs[..=steps], &slab.act[..steps])?;
             taken += 1;
         }
         Ok(taken)
     }
+}
+
+/// What the warm-up read from the run's recordings.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct WarmUp {
+    pub files: usize,
+    pub slabs: u64,
+    pub transitions: u64,
 }
 
 /// Job ids seen lately, oldest forgotten first.
@@ -219,6 +242,8 @@ pub struct Summary {
     pub duplicate_jobs: u64,
     /// Jobs answered unchanged because the replay was empty.
     pub jobs_without_data: u64,
+    /// Live slabs skipped because the warm-up had read them from the recording.
+    pub already_recorded: u64,
 }
 
 /// The learner's ports; heartbeats, run control and signals go through the link.
@@ -262,7 +287,64 @@ impl Learner {
     pub fn join(run_dir: &Path, learner_id: u32, device: Device) -> anyhow::Result<Learner> {
         let cfg = RunConfig::load(run_dir)?;
         let iox = transport::load_iceoryx_config(run_dir)?;
-        Learner::new(&cfg, iox, learner_id, device)
+        let mut learner = Learner::new(&cfg, iox, learner_id, device)?;
+        // Before the first heartbeat: the evolver sends no job until we are warm.
+        let warm = learner.warm_up(run_dir)?;
+        if warm.files > 0 {
+            eprintln!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
+        }
+        Ok(learner)
+    }
+
+    /// Fills the replay with the episodes the run already produced, from its
+    /// recordings (RUN_DIR/recording*.mcap, the newest possibly still being written:
+    /// it is read up to its last complete chunk). Our slab subscriber exists already,
+    /// so what is published from now on arrives live; live slabs the newest recording
+    /// also holds are skipped by (sim, sequence). Older recordings belong to earlier
+    /// sessions of a resumed run, whose sims numbered their slabs afresh.
+    pub fn warm_up(&mut self, run_dir: &Path) -> anyhow::Result<WarmUp> {
+        let mut paths: Vec<std::path::PathBuf> = std::fs::read_dir(run_dir)
+            .with_context(|| format!("cannot list {}", run_dir.display()))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("recording") && n.ends_with(".mcap")))
+            .collect();
+        // recording.mcap, recording-1.mcap, ...: oldest first.
+        paths.sort_by_key(|p| (p.as_os_str().len(), p.clone()));
+        let mut warm = WarmUp::default();
+        for (i, path) in paths.iter().enumerate() {
+            let newest = i + 1 == paths.len();
+            let recording = match Recording::open(path) {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("learner {}: skipping {} for the warm-up: {e}", self.id, path.display());
+                    continue;
+                }
+            };
+            warm.files += 1;
+            for entry in recording.slabs() {
+                let recorded = match entry {
+                    Ok(r) => r,
+                    Err(e) => {
+                        eprintln!("learner {}: stopped reading {} at damaged data: {e}", self.id, path.display());
+                        break;
+                    }
+                };
+                let h = recorded.slab.header;
+                if h.run_id != self.run_id || JobKind::from_u32(h.job_kind) == Some(JobKind::Bench) || h.steps as usize > EPISODE_STEPS {
+                    continue;
+                }
+                let steps = h.steps as usize;
+                self.ddpg.push_episode(&recorded.slab.obs[..=steps], &recorded.slab.act[..steps])?;
+                warm.slabs += 1;
+                warm.transitions += steps as u64;
+                if newest {
+                    let next = self.ingest.recorded.entry(h.sim_id).or_insert(0);
+                    *next = (*next).max(h.sequence + 1);
+                }
+            }
+        }
+        Ok(warm)
     }
 
     /// A learner of the run `cfg` describes, on the iceoryx2 settings `iox`.
@@ -333,6 +415,7 @@ impl Learner {
             jobs_done: beat.jobs_done,
             duplicate_jobs: self.duplicate_jobs,
             jobs_without_data: self.jobs_without_data,
+            already_recorded: self.ingest.already_recorded(),
         }
     }
 
