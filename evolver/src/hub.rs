@@ -8,6 +8,8 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
 use shared::messages::{Heartbeat, PopulationMember, Role, RunControl, RunState};
+
+use crate::dispatch::Dispatcher;
 use shared::services::{send, send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
 
 /// The run was interrupted (SIGINT/SIGTERM): stop, keeping what is computed.
@@ -29,6 +31,14 @@ pub struct Peer {
 pub struct PeerChanges {
     pub joined: Vec<(Role, u32)>,
     pub left: Vec<(Role, u32)>,
+}
+
+impl PeerChanges {
+    /// Gives a dispatcher the workers of `role` that came, and takes those that went.
+    pub fn apply(&self, role: Role, dispatch: &mut Dispatcher) {
+        self.joined.iter().filter(|(r, _)| *r == role).for_each(|&(_, id)| dispatch.add_worker(id));
+        self.left.iter().filter(|(r, _)| *r == role).for_each(|&(_, id)| dispatch.remove_worker(id));
+    }
 }
 
 pub struct Hub {

@@ -73,17 +73,7 @@ impl LearnerPool {
         let mut results: Vec<Option<Improved>> = vec![None; n];
         let mut alone_since: Option<Instant> = None;
         while !dispatch.is_done() {
-            let changes = hub.pump()?;
-            for &(role, id) in &changes.joined {
-                if role == Role::Learner {
-                    dispatch.add_worker(id);
-                }
-            }
-            for &(role, id) in &changes.left {
-                if role == Role::Learner {
-                    dispatch.remove_worker(id);
-                }
-            }
+            hub.pump()?.apply(Role::Learner, &mut dispatch);
             self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
             if dispatch.is_done() {
                 break;

@@ -130,17 +130,7 @@ impl SimPool {
             if draining && dispatch.in_flight() == 0 {
                 break;
             }
-            let changes = hub.pump()?;
-            for &(role, id) in &changes.joined {
-                if role == Role::Sim {
-                    dispatch.add_worker(id);
-                }
-            }
-            for &(role, id) in &changes.left {
-                if role == Role::Sim {
-                    dispatch.remove_worker(id);
-                }
-            }
+            hub.pump()?.apply(Role::Sim, &mut dispatch);
             self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
             if dispatch.is_done() {
                 break;
