@@ -27,13 +27,14 @@ modes:
                          --seed S --save DIR --device auto|cpu|cuda --threads N
                          (see target/release/learn-offline --help)
   --republish --run-dir DIR [--pace recorded|max]
-                         publish the recorded slabs into the live run of DIR (the run
-                         directory of a run that is going on; not the recorded run
-                         itself), numbered by the replay's own publisher. They keep the
-                         recording's run id: the live run's recorder and tools take
-                         them, its evolver and learners (own run's slabs only) do not.
-                         recorded (default) keeps the recorded gaps between slabs; max
-                         sends as fast as possible (slow consumers lose the oldest).
+                         publish the recorded episodes into the live run of DIR (a run
+                         that is going on, of the same env; not the recorded run itself)
+                         as that run's "replayed" slabs: its learners add them to their
+                         replay, its recorder records them, its evolver counts them
+                         (replayed_slabs in metrics.jsonl) and never takes them for
+                         results. recorded (default) keeps the recorded gaps between
+                         slabs; max sends as fast as possible (slow consumers lose the
+                         oldest).
   --check                how much of the file is readable, as one JSON line
   --export DIR           the messages as plain files: slabs.bin (+ slabs.layout.json),
                          summaries.jsonl, populations.bin (+ populations.layout.json)

@@ -45,22 +45,9 @@ fn spawn(name: &str, args: &[&str], run_dir: &Path) -> Child {
     Command::new(bin(name)).args(args).arg("--run-dir").arg(run_dir).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
 }
 
-/// Starts a recorder and returns once it has joined the run (its first line), so
-/// that nothing published afterwards can miss it.
+/// Starts a recorder and returns once it has joined the run (its first line).
 fn start_recorder(run_dir: &Path, extra: &[&str]) -> Child {
-    let mut args = vec![];
-    args.extend_from_slice(extra);
-    let mut child = spawn("recorder", &args, run_dir);
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    let mut line = String::new();
-    err.read_line(&mut line).unwrap();
-    assert!(line.contains("recording run"), "recorder did not start: {line}");
-    // Keep draining its stderr so that it never blocks on a full pipe.
-    std::thread::spawn(move || {
-        let mut rest = String::new();
-        let _ = err.read_to_string(&mut rest);
-    });
-    child
+    start_and_wait("recorder", extra, run_dir, "recording run")
 }
 
 fn sim(run_dir: &Path, id: u32) -> Child {
@@ -244,46 +231,126 @@ fn a_recorded_run_holds_every_slab_and_summary() {
     }
 }
 
+/// Starts a process of the run and returns once a line of its stderr says `started`,
+/// i.e. once it has joined the run and nothing published afterwards can miss it.
+fn start_and_wait(name: &str, args: &[&str], run_dir: &Path, started: &str) -> Child {
+    let mut child = spawn(name, args, run_dir);
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut said = String::new();
+    while !said.lines().last().is_some_and(|l| l.contains(started)) {
+        let n = err.read_line(&mut said).unwrap();
+        assert!(n > 0, "{name} did not start: {said}");
+    }
+    // Keep draining its stderr so that it never blocks on a full pipe.
+    std::thread::spawn(move || {
+        let mut rest = String::new();
+        let _ = err.read_to_string(&mut rest);
+    });
+    child
+}
+
+/// Header fields `--republish` rewrites; every other byte of a slab goes out as recorded.
+const REWRITTEN: [&str; 4] = ["header.run_id", "header.job_kind", "header.sim_id", SEQUENCE_FIELD];
+const REPLAYED_KIND: u32 = 4;
+
 #[test]
-fn republished_slabs_are_recorded_byte_for_byte() {
+fn republished_slabs_feed_a_live_runs_learner_and_leave_its_search_alone() {
     let f = fixture();
     let _serial = serial();
     let original = tempfile::tempdir().unwrap();
     let original = export(&f.recording, original.path());
+    let replayed = original.count() as u64;
 
-    // A live run with no sims: its evolver waits, its recorder records what the replay publishes.
+    // A live run of the fixture's very config and seed, waiting for sims; the replay
+    // publishes the fixture's recording into it before any sim joins.
     let live = tempfile::tempdir().unwrap();
-    init_run(live.path(), 12, GENERATIONS);
+    let live_id = init_run(live.path(), 11, GENERATIONS);
     let recorder = start_recorder(live.path(), &[]);
-    let evolver = spawn("evolver", &["run"], live.path());
+    let learner = start_and_wait("learner", &["serve", "--learner-id", "0"], live.path(), "serving run");
+    let evolver = start_and_wait("evolver", &["run"], live.path(), &format!("run {live_id} in"));
     let out = Command::new(bin("replay"))
         .args([s(&f.recording), "--republish", "--pace", "max", "--run-dir", s(live.path())])
         .output()
         .unwrap();
     assert!(out.status.success(), "republish: {}", stderr(&out));
-    assert_eq!(last_json(&out)["republished"], original.count());
-    kill(&evolver, libc::SIGTERM);
-    wait_with_timeout(evolver, TIMEOUT);
+    assert_eq!(last_json(&out)["republished"], replayed);
+    let sims = [sim(live.path(), 0), sim(live.path(), 1)];
+    assert!(wait_with_timeout(evolver, TIMEOUT).status.success(), "evolver failed");
+    for s in sims {
+        assert!(wait_with_timeout(s, TIMEOUT).status.success());
+    }
+
+    // The evolver counted the replayed slabs and took none for a result: its search
+    // is the fixture's, BC for BC.
+    let metrics = std::fs::read_to_string(live.path().join("metrics.jsonl")).unwrap();
+    let last: Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
+    assert_eq!(last["replayed_slabs"], replayed, "{last}");
+    assert_eq!(last["episodes"], replayed, "{last}");
+    assert_eq!(last["lost_slabs"], 0, "{last}");
+    assert_eq!(
+        std::fs::read_to_string(live.path().join("archive.csv")).unwrap(),
+        std::fs::read_to_string(f.dir.join("archive.csv")).unwrap(),
+        "replayed slabs changed the search"
+    );
+
+    // The learner took both, the replayed episodes and the run's own: every slab the
+    // recorder saw (a job the evolver re-issued on a busy machine is a slab more).
+    let out = wait_with_timeout(learner, TIMEOUT);
+    assert!(out.status.success(), "learner: {}", stderr(&out));
+    let summary = last_json(&out);
     let out = wait_with_timeout(recorder, TIMEOUT);
     assert!(out.status.success());
     let rec = last_json(&out);
-    assert_eq!(rec["slabs"], original.count(), "{rec}");
     assert_eq!(rec["missed_slabs"], 0, "{rec}");
+    let slabs = rec["slabs"].as_u64().unwrap();
+    assert!(slabs >= 2 * replayed, "{rec}");
+    assert_eq!(summary["replayed_slabs"], replayed, "{summary}");
+    assert_eq!(summary["slabs"], slabs, "{summary} {rec}");
+    assert_eq!(summary["lost_slabs"], 0, "{summary}");
+    assert_eq!(summary["transitions"], slabs * 500, "{summary}");
     cleanup(live.path());
 
-    // The original sims numbered their slabs 0, 1, ... each (the fixture checks it),
-    // and the replay numbers them the same way: so the bytes are equal throughout.
+    // Recorded again by the live run's recorder: the replayed slabs are the originals,
+    // in order, but for the fields that make them the live run's replayed slabs.
     let again = tempfile::tempdir().unwrap();
     let again = export(&live.path().join("recording.mcap"), again.path());
-    assert_eq!(again.count(), original.count());
-    for i in 0..original.count() {
-        assert!(again.slab(i) == original.slab(i), "slab {i} differs");
+    let replayed_at: Vec<usize> = (0..again.count()).filter(|&i| again.u32_of(i, "header.job_kind") == REPLAYED_KIND).collect();
+    assert_eq!(replayed_at.len(), original.count());
+    let live_id = u64::from_str_radix(&live_id, 16).unwrap();
+    let (run_at, _) = again.field("header.run_id");
+    let (seq_at, _) = again.field(SEQUENCE_FIELD);
+    let stream = again.u32_of(replayed_at[0], "header.sim_id");
+    assert!(stream >= 1 << 31, "replayed slabs use sim id {stream}, which a real sim could have");
+    for (n, &i) in replayed_at.iter().enumerate() {
+        let slab = again.slab(i);
+        assert_eq!(u64::from_le_bytes(slab[run_at..run_at + 8].try_into().unwrap()), live_id);
+        assert_eq!(u64::from_le_bytes(slab[seq_at..seq_at + 8].try_into().unwrap()), n as u64);
+        assert_eq!(again.u32_of(i, "header.sim_id"), stream);
+        let (mut a, mut b) = (slab.to_vec(), original.slab(n).to_vec());
+        for field in REWRITTEN {
+            let (at, size) = again.field(field);
+            a[at..at + size].fill(0);
+            b[at..at + size].fill(0);
+        }
+        assert!(a == b, "replayed slab {n} differs from the recorded one beyond the rewritten fields");
     }
+}
 
-    // Replaying a run into itself would hand the evolver its own old results: refused.
+#[test]
+fn republish_refuses_its_own_run_and_another_env() {
+    let f = fixture();
+    let _serial = serial();
+    // The run's learners already hold its own episodes.
     let out = replay(&[s(&f.recording), "--republish", "--run-dir", s(&f.dir)]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("into itself"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("very run"), "{}", stderr(&out));
+
+    let push = tempfile::tempdir().unwrap();
+    let out = Command::new(bin("evolver")).args(["init", "--run-dir"]).arg(push.path()).args(["--env", "ant-push"]).output().unwrap();
+    assert!(out.status.success(), "init: {}", stderr(&out));
+    let out = replay(&[s(&f.recording), "--republish", "--run-dir", s(push.path())]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("same env"), "{}", stderr(&out));
 }
 
 /// Width, height, share of non-white pixels and number of colours of a PNG, decoded

@@ -233,6 +233,7 @@ impl Search<'_> {
             rl_step: rl.status,
             learner_jobs: rl.learner_jobs,
             lost_slabs: totals.lost_slabs,
+            replayed_slabs: totals.replayed_slabs,
             reissued_jobs: totals.dispatch.reissued,
             duplicate_results: totals.dispatch.duplicates,
         };

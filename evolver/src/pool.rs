@@ -57,6 +57,8 @@ pub struct PoolTotals {
     pub sim_seconds: f64,
     /// Slabs lost between the sims and the evolver (sequence gaps).
     pub lost_slabs: u64,
+    /// Slabs `replay --republish` published into the run (not results of its jobs).
+    pub replayed_slabs: u64,
     pub dispatch: DispatchStats,
 }
 
@@ -160,11 +162,15 @@ impl SimPool {
             if h.run_id != run_id {
                 continue;
             }
+            if JobKind::from_u32(h.job_kind) == Some(JobKind::Replayed) {
+                self.totals.replayed_slabs += 1;
+                continue;
+            }
             let expected = self.next_sequence.entry(h.sim_id).or_insert(0);
             self.totals.lost_slabs += h.sequence.saturating_sub(*expected);
             *expected = h.sequence + 1;
             if h.job_id < base || h.job_id >= base + results.len() as u64 {
-                // A late duplicate of an earlier batch's job, or a replayed slab.
+                // A late duplicate of an earlier batch's job.
                 dispatch.stats.duplicates += 1;
                 continue;
             }

@@ -49,6 +49,8 @@ pub struct GenerationMetrics {
     /// Why the RL step did not run this generation, if it did not.
     pub rl_step: &'static str,
     pub lost_slabs: u64,
+    /// Recorded slabs a replay tool published into the run: counted, never results.
+    pub replayed_slabs: u64,
     pub reissued_jobs: u64,
     pub duplicate_results: u64,
 }

@@ -38,7 +38,7 @@ use shared::env::EPISODE_STEPS;
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
 use shared::recording::Recording;
-use shared::slab::{JobKind, TrajectorySlab};
+use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
 use shared::transport;
 pub use shared::worker_link::Exit;
 use shared::worker_link::WorkerLink;
@@ -80,6 +80,8 @@ pub struct SlabIngest {
     lost: u64,
     /// Live slabs skipped because the warm-up had them.
     already_recorded: u64,
+    /// Of `slabs`, those a replay tool published (recorded episodes of another run).
+    replayed: u64,
 }
 
 impl SlabIngest {
@@ -114,6 +116,25 @@ impl SlabIngest {
         self.already_recorded
     }
 
+    /// Slabs taken that a replay tool published into the run.
+    pub fn replayed(&self) -> u64 {
+        self.replayed
+    }
+
+    /// Whether a slab is experience for this run's replay: the run's own episodes
+    /// and what a replay tool published into it, not benchmark episodes. A slab
+    /// claiming more steps than it holds is an error, not something to skip.
+    fn accepts(&self, h: &SlabHeader) -> anyhow::Result<bool> {
+        if h.run_id != self.run_id || JobKind::from_u32(h.job_kind) == Some(JobKind::Bench) {
+            return Ok(false);
+        }
+        let steps = h.steps as usize;
+        if steps > EPISODE_STEPS {
+            bail!("slab {} from sim {} claims {steps} steps; a slab holds at most {EPISODE_STEPS}", h.sequence, h.sim_id);
+        }
+        Ok(true)
+    }
+
     /// Moves every slab that has arrived into `ddpg`'s replay, reading each in
     /// place in shared memory. Returns the number of slabs of this run taken.
     pub fn drain(&mut self, slabs: &Sub<TrajectorySlab>, ddpg: &mut Ddpg) -> anyhow::Result<usize> {
@@ -121,18 +142,18 @@ impl SlabIngest {
         while let Some(sample) = slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
             let slab = sample.payload();
             let h = &slab.header;
-            if h.run_id != self.run_id {
+            if !self.accepts(h)? {
                 continue;
             }
             let steps = h.steps as usize;
-            if steps > EPISODE_STEPS {
-                bail!("slab {} from sim {} claims {steps} steps; a slab holds at most {EPISODE_STEPS}", h.sequence, h.sim_id);
-            }
             if self.recorded.get(&h.sim_id).is_some_and(|&next| h.sequence < next) {
                 self.already_recorded += 1;
                 continue;
             }
             self.count(h.sim_id, h.sequence);
+            if JobKind::from_u32(h.job_kind) == Some(JobKind::Replayed) {
+                self.replayed += 1;
+            }
             ddpg.push_episode(&slab.obs[..=steps], &slab.act[..steps])?;
             taken += 1;
         }
@@ -244,6 +265,8 @@ pub struct Summary {
     pub jobs_without_data: u64,
     /// Live slabs skipped because the warm-up had read them from the recording.
     pub already_recorded: u64,
+    /// Of `slabs`, those `replay --republish` published into the run.
+    pub replayed_slabs: u64,
 }
 
 /// The learner's ports; heartbeats, run control and signals go through the link.
@@ -293,6 +316,8 @@ impl Learner {
         if warm.files > 0 {
             eprintln!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
         }
+        // Its ports are open from here on: whoever waits for this line misses no slab.
+        eprintln!("learner {learner_id}: serving run {} on {device:?}", cfg.run.run_id);
         Ok(learner)
     }
 
@@ -331,8 +356,13 @@ impl Learner {
                     }
                 };
                 let h = recorded.slab.header;
-                if h.run_id != self.run_id || JobKind::from_u32(h.job_kind) == Some(JobKind::Bench) || h.steps as usize > EPISODE_STEPS {
-                    continue;
+                match self.ingest.accepts(&h) {
+                    Ok(true) => {}
+                    Ok(false) => continue,
+                    Err(e) => {
+                        eprintln!("learner {}: stopped reading {} at damaged data: {e}", self.id, path.display());
+                        break;
+                    }
                 }
                 let steps = h.steps as usize;
                 self.ddpg.push_episode(&recorded.slab.obs[..=steps], &recorded.slab.act[..steps])?;
@@ -416,6 +446,7 @@ impl Learner {
             duplicate_jobs: self.duplicate_jobs,
             jobs_without_data: self.jobs_without_data,
             already_recorded: self.ingest.already_recorded(),
+            replayed_slabs: self.ingest.replayed(),
         }
     }
 

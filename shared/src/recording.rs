@@ -72,7 +72,7 @@ pub const CONFIG_ATTACHMENT: &str = "config.toml";
 /// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
 /// with their JSON Schema types. When that struct changes, change this list: the
 /// recorder's unit test and the recording process test compare the two.
-pub const SUMMARY_KEYS: [(&str, &str); 22] = [
+pub const SUMMARY_KEYS: [(&str, &str); 23] = [
     ("generation", "integer"),
     ("episodes", "integer"),
     ("env_steps", "integer"),
@@ -93,6 +93,7 @@ pub const SUMMARY_KEYS: [(&str, &str); 22] = [
     ("learner_jobs", "object"),
     ("rl_step", "string"),
     ("lost_slabs", "integer"),
+    ("replayed_slabs", "integer"),
     ("reissued_jobs", "integer"),
     ("duplicate_results", "integer"),
 ];
@@ -186,19 +187,11 @@ pub fn slab_fields() -> Vec<FieldLayout> {
     fields
 }
 
-fn job_kind_name(kind: JobKind) -> &'static str {
-    match kind {
-        JobKind::Population => "population",
-        JobKind::Improved => "improved",
-        JobKind::Bench => "bench",
-    }
-}
-
 /// The `/nsrl/slabs` schema's data: the slab's layout as JSON.
 pub fn slab_schema() -> Value {
-    let kinds: BTreeMap<String, &str> = [JobKind::Population, JobKind::Improved, JobKind::Bench]
+    let kinds: BTreeMap<String, &str> = JobKind::ALL
         .into_iter()
-        .map(|k| ((k as u32).to_string(), job_kind_name(k)))
+        .map(|k| ((k as u32).to_string(), k.name()))
         .collect();
     let envs: BTreeMap<String, &str> = EnvName::ALL.into_iter().map(|e| (env_code(e).to_string(), e.as_str())).collect();
     json!({

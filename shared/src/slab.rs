@@ -16,12 +16,37 @@ pub enum JobKind {
     Improved = 2,
     /// Throughput measurement; not part of any search.
     Bench = 3,
+    /// A recorded episode published again (`replay --republish`): experience for
+    /// learners and tools, never the result of one of the run's jobs.
+    Replayed = 4,
 }
 
 impl JobKind {
+    pub const ALL: [JobKind; 4] = [JobKind::Population, JobKind::Improved, JobKind::Bench, JobKind::Replayed];
+
     pub fn from_u32(v: u32) -> Option<JobKind> {
-        [JobKind::Population, JobKind::Improved, JobKind::Bench].into_iter().find(|k| *k as u32 == v)
+        JobKind::ALL.into_iter().find(|k| *k as u32 == v)
     }
+
+    /// Its name in recordings' code tables and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            JobKind::Population => "population",
+            JobKind::Improved => "improved",
+            JobKind::Bench => "bench",
+            JobKind::Replayed => "replayed",
+        }
+    }
+}
+
+/// `sim_id` of replayed slabs: a replay publisher numbers its own stream, and ids
+/// from here on never meet a real sim's (a run has at most a few dozen), so every
+/// consumer's per-sim sequence counting stays right with both in the topic.
+pub const REPLAY_STREAM_BASE: u32 = 1 << 31;
+
+/// The stream id a replay tool with process id `pid` publishes under.
+pub fn replay_stream_id(pid: u32) -> u32 {
+    REPLAY_STREAM_BASE | (pid & !REPLAY_STREAM_BASE)
 }
 
 /// Stable numeric codes of the envs inside messages.
@@ -118,9 +143,17 @@ mod tests {
             assert_eq!(env_from_code(env_code(e)), Some(e));
         }
         assert_eq!(env_from_code(0), None);
-        for k in [JobKind::Population, JobKind::Improved, JobKind::Bench] {
+        for k in JobKind::ALL {
             assert_eq!(JobKind::from_u32(k as u32), Some(k));
         }
         assert_eq!(JobKind::from_u32(9), None);
+    }
+
+    #[test]
+    fn replay_streams_never_meet_sim_ids() {
+        for pid in [0, 1, 4242, u32::MAX] {
+            assert!(replay_stream_id(pid) >= REPLAY_STREAM_BASE);
+        }
+        assert_ne!(replay_stream_id(7), replay_stream_id(8));
     }
 }

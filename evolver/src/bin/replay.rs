@@ -11,12 +11,12 @@
 //!   slabs.layout.json says where each field is, e.g. for numpy), summaries.jsonl
 //!   (the metrics.jsonl lines), populations.bin with populations.layout.json.
 //! - `replay RECORDING --republish --run-dir DIR [--pace recorded|max]`: publishes the
-//!   recorded slabs into a live run's slab topic. They keep every recorded field but
-//!   their sequence numbers, which this publisher gives afresh per recorded sim; their
-//!   run id stays the recording's, so the live evolver does not take them for results
-//!   of its own jobs (it keys results by job id within its run). That also means the
-//!   live run's own learners, which take only their run's slabs, pass them over
-//!   today; the run's recorder (and any tool on the topic) takes them.
+//!   recorded episodes into a live run's slab topic as that run's `Replayed` slabs:
+//!   the live run's id, job kind `Replayed`, this tool's own stream id
+//!   (`slab::replay_stream_id`) numbered 0, 1, 2, ...; every other byte as recorded.
+//!   The run's learners take them into their replay, its recorder records them, and
+//!   its evolver counts them (`replayed_slabs` in metrics.jsonl) but never takes
+//!   them for results of its jobs.
 //!
 //! Training a learner from a recording is `learn-offline` in the learner crate
 //! (launch/replay.sh --to-learner runs it).
@@ -24,7 +24,7 @@
 //! Figures are drawn with plotters' bitmap backend; their text is drawn here from
 //! an 8x8 bitmap font, because plotters' own text needs system fonts.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -42,7 +42,7 @@ use shared::env::{EnvName, EnvSpec};
 use shared::messages::{Heartbeat, Role};
 use shared::recording::{Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
 use shared::services::{send, send_in_place, wake, Endpoint, Wake};
-use shared::slab::{env_from_code, JobKind, TrajectorySlab};
+use shared::slab::{env_from_code, replay_stream_id, JobKind, TrajectorySlab};
 use shared::transport;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -173,15 +173,18 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
     let rec = open(path)?;
     let cfg = RunConfig::load(run_dir)?;
     if let Some(info) = rec.run_info() {
-        // The evolver takes its own run's slabs as results: replayed into their own run
-        // they would stand in for new evaluations.
+        // The run's learners already hold its own episodes (live or from their warm-up).
         if info.run_id == cfg.run.run_id {
             bail!(
-                "{} is a recording of run {}, the very run in {}: replaying a run into itself would feed the evolver its old results",
+                "{} is a recording of run {}, the very run in {}: its learners already have these episodes, replaying them would count each twice",
                 path.display(),
                 info.run_id,
                 run_dir.display()
             );
+        }
+        // Experience of another maze would teach the run's critic the wrong walls.
+        if !info.env.is_empty() && info.env != cfg.run.env.as_str() {
+            bail!("{} is a recording of {}, the run in {} is {}: replay a recording of the same env", path.display(), info.env, run_dir.display(), cfg.run.env.as_str());
         }
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
@@ -203,9 +206,7 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
 
     let start = Instant::now();
     let mut first_log_time = None;
-    // Consumers count gaps per (run, sim) stream, each numbered from 0: number every
-    // recorded sim's slabs afresh, 0, 1, 2, ... in the order this publisher sends them.
-    let mut next_sequence: HashMap<(u64, u32), u64> = HashMap::new();
+    let stream = replay_stream_id(std::process::id());
     let mut sent = 0u64;
     for entry in rec.entries() {
         let Entry::Slab(recorded) = entry? else { continue };
@@ -220,14 +221,16 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
                 std::thread::sleep(wait);
             }
         }
-        let h = &recorded.slab.header;
-        let next = next_sequence.entry((h.run_id, h.sim_id)).or_insert(0);
-        let sequence = *next;
-        *next += 1;
-        // Otherwise the slab as recorded, byte for byte.
+        if JobKind::from_u32(recorded.slab.header.job_kind) == Some(JobKind::Bench) {
+            continue;
+        }
         send_in_place(&slabs, |slab: &mut TrajectorySlab| {
             *slab = *recorded.slab;
-            slab.header.sequence = sequence;
+            let h = &mut slab.header;
+            h.run_id = run_id;
+            h.job_kind = JobKind::Replayed as u32;
+            h.sim_id = stream;
+            h.sequence = sent;
         })?;
         sent += 1;
         consumers.iter().for_each(wake);
@@ -292,15 +295,6 @@ struct Contents {
     max_generation: Option<u32>,
 }
 
-fn kind_name(kind: Option<JobKind>) -> &'static str {
-    match kind {
-        Some(JobKind::Population) => "population",
-        Some(JobKind::Improved) => "improved",
-        Some(JobKind::Bench) => "bench",
-        None => "unknown",
-    }
-}
-
 fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
     let mut c = Contents { info: rec.run_info(), ..Contents::default() };
     c.env = c.info.as_ref().and_then(|i| i.env.parse::<EnvName>().ok());
@@ -328,7 +322,7 @@ fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
                     episode: c.population_episodes + c.improved_episodes,
                     generation: h.generation,
                     policy_id: h.policy_id,
-                    kind: kind_name(kind),
+                    kind: kind.map_or("unknown", JobKind::name),
                     goal_distance: h.goal_distance,
                     bc: h.final_bc,
                 };
