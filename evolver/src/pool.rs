@@ -2,13 +2,13 @@
 //! sims are attached, and returns the results in job order (not arrival order), so
 //! that a run does not depend on how many sims it had or which was fastest.
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use shared::messages::{EvalJob, Role};
 use shared::policy::PARAM_COUNT;
 use shared::services::{send_in_place, Pub, Sub};
-use shared::slab::{SlabHeader, TrajectorySlab, JobKind};
+use shared::sequence::SequenceGaps;
+use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
 
 use crate::dispatch::{DispatchStats, Dispatcher};
 use crate::hub::Hub;
@@ -67,8 +67,8 @@ pub struct SimPool {
     slabs: Sub<TrajectorySlab>,
     env_code: u32,
     next_job_id: u64,
-    /// Per sim, the next slab sequence number expected.
-    next_sequence: HashMap<u32, u64>,
+    /// Per sim: the evolver is there from the start, so every gap is a loss.
+    gaps: SequenceGaps<u32>,
     pub totals: PoolTotals,
 }
 
@@ -79,7 +79,7 @@ impl SimPool {
             slabs: hub.ep.subscriber::<TrajectorySlab>()?,
             env_code,
             next_job_id: 0,
-            next_sequence: HashMap::new(),
+            gaps: SequenceGaps::default(),
             totals: PoolTotals::default(),
         })
     }
@@ -166,9 +166,8 @@ impl SimPool {
                 self.totals.replayed_slabs += 1;
                 continue;
             }
-            let expected = self.next_sequence.entry(h.sim_id).or_insert(0);
-            self.totals.lost_slabs += h.sequence.saturating_sub(*expected);
-            *expected = h.sequence + 1;
+            self.gaps.see(h.sim_id, h.sequence);
+            self.totals.lost_slabs = self.gaps.total();
             if h.job_id < base || h.job_id >= base + results.len() as u64 {
                 // A late duplicate of an earlier batch's job.
                 dispatch.stats.duplicates += 1;

@@ -38,6 +38,7 @@ use shared::env::EPISODE_STEPS;
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
 use shared::recording::Recording;
+use shared::sequence::SequenceGaps;
 use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
 use shared::transport;
 pub use shared::worker_link::Exit;
@@ -71,13 +72,12 @@ fn splitmix64(mut z: u64) -> u64 {
 #[derive(Clone, Debug, Default)]
 pub struct SlabIngest {
     run_id: u64,
-    /// Per publishing sim, the sequence number expected next.
-    next_sequence: HashMap<u32, u64>,
+    /// Per publishing sim (or replay tool).
+    gaps: SequenceGaps<u32>,
     /// Per sim, the sequence number after the last slab the warm-up read from the
     /// run's recording: live slabs below it are already in the replay.
     recorded: HashMap<u32, u64>,
     slabs: u64,
-    lost: u64,
     /// Live slabs skipped because the warm-up had them.
     already_recorded: u64,
     /// Of `slabs`, those a replay tool published (recorded episodes of another run).
@@ -94,20 +94,14 @@ impl SlabIngest {
         self.slabs
     }
 
-    /// Slabs known lost: gaps in a sim's sequence numbers.
+    /// Slabs known lost: gaps between the slabs seen of a sim. Not those before a
+    /// sim's first: a learner attached mid-run never could have had them.
     pub fn lost(&self) -> u64 {
-        self.lost
+        self.gaps.between()
     }
 
-    /// Counts one received slab of this run. A sim's first slab sets where its
-    /// numbers start: a learner attached mid-run never could have had the earlier
-    /// ones. A sequence number below the expected one is a restarted sim reusing
-    /// its id (its numbers start again at 0): not a loss either.
-    pub fn count(&mut self, sim_id: u32, sequence: u64) {
-        if let Some(expected) = self.next_sequence.get(&sim_id) {
-            self.lost += sequence.saturating_sub(*expected);
-        }
-        self.next_sequence.insert(sim_id, sequence + 1);
+    fn count(&mut self, sim_id: u32, sequence: u64) {
+        self.gaps.see(sim_id, sequence);
         self.slabs += 1;
     }
 

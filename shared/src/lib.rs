@@ -5,6 +5,7 @@
 //! - [`policy`]: the policy MLP's flat parameter layout and its plain-Rust forward.
 //! - [`slab`], [`messages`]: everything processes send each other.
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
+//! - [`sequence`]: loss counting from per-publisher sequence numbers.
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
 
 pub mod cli;
@@ -13,6 +14,7 @@ pub mod env;
 pub mod messages;
 pub mod policy;
 pub mod recording;
+pub mod sequence;
 pub mod services;
 pub mod slab;
 pub mod transport;

@@ -16,7 +16,7 @@
 //!
 //! `recorder --bench` measures the write path on synthetic slabs instead.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
@@ -39,6 +39,7 @@ use shared::recording::{
     next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
 };
 use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
+use shared::sequence::SequenceGaps;
 use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab};
 use evolver::run_dir::METRICS_FILE;
 use shared::transport;
@@ -101,32 +102,6 @@ enum Exit {
     Error,
 }
 
-/// Counts samples missing from per-publisher sequence numbers (each stream from 0).
-#[derive(Default)]
-struct Gaps {
-    next: HashMap<(u64, u32), u64>,
-    /// Missing before the first sample seen from a publisher (published before we attached).
-    at_start: u64,
-    /// Missing between samples seen.
-    between: u64,
-}
-
-impl Gaps {
-    fn see(&mut self, stream: (u64, u32), sequence: u64) {
-        match self.next.get_mut(&stream) {
-            None => self.at_start += sequence,
-            // A publisher that restarted (same sim id, sequence from 0 again) starts a new stream.
-            Some(next) if sequence < *next => {}
-            Some(next) => self.between += sequence - *next,
-        }
-        self.next.insert(stream, sequence + 1);
-    }
-
-    fn total(&self) -> u64 {
-        self.at_start + self.between
-    }
-}
-
 /// A generation's population while its members arrive.
 struct Partial {
     count: u32,
@@ -138,7 +113,7 @@ struct Partial {
 #[derive(Default)]
 struct Populations {
     open: BTreeMap<(u64, u32), Partial>,
-    gaps: Gaps,
+    gaps: SequenceGaps<u64>,
     /// Generations dropped because members never came (lost in the queue).
     incomplete: u64,
 }
@@ -146,7 +121,7 @@ struct Populations {
 impl Populations {
     /// Takes a member; returns the whole population once its last member arrived.
     fn add(&mut self, m: &PopulationMember) -> Option<(u64, u32, Vec<PopulationRow>)> {
-        self.gaps.see((m.run_id, 0), m.sequence);
+        self.gaps.see(m.run_id, m.sequence);
         if m.count == 0 || m.index >= m.count {
             return None;
         }
@@ -217,7 +192,7 @@ struct Recorder {
     writer: RecordingWriter<BufWriter<File>>,
     path: PathBuf,
     metrics: MetricsTail,
-    slab_gaps: Gaps,
+    slab_gaps: SequenceGaps<(u64, u32)>,
     populations: Populations,
     transitions: u64,
     bad_summaries: u64,
@@ -273,7 +248,7 @@ impl Recorder {
             writer,
             path,
             metrics: MetricsTail { path: run_dir.join(METRICS_FILE), offset: 0 },
-            slab_gaps: Gaps::default(),
+            slab_gaps: SequenceGaps::default(),
             populations: Populations::default(),
             transitions: 0,
             bad_summaries: 0,
@@ -365,7 +340,7 @@ impl Recorder {
             written,
             file_bytes: file.metadata()?.len(),
             missed_slabs: self.slab_gaps.total(),
-            missed_slabs_at_start: self.slab_gaps.at_start,
+            missed_slabs_at_start: self.slab_gaps.at_start(),
             missed_population_members: self.populations.gaps.total(),
             incomplete_populations: incomplete,
             bad_summary_lines: self.bad_summaries,
@@ -569,17 +544,6 @@ mod tests {
             };
             assert!(ty.split('|').any(|t| t == actual), "{key}: SUMMARY_KEYS says {ty}, the evolver writes {v} ({actual})");
         }
-    }
-
-    #[test]
-    fn sequence_gaps_are_counted_per_stream() {
-        let mut g = Gaps::default();
-        for (sim, seq) in [(0, 0), (1, 0), (0, 1), (0, 3), (1, 1), (2, 2), (0, 0), (0, 1)] {
-            g.see((7, sim), seq);
-        }
-        // sim 0 lost its slab 2, sim 2 was first seen at 2 (two before we attached), and
-        // sim 0's restart from 0 is a new stream, not a loss.
-        assert_eq!((g.between, g.at_start, g.total()), (1, 2, 3));
     }
 
     #[test]
