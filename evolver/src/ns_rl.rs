@@ -1,5 +1,13 @@
 //! The generation loop of NS-RL, mirroring the paper's Algorithm 1 (SPEC.md §4-5).
 //! NS-GA is the same loop without the improvement step (lines 13-31).
+//!
+//! Where the other baselines go: [`Search::run`] owns what every method shares (the
+//! generation count, stopping at the goal, checkpoints, interrupts) and
+//! [`Search::evaluate`] runs any batch of policies on the sims in job order; one
+//! generation of a method is [`Search::generation`]. NS-LC is this generation with
+//! NSGA-II over (novelty, local competition) in place of `ga::next_generation`;
+//! NS-ES is a generation of its own over a meta-population, with its extra state
+//! (meta-population, Adam moments) next to [`State`] in the checkpoint.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -328,6 +336,7 @@ impl Search<'_> {
         })
     }
 
+    /// Evaluates each individual once on the sims; results in the individuals' order.
     fn evaluate(&mut self, generation: u32, individuals: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {
         let first_job = self.sims.next_job_id();
         let requests: Vec<EvalRequest> = individuals
