@@ -54,6 +54,26 @@ fn two_sims_complete_every_job_once() {
 }
 
 #[test]
+fn a_sim_whose_episodes_outlast_the_peer_timeout_is_not_taken_for_dead() {
+    let _serial = serial();
+    // One Ant-Fall episode takes ~0.3 s of physics here, well over the 120 ms
+    // peer timeout: only the beats a sim sends during its episodes keep it alive.
+    let sets = ["ga.population=8", "ga.elites=2", "rl.k=3", "transport.heartbeat_ms=50", "transport.peer_timeout_ms=120"];
+    let run = Run::init("ant-fall", 5, 2, &sets);
+    let sim = run.sim(0);
+    let out = wait_with_timeout(run.evolver(), TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(wait_with_timeout(sim, TIMEOUT).status.success());
+    assert_complete(&run, 2);
+    let m = last(&run);
+    let episode_s = m["sim_s"].as_f64().unwrap() / POPULATION as f64;
+    assert!(episode_s > 0.12, "episodes took {episode_s:.3} s, no longer than the peer timeout: the test shows nothing");
+    // A sim taken for dead has its jobs re-issued: every job, were it silent during
+    // episodes. A stall of the machine now and then may still cost one.
+    assert!(m["reissued_jobs"].as_u64().unwrap() <= 2, "{m}");
+}
+
+#[test]
 fn kill_9_of_a_sim_mid_run_loses_nothing() {
     let _serial = serial();
     // Reference: the same run, undisturbed, on one sim.

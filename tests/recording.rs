@@ -266,7 +266,7 @@ fn republished_slabs_feed_a_live_runs_learner_and_leave_its_search_alone() {
     let live = tempfile::tempdir().unwrap();
     let live_id = init_run(live.path(), 11, GENERATIONS);
     let recorder = start_recorder(live.path(), &[]);
-    let learner = start_and_wait("learner", &["serve", "--learner-id", "0"], live.path(), "serving run");
+    let learner = start_and_wait("learner", &["serve", "--learner-id", "0"], live.path(), "joined run");
     let evolver = start_and_wait("evolver", &["run"], live.path(), &format!("run {live_id} in"));
     let out = Command::new(bin("replay"))
         .args([s(&f.recording), "--republish", "--pace", "max", "--run-dir", s(live.path())])
@@ -285,7 +285,7 @@ fn republished_slabs_feed_a_live_runs_learner_and_leave_its_search_alone() {
     let metrics = std::fs::read_to_string(live.path().join("metrics.jsonl")).unwrap();
     let last: Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
     assert_eq!(last["replayed_slabs"], replayed, "{last}");
-    assert_eq!(last["episodes"], replayed, "{last}");
+    assert_eq!(last["episodes"], GENERATIONS as usize * POPULATION, "{last}");
     assert_eq!(last["lost_slabs"], 0, "{last}");
     assert_eq!(
         std::fs::read_to_string(live.path().join("archive.csv")).unwrap(),

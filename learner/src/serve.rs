@@ -310,8 +310,6 @@ impl Learner {
         if warm.files > 0 {
             eprintln!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
         }
-        // Its ports are open from here on: whoever waits for this line misses no slab.
-        eprintln!("learner {learner_id}: serving run {} on {device:?}", cfg.run.run_id);
         Ok(learner)
     }
 

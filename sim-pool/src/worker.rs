@@ -18,10 +18,12 @@ use shared::transport;
 pub use shared::worker_link::Exit;
 use shared::worker_link::WorkerLink;
 
-use crate::env::AntEnv;
+use crate::env::{Action, AntEnv, Observation};
 
 /// Job ids remembered to drop duplicates of re-issued jobs.
 const REMEMBERED_JOBS: usize = 4096;
+/// Env steps between looks at the heartbeat clock during an episode (~20 ms of physics).
+const HEARTBEAT_CHECK_STEPS: usize = 50;
 
 /// One job taken off the wire.
 struct QueuedJob {
@@ -146,12 +148,23 @@ impl SimWorker {
 
     /// Runs the episode straight into a loaned slab and publishes it.
     fn run_job(&mut self, queued: &QueuedJob) -> anyhow::Result<()> {
-        let (env, env_name, sim_id, run_id, sequence) = (&mut self.env, self.env_name, self.sim_id, self.run_id, self.slab_sequence);
+        let (env, link, env_name, sim_id, run_id, sequence) = (&mut self.env, &mut self.link, self.env_name, self.sim_id, self.run_id, self.slab_sequence);
+        let mut beat_failed = None;
         send_in_place(&self.slabs, |slab: &mut TrajectorySlab| {
             let start = Instant::now();
             let policy = &queued.policy;
             let j = queued.job;
-            let end = env.run_episode(j.episode_seed, &mut |o, a| policy.act(o, a), &mut slab.obs, &mut slab.act);
+            let mut step = 0;
+            let mut controller = |o: &Observation, a: &mut Action| {
+                policy.act(o, a);
+                // Beat during the episode too: on a crowded machine one episode can
+                // outlast the evolver's peer timeout, and a live sim must not look dead.
+                step += 1;
+                if step % HEARTBEAT_CHECK_STEPS == 0 && beat_failed.is_none() {
+                    beat_failed = link.heartbeat_if_due().err();
+                }
+            };
+            let end = env.run_episode(j.episode_seed, &mut controller, &mut slab.obs, &mut slab.act);
             slab.header = SlabHeader {
                 run_id,
                 job_id: j.job_id,
@@ -171,6 +184,9 @@ impl SimWorker {
                 reserved: 0,
             };
         })?;
+        if let Some(e) = beat_failed {
+            return Err(e);
+        }
         self.slab_sequence += 1;
         self.link.beat.work_units += EPISODE_STEPS as u64;
         self.link.wake_evolver();
