@@ -139,3 +139,51 @@ fn a_learner_attached_mid_run_warms_its_replay_from_the_recording() {
     wait_with_timeout(recorder, TIMEOUT);
     assert!(run.cleanup().status.success());
 }
+
+#[test]
+fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
+    let _serial = serial();
+    let generations = 6;
+    let run = Run::init_algo("ant-maze", "ns-rl", 4, generations, &sets());
+    let sim = run.sim(0);
+    let learner = run.learner(0);
+    let evolver = run.evolver();
+    run.wait_generations(2, TIMEOUT);
+    kill(&evolver, libc::SIGTERM);
+    let out = wait_with_timeout(evolver, TIMEOUT);
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    wait_with_timeout(sim, TIMEOUT);
+    let first = wait_with_timeout(learner, TIMEOUT);
+    let first: serde_json::Value = serde_json::from_slice(&first.stdout).unwrap();
+    assert_eq!(first["critic_from_generation"], serde_json::Value::Null, "a fresh run has nothing to continue from: {first}");
+    let checkpoint: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.path().join("checkpoint.json")).unwrap()).unwrap();
+    let resume_at = checkpoint["generation"].as_u64().unwrap();
+    assert!(resume_at >= 2 && resume_at < generations as u64, "{resume_at}");
+
+    // The learner left snapshots of its critic, one per generation it worked in.
+    let snapshots: Vec<String> = std::fs::read_dir(run.path().join("learners")).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(snapshots.iter().any(|n| n == "learner-0.before-gen-1.safetensors"), "{snapshots:?}");
+
+    let sim = run.sim(0);
+    let learner = run.learner(0);
+    let resumed = Command::new(bin("evolver"))
+        .args(["run", "--resume", "--run-dir"])
+        .arg(run.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_timeout(resumed, TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    wait_with_timeout(sim, TIMEOUT);
+    let out = wait_with_timeout(learner, TIMEOUT);
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // The snapshot taken before the generation the run resumed at, or before the one
+    // ahead of it when the stop came ahead of that generation's improvement step.
+    let from = summary["critic_from_generation"].as_u64().unwrap_or_else(|| panic!("no critic restored: {summary}"));
+    assert!(from == resume_at || from + 1 == resume_at, "resumed at {resume_at}, critic from {from}");
+    let log = std::fs::read_to_string(run.learner_log(0)).unwrap();
+    assert!(log.contains(&format!("critic it had before generation {from}")), "{log}");
+    assert_eq!(run.metrics().len(), generations as usize);
+    assert!(run.cleanup().status.success());
+}

@@ -6,6 +6,8 @@
 //! Each improvement copies an individual into the actor and the target actor,
 //! runs M updates towards the goal, and hands the actor's weights back.
 
+use std::path::Path;
+
 use anyhow::{ensure, Context};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -31,6 +33,10 @@ pub struct ImproveStats {
     pub mean_q: f64,
     pub updates: usize,
 }
+
+/// Tensor names in a critic file.
+const CRITIC_TENSOR: &str = "critic";
+const TARGET_CRITIC_TENSOR: &str = "target_critic";
 
 pub struct Ddpg {
     config: DdpgConfig,
@@ -84,6 +90,32 @@ impl Ddpg {
 
     pub fn critic(&self) -> &Critic {
         &self.critic
+    }
+
+    pub fn target_critic(&self) -> &Critic {
+        &self.target_critic
+    }
+
+    /// Writes the critic and the target critic (safetensors, one flat F32 tensor
+    /// each): what a learner has learned over the run, beyond its replay. The Adam
+    /// moments are not in it (tch does not expose them).
+    pub fn save_critics(&self, path: &Path) -> anyhow::Result<()> {
+        let tensors = [(CRITIC_TENSOR, self.critic.to_flat()?), (TARGET_CRITIC_TENSOR, self.target_critic.to_flat()?)]
+            .map(|(name, flat)| (name, Tensor::from_slice(&flat)));
+        Tensor::write_safetensors(&tensors, path).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// Loads what [`Ddpg::save_critics`] wrote, into the critics in place (their
+    /// optimiser keeps its tensors; its moments start afresh).
+    pub fn load_critics(&mut self, path: &Path) -> anyhow::Result<()> {
+        let tensors = Tensor::read_safetensors(path).with_context(|| format!("cannot read {}", path.display()))?;
+        for (name, critic) in [(CRITIC_TENSOR, &self.critic), (TARGET_CRITIC_TENSOR, &self.target_critic)] {
+            let tensor = tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t).with_context(|| format!("{} has no tensor {name:?}", path.display()))?;
+            let flat = Vec::<f32>::try_from(&tensor.to_kind(Kind::Float).reshape([-1])).context("cannot read a saved critic")?;
+            params::load_flat(critic.params(), &flat).with_context(|| format!("{}: {name}", path.display()))?;
+        }
+        self.critic_opt = adam(self.critic.var_store(), self.config.critic_lr)?;
+        Ok(())
     }
 
     pub fn actor(&self) -> &TchActor {
@@ -351,5 +383,30 @@ mod tests {
         let mut bad = DdpgConfig::preset(Preset::Paper);
         bad.gamma = 1.5;
         assert!(Ddpg::new(bad, Device::Cpu, 0).err().unwrap().to_string().contains("gamma"));
+    }
+
+    #[test]
+    fn saved_critics_load_exactly_into_another_learner() {
+        let mut trained = point_mass_learner(DdpgConfig::preset(Preset::Paper), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        trained.improve(&small_random_policy(&mut rng), [1.0, -1.0], 20).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("critics.safetensors");
+        trained.save_critics(&path).unwrap();
+
+        let mut fresh = point_mass_learner(DdpgConfig::preset(Preset::Paper), 2);
+        assert_ne!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
+        fresh.load_critics(&path).unwrap();
+        assert_eq!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
+        assert_eq!(fresh.target_critic().to_flat().unwrap(), trained.target_critic().to_flat().unwrap());
+        // The loaded critic trains on (its optimiser holds the same tensors).
+        fresh.improve(&small_random_policy(&mut rng), [1.0, -1.0], 5).unwrap();
+        assert_ne!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
+
+        // A file of other tensors is refused with its name.
+        let other = dir.path().join("other.safetensors");
+        Tensor::write_safetensors(&[("critic", Tensor::from_slice(&[1.0f32, 2.0]))], &other).unwrap();
+        let err = format!("{:#}", fresh.load_critics(&other).unwrap_err());
+        assert!(err.contains("other.safetensors"), "{err}");
     }
 }

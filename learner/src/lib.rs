@@ -8,6 +8,7 @@
 //! - [`device`]: device choice (CUDA loading) and torch threads.
 //! - [`bench`]: update throughput against a bare tch loop.
 //! - [`serve`]: the learner process of a run (`learner serve`).
+//! - [`snapshot`]: critic snapshots in the run directory, for resumed runs.
 
 pub mod actor;
 pub mod bench;
@@ -17,6 +18,7 @@ pub mod device;
 pub mod params;
 pub mod replay;
 pub mod serve;
+pub mod snapshot;
 
 pub use actor::TchActor;
 pub use critic::Critic;

@@ -46,6 +46,7 @@ use shared::worker_link::WorkerLink;
 use tch::Device;
 
 use crate::ddpg::{Ddpg, ImproveStats};
+use crate::snapshot::Snapshots;
 
 /// Job ids remembered to drop duplicates of re-sent jobs.
 const REMEMBERED_JOBS: usize = 4096;
@@ -261,6 +262,8 @@ pub struct Summary {
     pub already_recorded: u64,
     /// Of `slabs`, those `replay --republish` published into the run.
     pub replayed_slabs: u64,
+    /// The generation of the critic snapshot it continued from (a resumed run).
+    pub critic_from_generation: Option<u32>,
 }
 
 /// The learner's ports; heartbeats, run control and signals go through the link.
@@ -296,6 +299,10 @@ pub struct Learner {
     recent: RecentIds,
     duplicate_jobs: u64,
     jobs_without_data: u64,
+    /// Critic snapshots in the run directory (none for a learner made by `new`).
+    snapshots: Option<Snapshots>,
+    /// The generation of the snapshot this learner continued from.
+    restored_from: Option<u32>,
 }
 
 impl Learner {
@@ -305,6 +312,8 @@ impl Learner {
         let cfg = RunConfig::load(run_dir)?;
         let iox = transport::load_iceoryx_config(run_dir)?;
         let mut learner = Learner::new(&cfg, iox, learner_id, device)?;
+        // An evolver resumed from an older periodic checkpoint needs an older snapshot.
+        learner.snapshots = Some(Snapshots::new(run_dir, learner_id, cfg.run.checkpoint_every as usize + 1));
         // Before the first heartbeat: the evolver sends no job until we are warm.
         let warm = learner.warm_up(run_dir)?;
         if warm.files > 0 {
@@ -399,6 +408,8 @@ impl Learner {
             recent: RecentIds::default(),
             duplicate_jobs: 0,
             jobs_without_data: 0,
+            snapshots: None,
+            restored_from: None,
         })
     }
 
@@ -439,6 +450,7 @@ impl Learner {
             jobs_without_data: self.jobs_without_data,
             already_recorded: self.ingest.already_recorded(),
             replayed_slabs: self.ingest.replayed(),
+            critic_from_generation: self.restored_from,
         }
     }
 
@@ -505,6 +517,12 @@ impl Learner {
     /// cut the job short (the evolver re-issues it once we have left).
     fn run_job(&mut self, job: &LearnJob) -> anyhow::Result<bool> {
         let start = Instant::now();
+        if let Some(snapshots) = &mut self.snapshots {
+            if let Some(g) = snapshots.before_job(&mut self.ddpg, job.generation)? {
+                eprintln!("learner {}: continues with the critic it had before generation {g} (Adam moments start afresh)", self.id);
+                self.restored_from = Some(g);
+            }
+        }
         // The freshest replay the job can have.
         self.drain_slabs()?;
         let replay_size = self.ddpg.replay().len() as u64;
