@@ -166,14 +166,7 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
 
     let sim = run.sim(0);
     let learner = run.learner(0);
-    let resumed = Command::new(bin("evolver"))
-        .args(["run", "--resume", "--run-dir"])
-        .arg(run.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_timeout(resumed, TIMEOUT);
+    let out = wait_with_timeout(run.resumed_evolver(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     wait_with_timeout(sim, TIMEOUT);
     let out = wait_with_timeout(learner, TIMEOUT);

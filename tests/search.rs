@@ -94,14 +94,7 @@ fn resume_gives_the_same_archive_as_an_uninterrupted_run() {
     assert!(stderr(&again).contains("--resume"), "{}", stderr(&again));
 
     let sims: Vec<_> = (0..2).map(|i| cut.sim(i)).collect();
-    let resumed = Command::new(bin("evolver"))
-        .args(["run", "--resume", "--run-dir"])
-        .arg(cut.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_timeout(resumed, TIMEOUT);
+    let out = wait_with_timeout(cut.resumed_evolver(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     for s in sims {
         wait_with_timeout(s, TIMEOUT);

@@ -76,8 +76,19 @@ impl Run {
     }
 
     pub fn evolver(&self) -> Child {
+        self.evolver_with(&[])
+    }
+
+    /// The evolver continuing the run from its checkpoint.
+    pub fn resumed_evolver(&self) -> Child {
+        self.evolver_with(&["--resume"])
+    }
+
+    fn evolver_with(&self, flags: &[&str]) -> Child {
         Command::new(bin("evolver"))
-            .args(["run", "--run-dir"])
+            .arg("run")
+            .args(flags)
+            .arg("--run-dir")
             .arg(self.path())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
