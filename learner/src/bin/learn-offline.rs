@@ -114,7 +114,8 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let device = TorchSettings { device: cli.device, threads: cli.threads }.apply()?;
     let mut ddpg = Ddpg::new(config, device, cli.seed)?;
 
-    // The replay: every episode of the search, in the order it was recorded.
+    // The replay: every episode the run's live learners took (the search's, and what
+    // a replay tool published into the run), in the order it was recorded.
     let start = Instant::now();
     let mut episodes = 0usize;
     let mut last_population = None;
@@ -122,7 +123,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         match entry? {
             Entry::Slab(s) if cli.max_episodes.is_none_or(|m| episodes < m) => {
                 let kind = JobKind::from_u32(s.slab.header.job_kind);
-                if !matches!(kind, Some(JobKind::Population | JobKind::Improved)) {
+                if !matches!(kind, Some(JobKind::Population | JobKind::Improved | JobKind::Replayed)) {
                     continue;
                 }
                 let steps = s.slab.transitions().min(EPISODE_STEPS);
@@ -134,7 +135,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         }
     }
     if episodes == 0 {
-        bail!("{} holds no episode of the search (population or improved slabs) to learn from", cli.recording.display());
+        bail!("{} holds no episode to learn from (population, improved or replayed slabs)", cli.recording.display());
     }
     println!(
         "{}",
