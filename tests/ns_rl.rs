@@ -181,26 +181,29 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
     assert!(run.cleanup().status.success());
 }
 
-/// With one sim and one learner every slab reaches the learner's replay in job
-/// order, so NS-RL repeats itself exactly for a seed (with more sims the replay
-/// follows arrival order: see the README's note on determinism).
+/// A learner adds each generation's episodes to its replay in job order, whichever
+/// sim ran them: with one learner, NS-RL repeats a seed exactly with any number of
+/// sims (with more learners, jobs go to whichever is free).
 #[test]
-fn one_sim_and_one_learner_repeat_a_seed_exactly() {
+fn with_one_learner_a_seed_gives_the_same_archive_with_one_and_two_sims() {
     let _serial = serial();
-    let archive = |seed| {
-        let run = Run::init_algo("ant-maze", "ns-rl", seed, 3, &sets());
-        let (sim, learner) = (run.sim(0), run.learner(0));
+    let archive = |sims: u32| {
+        let run = Run::init_algo("ant-maze", "ns-rl", 9, 3, &sets());
+        let sims: Vec<_> = (0..sims).map(|i| run.sim(i)).collect();
+        let learner = run.learner(0);
         // Joined before the evolver starts, so that every generation has its RL step.
         wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);
         let out = wait_with_timeout(run.evolver(), TIMEOUT);
         assert!(out.status.success(), "{}", stderr(&out));
-        wait_with_timeout(sim, TIMEOUT);
+        for s in sims {
+            wait_with_timeout(s, TIMEOUT);
+        }
         wait_with_timeout(learner, TIMEOUT);
         assert!(run.metrics().iter().all(|m| m["rl_step"] == "ran"), "{:?}", run.metrics());
         assert!(run.cleanup().status.success());
         run.archive()
     };
-    let first = archive(9);
-    assert!(first.contains("rl-improved"));
-    assert_eq!(first, archive(9));
+    let one = archive(1);
+    assert!(one.contains("rl-improved"));
+    assert_eq!(one, archive(2));
 }

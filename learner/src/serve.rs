@@ -7,15 +7,18 @@
 //! heartbeat interval:
 //! 1. a signal (SIGINT/SIGTERM) or a RunControl state other than Running: send a
 //!    `leaving` heartbeat and stop; the evolver silent too long: stop with an error;
-//! 2. drain every slab that has arrived into the replay (one copy per transition,
-//!    from the shared-memory sample into the replay's arrays);
+//! 2. take every slab that has arrived (its episode copied out of shared memory:
+//!    the slab service drops a slow subscriber's oldest samples);
 //! 3. queue the jobs addressed to this learner, dropping job ids already seen;
 //! 4. heartbeat when due;
-//! 5. run the oldest queued job, or sleep until woken.
+//! 5. run the oldest queued job, or sleep until woken. Before a job, the episodes
+//!    taken enter the replay in job order (the order the evolver issued them, not
+//!    the order sims finished them), so that with one learner a seed's run is the
+//!    same with any number of sims.
 //!
 //! A job's updates run in chunks of [`UPDATES_PER_CHUNK`]; between chunks the
-//! learner drains slabs (the slab service drops a slow subscriber's oldest samples)
-//! and heartbeats when due, so a long job neither loses data nor looks dead.
+//! learner takes slabs and heartbeats when due, so a long job neither loses data
+//! nor looks dead; what it takes enters the replay before the next job.
 //!
 //! A learner that attaches to a running run first warms its replay from the run's
 //! recordings (RUN_DIR/recording*.mcap, read up to the last complete chunk), then
@@ -34,7 +37,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shared::config::RunConfig;
-use shared::env::EPISODE_STEPS;
+use shared::env::{ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
 use shared::recording::Recording;
@@ -83,7 +86,22 @@ pub struct SlabIngest {
     already_recorded: u64,
     /// Of `slabs`, those a replay tool published (recorded episodes of another run).
     replayed: u64,
+    /// Received, not yet in the replay: they enter it in job order before a job.
+    pending: Vec<PendingEpisode>,
 }
+
+/// An episode copied out of its slab, waiting to enter the replay.
+#[derive(Clone, Debug)]
+struct PendingEpisode {
+    job_id: u64,
+    obs: Vec<[f32; OBS_DIM]>,
+    act: Vec<[f32; ACT_DIM]>,
+}
+
+/// Received episodes held back at most: past this many (a population far larger
+/// than the paper's 50, or a learner in a run that sends it no job) they enter the
+/// replay at once, in arrival order.
+const MAX_PENDING_EPISODES: usize = 512;
 
 impl SlabIngest {
     pub fn new(run_id: u64) -> SlabIngest {
@@ -130,9 +148,10 @@ impl SlabIngest {
         Ok(true)
     }
 
-    /// Moves every slab that has arrived into `ddpg`'s replay, reading each in
-    /// place in shared memory. Returns the number of slabs of this run taken.
-    pub fn drain(&mut self, slabs: &Sub<TrajectorySlab>, ddpg: &mut Ddpg) -> anyhow::Result<usize> {
+    /// Takes every slab that has arrived, copying its episode out of shared memory;
+    /// the episodes enter the replay at the next [`SlabIngest::flush`]. Returns the
+    /// number of slabs of this run taken.
+    pub fn receive(&mut self, slabs: &Sub<TrajectorySlab>, ddpg: &mut Ddpg) -> anyhow::Result<usize> {
         let mut taken = 0;
         while let Some(sample) = slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
             let slab = sample.payload();
@@ -149,10 +168,36 @@ impl SlabIngest {
             if JobKind::from_u32(h.job_kind) == Some(JobKind::Replayed) {
                 self.replayed += 1;
             }
-            ddpg.push_episode(&slab.obs[..=steps], &slab.act[..steps])?;
+            self.pending.push(PendingEpisode { job_id: h.job_id, obs: slab.obs[..=steps].to_vec(), act: slab.act[..steps].to_vec() });
             taken += 1;
+            if self.pending.len() >= MAX_PENDING_EPISODES {
+                self.flush(ddpg)?;
+            }
         }
         Ok(taken)
+    }
+
+    /// Moves the received episodes into the replay in job order, the order the
+    /// evolver issued them in, not the order sims finished them: so a seed's run
+    /// fills the replay the same way with any number of sims.
+    pub fn flush(&mut self, ddpg: &mut Ddpg) -> anyhow::Result<()> {
+        self.pending.sort_by_key(|e| e.job_id);
+        for e in self.pending.drain(..) {
+            ddpg.push_episode(&e.obs, &e.act)?;
+        }
+        Ok(())
+    }
+
+    /// [`SlabIngest::receive`], then [`SlabIngest::flush`].
+    pub fn drain(&mut self, slabs: &Sub<TrajectorySlab>, ddpg: &mut Ddpg) -> anyhow::Result<usize> {
+        let taken = self.receive(slabs, ddpg)?;
+        self.flush(ddpg)?;
+        Ok(taken)
+    }
+
+    /// Transitions received and not yet in the replay.
+    pub fn pending_transitions(&self) -> usize {
+        self.pending.iter().map(|e| e.act.len()).sum()
     }
 }
 
@@ -434,6 +479,11 @@ impl Learner {
         self.ingest.drain(&self.wire.slabs, &mut self.ddpg)
     }
 
+    /// Transitions in the replay and received for it.
+    fn held(&self) -> usize {
+        self.ddpg.replay().len() + self.ingest.pending_transitions()
+    }
+
     pub fn summary(&self, exit: Option<Exit>) -> Summary {
         let beat = &self.wire.link.beat;
         Summary {
@@ -473,7 +523,7 @@ impl Learner {
                 self.leave()?;
                 return Ok(exit);
             }
-            self.drain_slabs()?;
+            self.ingest.receive(&self.wire.slabs, &mut self.ddpg)?;
             self.drain_jobs()?;
             self.heartbeat_if_due()?;
             match self.queue.pop_front() {
@@ -489,11 +539,11 @@ impl Learner {
     }
 
     fn heartbeat(&mut self) -> anyhow::Result<()> {
-        self.wire.heartbeat(self.ddpg.replay().len(), self.ingest.lost())
+        self.wire.heartbeat(self.held(), self.ingest.lost())
     }
 
     fn heartbeat_if_due(&mut self) -> anyhow::Result<()> {
-        self.wire.heartbeat_if_due(self.ddpg.replay().len(), self.ingest.lost())
+        self.wire.heartbeat_if_due(self.held(), self.ingest.lost())
     }
 
     /// Queues the jobs addressed to this learner, each job id once.
@@ -539,8 +589,9 @@ impl Learner {
                 if wire.link.signalled() {
                     return Ok(false);
                 }
-                ingest.drain(&wire.slabs, ddpg)?;
-                wire.heartbeat_if_due(ddpg.replay().len(), ingest.lost())?;
+                // Taken, not added: the replay stays as the job found it.
+                ingest.receive(&wire.slabs, ddpg)?;
+                wire.heartbeat_if_due(ddpg.replay().len() + ingest.pending_transitions(), ingest.lost())?;
                 Ok(true)
             })
             .with_context(|| format!("learn job {} (policy {})", job.job_id, job.policy_id))?;
@@ -603,7 +654,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use shared::config::{DdpgConfig, Preset};
-    use shared::env::{ACT_DIM, OBS_DIM};
+
     use shared::policy::Policy;
 
     #[test]
