@@ -12,15 +12,19 @@ usage() {
 usage: launch/replay.sh RECORDING MODE [options]
 
 RECORDING              an nsrl recording, e.g. runs/RUN/recording.mcap (one a killed
-                       recorder left is read up to its last finished chunk)
+                       recorder left is read up to its last finished chunk); for
+                       --report also a run directory: all its recordings as one run
+                       (a resumed run has recording.mcap, recording-1.mcap, ...)
 
 modes:
   --report [--out DIR]   print a summary (episodes, generations, best goal distance,
                          first success) and write PNGs: the archive's BCs over the maze
                          at 20/40/60/80/100% of the generations (the paper's Figs. 6-8)
                          and the k policies' novelty before/after improvement (Fig. 4,
-                         NS-RL runs only). DIR defaults to a `report` folder beside
-                         RECORDING; report.json there holds the summary.
+                         NS-RL runs only). Each job's episode counts once, as in
+                         metrics.jsonl. DIR defaults to a `report` folder beside
+                         RECORDING (inside a run directory); report.json there holds
+                         the summary.
   --to-learner [...]     train NS-RL's DDPG learner from the recorded episodes and
                          improve policies towards a goal; prints JSON lines. Options:
                          --goal X,Y --policies N --steps M --preset P --max-episodes N
@@ -48,7 +52,8 @@ die() { printf 'replay.sh: %s (see launch/replay.sh --help)\n' "$*" >&2; exit 2;
 case "$1" in -h|--help) usage; exit 0 ;; esac
 recording=$1; shift
 case "$recording" in -*) die "the first argument must be the recording, got '$recording'" ;; esac
-[ -f "$recording" ] || die "no recording at '$recording'"
+# A run directory stands for all its recordings (--report reads them as one run).
+[ -f "$recording" ] || { [ -d "$recording" ] && [ "${1:-}" = --report ]; } || die "no recording at '$recording' (a run directory is taken by --report only)"
 [ $# -ge 1 ] || die "say what to do: --report, --to-learner, --republish, --check or --export"
 
 need() {

@@ -576,3 +576,45 @@ fn files_that_are_not_nsrl_recordings_get_clear_errors() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("unknown mode '--fly'"), "{}", stderr(&out));
 }
+
+#[test]
+fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let generations = 4;
+    init_run(dir.path(), 13, generations);
+    let recorder = start_recorder(dir.path(), &[]);
+    let sim0 = sim(dir.path(), 0);
+    let evolver = spawn("evolver", &["run"], dir.path());
+    let metrics = dir.path().join("metrics.jsonl");
+    let start = Instant::now();
+    while std::fs::read_to_string(&metrics).unwrap_or_default().lines().count() < 2 {
+        assert!(start.elapsed() < TIMEOUT, "no two generations");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill(&evolver, libc::SIGTERM);
+    assert_eq!(wait_with_timeout(evolver, TIMEOUT).status.code(), Some(130));
+    wait_with_timeout(sim0, TIMEOUT);
+    wait_with_timeout(recorder, TIMEOUT);
+
+    // The resumed run records into recording-1.mcap and re-runs the generation it was stopped in.
+    let recorder = start_recorder(dir.path(), &[]);
+    let sim0 = sim(dir.path(), 0);
+    let out = wait_with_timeout(spawn("evolver", &["run", "--resume"], dir.path()), TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    wait_with_timeout(sim0, TIMEOUT);
+    wait_with_timeout(recorder, TIMEOUT);
+    cleanup(dir.path());
+    assert!(dir.path().join("recording-1.mcap").exists());
+
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = replay(&[s(dir.path()), "--report", "--out", s(out_dir.path())]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.path().join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["recordings"].as_array().unwrap().len(), 2, "{report}");
+    // Exactly the run's episodes, as metrics.jsonl counts them.
+    let last: Value = serde_json::from_str(std::fs::read_to_string(&metrics).unwrap().lines().last().unwrap()).unwrap();
+    assert_eq!(report["episodes"], last["episodes"], "{report}");
+    assert_eq!(report["episodes"], generations as usize * POPULATION, "{report}");
+    assert_eq!(report["generations"], generations, "{report}");
+}

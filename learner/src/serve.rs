@@ -40,7 +40,7 @@ use shared::config::RunConfig;
 use shared::env::{ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::services::{send_in_place, wait_for_wake, Endpoint, Pub, Sub, Wake};
-use shared::recording::Recording;
+use shared::recording::{self, Recording};
 use shared::sequence::SequenceGaps;
 use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
 use shared::transport;
@@ -374,14 +374,7 @@ impl Learner {
     /// also holds are skipped by (sim, sequence). Older recordings belong to earlier
     /// sessions of a resumed run, whose sims numbered their slabs afresh.
     pub fn warm_up(&mut self, run_dir: &Path) -> anyhow::Result<WarmUp> {
-        let mut paths: Vec<std::path::PathBuf> = std::fs::read_dir(run_dir)
-            .with_context(|| format!("cannot list {}", run_dir.display()))?
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("recording") && n.ends_with(".mcap")))
-            .collect();
-        // recording.mcap, recording-1.mcap, ...: oldest first.
-        paths.sort_by_key(|p| (p.as_os_str().len(), p.clone()));
+        let paths = recording::run_recordings(run_dir).with_context(|| format!("cannot list {}", run_dir.display()))?;
         let mut warm = WarmUp::default();
         for (i, path) in paths.iter().enumerate() {
             let newest = i + 1 == paths.len();

@@ -1208,6 +1208,25 @@ fn layout_difference(theirs: &Value, ours: &Value) -> Option<String> {
     None
 }
 
+/// A run's recordings, oldest first: recording.mcap, recording-1.mcap, ...
+pub fn run_recordings(run_dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut numbered: Vec<(u32, PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(run_dir)? {
+        let path = entry?.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
+        let number = if name == RECORDING_FILE {
+            Some(0)
+        } else {
+            name.strip_prefix("recording-").and_then(|n| n.strip_suffix(".mcap")).and_then(|n| n.parse().ok()).filter(|&n| n > 0)
+        };
+        if let Some(n) = number {
+            numbered.push((n, path));
+        }
+    }
+    numbered.sort();
+    Ok(numbered.into_iter().map(|(_, p)| p).collect())
+}
+
 /// The path a new recording of `run_dir` goes to: recording.mcap, or
 /// recording-N.mcap where earlier ones exist (a resumed run keeps its first file).
 pub fn next_recording_path(run_dir: &Path) -> PathBuf {
@@ -1225,6 +1244,17 @@ mod tests {
     use std::mem::offset_of;
 
     use crate::slab::SlabHeader;
+
+    #[test]
+    fn a_run_s_recordings_come_oldest_first() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["recording-10.mcap", "recording.mcap", "recording-2.mcap", "recording-x.mcap", "other.mcap", "recording-0.mcap"] {
+            std::fs::write(dir.path().join(name), b"").unwrap();
+        }
+        let names: Vec<String> = run_recordings(dir.path()).unwrap().iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, ["recording.mcap", "recording-2.mcap", "recording-10.mcap"]);
+        assert_eq!(next_recording_path(dir.path()).file_name().unwrap(), "recording-1.mcap");
+    }
 
     fn info() -> RunInfo {
         RunInfo {

@@ -2,8 +2,9 @@
 //!
 //! - `replay RECORDING --check`: how much of the file is readable (a killed
 //!   recorder's file reads up to its last finished chunk).
-//! - `replay RECORDING --report [--out DIR]`: a summary (episodes, generations, best
-//!   goal distance, first success) and the paper's figures as PNGs: the archive's BCs
+//! - `replay RECORDING|RUN_DIR --report [--out DIR]`: a summary (episodes, generations,
+//!   best goal distance, first success; each job's episode once, a resumed run's
+//!   recordings read as one) and the paper's figures as PNGs: the archive's BCs
 //!   over the maze at 20/40/60/80/100% of the run's generations (Figs. 6-8), and the
 //!   k improved policies' mean novelty before and after improvement (Fig. 4).
 //! - `replay RECORDING --export DIR`: the messages as plain files for tools without
@@ -24,7 +25,7 @@
 //! Figures are drawn with plotters' bitmap backend; their text is drawn here from
 //! an 8x8 bitmap font, because plotters' own text needs system fonts.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -40,7 +41,7 @@ use serde::Serialize;
 use shared::config::RunConfig;
 use shared::env::{EnvName, EnvSpec};
 use shared::messages::{Heartbeat, Role};
-use shared::recording::{Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
+use shared::recording::{self, Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
 use shared::services::{send, send_in_place, wake, Endpoint, Wake};
 use shared::slab::{env_from_code, replay_stream_id, JobKind, TrajectorySlab};
 use shared::transport;
@@ -57,7 +58,8 @@ enum Pace {
 #[command(name = "replay", version, about = "Reads an nsrl recording: check it, report on it, or publish its slabs into a live run")]
 #[command(group(ArgGroup::new("mode").required(true).args(["check", "report", "export", "republish"])))]
 struct Cli {
-    /// The recording (RUN_DIR/recording.mcap).
+    /// The recording (RUN_DIR/recording.mcap); for --report also a run directory,
+    /// whose recordings (one per start of a resumed run) are read as one.
     recording: PathBuf,
     /// Say how much of the file is readable and how much at its end is lost.
     #[arg(long)]
@@ -92,7 +94,8 @@ fn main() -> ExitCode {
     } else if let Some(dir) = &cli.export {
         export(&cli.recording, dir)
     } else if cli.report {
-        let out = cli.out.clone().unwrap_or_else(|| cli.recording.parent().unwrap_or(Path::new(".")).join("report"));
+        let beside = if cli.recording.is_dir() { cli.recording.as_path() } else { cli.recording.parent().unwrap_or(Path::new(".")) };
+        let out = cli.out.clone().unwrap_or_else(|| beside.join("report"));
         report(&cli.recording, &out)
     } else {
         republish(&cli.recording, cli.run_dir.as_deref().expect("clap requires --run-dir"), cli.pace)
@@ -295,9 +298,63 @@ struct Contents {
     max_generation: Option<u32>,
 }
 
-fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
-    let mut c = Contents { info: rec.run_info(), ..Contents::default() };
+/// The generation of a recording's first slab of the search, if it has one.
+fn first_search_generation(rec: &Recording) -> anyhow::Result<Option<u32>> {
+    for entry in rec.slabs() {
+        let h = entry?.slab.header;
+        if matches!(JobKind::from_u32(h.job_kind), Some(JobKind::Population | JobKind::Improved)) {
+            return Ok(Some(h.generation));
+        }
+    }
+    Ok(None)
+}
+
+/// One episode of the search as recorded.
+struct SearchEpisode {
+    job_id: u64,
+    point: Point,
+    episode: Episode,
+    success: bool,
+}
+
+/// Reads a run's recordings in order, each job's episode once, as the evolver
+/// counted them: a job re-issued to a second sim was recorded twice, and a resumed
+/// run re-runs the generation it was stopped in (each later file replaces the
+/// earlier ones' episodes from its first generation on).
+fn read_contents(recs: &[Recording]) -> anyhow::Result<Contents> {
+    let mut c = Contents { info: recs.first().and_then(Recording::run_info), ..Contents::default() };
     c.env = c.info.as_ref().and_then(|i| i.env.parse::<EnvName>().ok());
+    let mut search: Vec<SearchEpisode> = Vec::new();
+    for (i, rec) in recs.iter().enumerate() {
+        if i > 0 {
+            if let Some(from) = first_search_generation(rec)? {
+                search.retain(|e| e.point.generation < from);
+            }
+        }
+        read_into(rec, &mut c, &mut search)?;
+    }
+    let mut seen = HashSet::new();
+    search.retain(|e| seen.insert(e.job_id));
+    for (n, SearchEpisode { point, episode: mut ep, success, .. }) in search.into_iter().enumerate() {
+        ep.episode = n as u64 + 1;
+        if point.improved {
+            c.improved_episodes += 1;
+        } else {
+            c.population_episodes += 1;
+        }
+        c.max_generation = c.max_generation.max(Some(ep.generation));
+        if c.best.is_none_or(|b| ep.goal_distance < b.goal_distance) {
+            c.best = Some(ep);
+        }
+        if success && c.first_success.is_none() {
+            c.first_success = Some(ep);
+        }
+        c.points.push(point);
+    }
+    Ok(c)
+}
+
+fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>) -> anyhow::Result<()> {
     for entry in rec.entries() {
         match entry? {
             Entry::Slab(s) => {
@@ -311,27 +368,16 @@ fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
                     c.env = env_from_code(h.env);
                 }
                 let improved = kind == Some(JobKind::Improved);
-                if improved {
-                    c.improved_episodes += 1;
-                } else {
-                    c.population_episodes += 1;
-                }
-                c.max_generation = c.max_generation.max(Some(h.generation));
-                c.points.push(Point { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved });
+                let point = Point { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved };
                 let ep = Episode {
-                    episode: c.population_episodes + c.improved_episodes,
+                    episode: 0,
                     generation: h.generation,
                     policy_id: h.policy_id,
                     kind: kind.map_or("unknown", JobKind::name),
                     goal_distance: h.goal_distance,
                     bc: h.final_bc,
                 };
-                if c.best.is_none_or(|b| h.goal_distance < b.goal_distance) {
-                    c.best = Some(ep);
-                }
-                if h.success != 0 && c.first_success.is_none() {
-                    c.first_success = Some(ep);
-                }
+                search.push(SearchEpisode { job_id: h.job_id, point, episode: ep, success: h.success != 0 });
             }
             Entry::Summary(s) => {
                 c.summaries += 1;
@@ -344,12 +390,12 @@ fn read_contents(rec: &Recording) -> anyhow::Result<Contents> {
             Entry::Population(_) => c.populations += 1,
         }
     }
-    Ok(c)
+    Ok(())
 }
 
 #[derive(Serialize)]
 struct ReportJson {
-    recording: String,
+    recordings: Vec<String>,
     complete: bool,
     run: Option<RunInfoJson>,
     episodes: u64,
@@ -376,8 +422,14 @@ struct RunInfoJson {
 }
 
 fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
-    let rec = open(path)?;
-    let c = read_contents(&rec)?;
+    // A run directory: all its recordings (a resumed run has one per start).
+    let files = if path.is_dir() { recording::run_recordings(path)? } else { vec![path.to_path_buf()] };
+    if files.is_empty() {
+        bail!("{} holds no recording (recording*.mcap)", path.display());
+    }
+    let recs = files.iter().map(|f| open(f)).collect::<anyhow::Result<Vec<_>>>()?;
+    let complete = recs.iter().all(Recording::is_complete);
+    let c = read_contents(&recs)?;
     let generations = c.max_generation.map_or(0, |g| g + 1);
     let Some(env) = c.env else {
         bail!("{}: no slab of the search and no run metadata: nothing says which maze this is", path.display());
@@ -422,7 +474,9 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
     }
 
     let episodes = c.population_episodes + c.improved_episodes;
-    println!("recording {}{}", path.display(), if rec.is_complete() { "" } else { " (not closed: read up to its last finished chunk)" });
+    for (f, rec) in files.iter().zip(&recs) {
+        println!("recording {}{}", f.display(), if rec.is_complete() { "" } else { " (not closed: read up to its last finished chunk)" });
+    }
     if let Some(i) = &c.info {
         println!("run {}: {} {} (preset {}), seed {}", i.run_id, i.env, i.algo, i.preset, i.seed);
     }
@@ -452,8 +506,8 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
         println!("skipped {s}");
     }
     let json = ReportJson {
-        recording: path.display().to_string(),
-        complete: rec.is_complete(),
+        recordings: files.iter().map(|f| f.display().to_string()).collect(),
+        complete,
         run: c.info.as_ref().map(|i| RunInfoJson { run_id: i.run_id.clone(), env: i.env.clone(), algo: i.algo.clone(), preset: i.preset.clone(), seed: i.seed }),
         episodes,
         population_episodes: c.population_episodes,
