@@ -109,11 +109,18 @@ impl Ddpg {
     /// optimiser keeps its tensors; its moments start afresh).
     pub fn load_critics(&mut self, path: &Path) -> anyhow::Result<()> {
         let tensors = Tensor::read_safetensors(path).with_context(|| format!("cannot read {}", path.display()))?;
-        for (name, critic) in [(CRITIC_TENSOR, &self.critic), (TARGET_CRITIC_TENSOR, &self.target_critic)] {
+        let expected = self.critic.to_flat()?.len();
+        // Both read and checked before either critic changes.
+        let flats = [CRITIC_TENSOR, TARGET_CRITIC_TENSOR].map(|name| -> anyhow::Result<Vec<f32>> {
             let tensor = tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t).with_context(|| format!("{} has no tensor {name:?}", path.display()))?;
             let flat = Vec::<f32>::try_from(&tensor.to_kind(Kind::Float).reshape([-1])).context("cannot read a saved critic")?;
-            params::load_flat(critic.params(), &flat).with_context(|| format!("{}: {name}", path.display()))?;
-        }
+            ensure!(flat.len() == expected, "{}: {name} has {} values, a critic has {expected}", path.display(), flat.len());
+            Ok(flat)
+        });
+        let [critic, target] = flats;
+        let (critic, target) = (critic?, target?);
+        params::load_flat(self.critic.params(), &critic)?;
+        params::load_flat(self.target_critic.params(), &target)?;
         self.critic_opt = adam(self.critic.var_store(), self.config.critic_lr)?;
         Ok(())
     }
@@ -406,7 +413,10 @@ mod tests {
         // A file of other tensors is refused with its name.
         let other = dir.path().join("other.safetensors");
         Tensor::write_safetensors(&[("critic", Tensor::from_slice(&[1.0f32, 2.0]))], &other).unwrap();
+        let before = fresh.critic().to_flat().unwrap();
         let err = format!("{:#}", fresh.load_critics(&other).unwrap_err());
         assert!(err.contains("other.safetensors"), "{err}");
+        // ... and leaves both critics as they were.
+        assert_eq!(fresh.critic().to_flat().unwrap(), before);
     }
 }

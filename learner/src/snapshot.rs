@@ -59,15 +59,21 @@ impl Snapshots {
     }
 
     /// Call before training on a job of `generation`. The first call continues
-    /// from the newest snapshot taken at or before `generation`, if there is one
-    /// (returns its generation); the first job of each newer generation saves one.
+    /// from the newest readable snapshot taken at or before `generation`, if there
+    /// is one (returns its generation; an unreadable one is reported and passed
+    /// over); the first job of each newer generation saves one.
     pub fn before_job(&mut self, ddpg: &mut Ddpg, generation: u32) -> anyhow::Result<Option<u32>> {
         let mut restored = None;
         if !self.looked {
             self.looked = true;
-            if let Some((g, path)) = self.list().into_iter().rev().find(|(g, _)| *g <= generation) {
-                ddpg.load_critics(&path)?;
-                restored = Some(g);
+            for (g, path) in self.list().into_iter().rev().filter(|(g, _)| *g <= generation) {
+                match ddpg.load_critics(&path) {
+                    Ok(()) => {
+                        restored = Some(g);
+                        break;
+                    }
+                    Err(e) => eprintln!("learner {}: passing over a critic snapshot it cannot load: {e:#}", self.learner_id),
+                }
             }
         }
         if self.last_saved.is_none_or(|g| generation > g) {
@@ -124,6 +130,10 @@ mod tests {
         assert_eq!(again.critic().to_flat().unwrap(), first.critic().to_flat().unwrap());
         // Only the first job looks.
         assert_eq!(resumed.before_job(&mut again, 4).unwrap(), None);
+        // A damaged snapshot is passed over for the next older one.
+        let snapshot_4 = dir.path().join(SNAPSHOT_DIR).join("learner-7.before-gen-4.safetensors");
+        std::fs::write(&snapshot_4, b"not safetensors").unwrap();
+        assert_eq!(Snapshots::new(dir.path(), 7, 3).before_job(&mut learner(4), 4).unwrap(), Some(3));
         // Resumed before every snapshot kept: a fresh critic.
         let mut early = learner(3);
         assert_eq!(Snapshots::new(dir.path(), 7, 3).before_job(&mut early, 1).unwrap(), None);
