@@ -617,4 +617,5 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     assert_eq!(report["episodes"], last["episodes"], "{report}");
     assert_eq!(report["episodes"], generations as usize * POPULATION, "{report}");
     assert_eq!(report["generations"], generations, "{report}");
+    assert_eq!(report["summaries"], generations, "{report}");
 }

@@ -335,6 +335,8 @@ fn read_contents(recs: &[Recording]) -> anyhow::Result<Contents> {
     }
     let mut seen = HashSet::new();
     search.retain(|e| seen.insert(e.job_id));
+    // A resumed run's recorder records metrics.jsonl from its first line again.
+    c.summaries = c.k_novelty.len() as u64;
     for (n, SearchEpisode { point, episode: mut ep, success, .. }) in search.into_iter().enumerate() {
         ep.episode = n as u64 + 1;
         if point.improved {
@@ -380,7 +382,6 @@ fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>)
                 search.push(SearchEpisode { job_id: h.job_id, point, episode: ep, success: h.success != 0 });
             }
             Entry::Summary(s) => {
-                c.summaries += 1;
                 c.max_generation = c.max_generation.max(Some(s.generation));
                 c.k_novelty.insert(s.generation, (s.number("k_novelty_before"), s.number("k_novelty_after")));
                 if let Some(e) = s.fields.get("episodes").and_then(serde_json::Value::as_u64) {
