@@ -804,6 +804,8 @@ mod tests {
                 let improved = i >= 6;
                 slab.header = SlabHeader {
                     run_id: 0xbeef,
+                    // Each job once, as the evolver numbers them.
+                    job_id: n,
                     sequence: n,
                     generation: g,
                     job_kind: if improved { JobKind::Improved } else { JobKind::Population } as u32,
