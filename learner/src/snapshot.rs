@@ -23,14 +23,13 @@ pub struct Snapshots {
     learner_id: u32,
     /// Snapshots kept per learner.
     keep: usize,
-    /// Whether the first job has looked for a snapshot to continue from.
-    looked: bool,
+    /// The generation of the last snapshot saved; None until the first job.
     last_saved: Option<u32>,
 }
 
 impl Snapshots {
     pub fn new(run_dir: &Path, learner_id: u32, keep: usize) -> Snapshots {
-        Snapshots { dir: run_dir.join(SNAPSHOT_DIR), learner_id, keep: keep.max(1), looked: false, last_saved: None }
+        Snapshots { dir: run_dir.join(SNAPSHOT_DIR), learner_id, keep: keep.max(1), last_saved: None }
     }
 
     fn prefix(&self) -> String {
@@ -64,8 +63,8 @@ impl Snapshots {
     /// over); the first job of each newer generation saves one.
     pub fn before_job(&mut self, ddpg: &mut Ddpg, generation: u32) -> anyhow::Result<Option<u32>> {
         let mut restored = None;
-        if !self.looked {
-            self.looked = true;
+        // Only the first job looks (it is also the first to save).
+        if self.last_saved.is_none() {
             for (g, path) in self.list().into_iter().rev().filter(|(g, _)| *g <= generation) {
                 match ddpg.load_critics(&path) {
                     Ok(()) => {
