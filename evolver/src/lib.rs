@@ -4,6 +4,7 @@
 //! - [`novelty`]: the [`novelty::Archive`] of behaviour characteristics and K-nearest novelty.
 //! - [`ga`]: elitism, binary tournaments on novelty, mutation.
 //! - [`bench`]: timings behind `evolver bench`.
+//! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
 //! - [`ns_rl`]: the generation loop (Algorithm 1), run over the processes of a run:
 //!   [`hub`] (who is attached, run control), [`pool`] (evaluations on the sims,
 //!   with [`dispatch`]'s bookkeeping), [`run_dir`] (what a run saves).
@@ -11,6 +12,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod dispatch;
+pub mod figures;
 pub mod ga;
 pub mod hub;
 pub mod learners;

@@ -22,8 +22,7 @@
 //! Training a learner from a recording is `learn-offline` in the learner crate
 //! (launch/replay.sh --to-learner runs it).
 //!
-//! Figures are drawn with plotters' bitmap backend; their text is drawn here from
-//! an 8x8 bitmap font, because plotters' own text needs system fonts.
+//! The figures are drawn by `evolver::figures`.
 
 use std::collections::{BTreeMap, HashSet};
 use std::fs::File;
@@ -34,12 +33,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::{ArgGroup, Parser, ValueEnum};
+use evolver::figures::{draw_archive, draw_k_novelty, ArchivePoint};
 use iceoryx2::port::update_connections::UpdateConnections;
-use plotters::coord::Shift;
-use plotters::prelude::*;
 use serde::Serialize;
 use shared::config::RunConfig;
-use shared::env::{EnvName, EnvSpec};
+use shared::env::EnvName;
 use shared::messages::{Heartbeat, Role};
 use shared::recording::{self, Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
 use shared::services::{send, send_in_place, wake, Endpoint, Wake};
@@ -260,14 +258,6 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
 // --report: what the recording holds
 // ---------------------------------------------------------------------------------
 
-/// One BC of the archive.
-#[derive(Clone, Copy)]
-struct Point {
-    xy: [f64; 2],
-    generation: u32,
-    improved: bool,
-}
-
 /// A slab's place in the run, for the summary.
 #[derive(Clone, Copy, Debug, Serialize)]
 struct Episode {
@@ -284,7 +274,7 @@ struct Episode {
 struct Contents {
     info: Option<RunInfo>,
     env: Option<EnvName>,
-    points: Vec<Point>,
+    points: Vec<ArchivePoint>,
     population_episodes: u64,
     improved_episodes: u64,
     other_slabs: u64,
@@ -312,7 +302,7 @@ fn first_search_generation(rec: &Recording) -> anyhow::Result<Option<u32>> {
 /// One episode of the search as recorded.
 struct SearchEpisode {
     job_id: u64,
-    point: Point,
+    point: ArchivePoint,
     episode: Episode,
     success: bool,
 }
@@ -370,7 +360,7 @@ fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>)
                     c.env = env_from_code(h.env);
                 }
                 let improved = kind == Some(JobKind::Improved);
-                let point = Point { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved };
+                let point = ArchivePoint { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved };
                 let ep = Episode {
                     episode: 0,
                     generation: h.generation,
@@ -528,264 +518,10 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-// ---------------------------------------------------------------------------------
-// Figures
-// ---------------------------------------------------------------------------------
-
-const INK: RGBColor = RGBColor(30, 30, 30);
-const GRID: RGBColor = RGBColor(225, 225, 225);
-const WALL: RGBColor = RGBColor(150, 150, 150);
-const CHASM: RGBColor = RGBColor(60, 60, 90);
-const BLOCK: RGBColor = RGBColor(215, 150, 60);
-const POPULATION: RGBColor = RGBColor(40, 100, 200);
-const IMPROVED: RGBColor = RGBColor(210, 40, 40);
-const GOAL: RGBColor = RGBColor(20, 150, 60);
-
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-
-fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("drawing failed: {e:?}")
-}
-
-/// Text from the 8x8 bitmap font (ASCII), each font pixel a `scale` x `scale` square;
-/// (x, y) is the top-left corner.
-fn text(area: &Area, s: &str, (x, y): (i32, i32), scale: i32, color: RGBColor) -> anyhow::Result<()> {
-    for (i, ch) in s.chars().enumerate() {
-        let code = if ch.is_ascii() { ch as usize } else { b'?' as usize };
-        let glyph = font8x8::legacy::BASIC_LEGACY[code];
-        let x0 = x + i as i32 * 8 * scale;
-        for (row, bits) in glyph.iter().enumerate() {
-            for col in 0..8 {
-                if bits & (1 << col) != 0 {
-                    let (px, py) = (x0 + col * scale, y + row as i32 * scale);
-                    area.draw(&Rectangle::new([(px, py), (px + scale, py + scale)], color.filled())).map_err(plot_err)?;
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-fn text_width(s: &str, scale: i32) -> i32 {
-    s.chars().count() as i32 * 8 * scale
-}
-
-/// Round tick steps: 1, 2 or 5 times a power of ten, about `n` ticks over `span`.
-fn tick_step(span: f64, n: f64) -> f64 {
-    let raw = (span / n).max(f64::MIN_POSITIVE);
-    let mag = 10f64.powf(raw.log10().floor());
-    [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag)
-}
-
-fn ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
-    ticks_with_step(lo, hi, tick_step(hi - lo, n))
-}
-
-/// Whole-number ticks (generations).
-fn integer_ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
-    ticks_with_step(lo, hi, tick_step(hi - lo, n).max(1.0).round())
-}
-
-fn ticks_with_step(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    let mut t = (lo / step).ceil() * step;
-    let mut out = Vec::new();
-    while t <= hi + step * 1e-9 {
-        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
-        t += step;
-    }
-    out
-}
-
-fn label(v: f64) -> String {
-    if v.fract().abs() < 1e-9 {
-        format!("{}", v as i64)
-    } else {
-        format!("{v:.2}").trim_end_matches('0').to_string()
-    }
-}
-
-fn save_png(path: &Path, buf: &[u8], (w, h): (u32, u32)) -> anyhow::Result<()> {
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), w, h);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().with_context(|| format!("cannot write {}", path.display()))?;
-    writer.write_image_data(buf).with_context(|| format!("cannot write {}", path.display()))?;
-    writer.finish().with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
-}
-
-/// Axis ticks and labels around a chart's plotting area, in pixels of `root`.
-fn axes<F: Fn(f64, f64) -> (i32, i32)>(root: &Area, to_px: F, x: (f64, f64), y: (f64, f64), names: (&str, &str), integer_x: bool) -> anyhow::Result<()> {
-    let (x0, y0) = to_px(x.0, y.0);
-    let (x1, y1) = to_px(x.1, y.1);
-    root.draw(&Rectangle::new([(x0, y1), (x1, y0)], INK.stroke_width(1))).map_err(plot_err)?;
-    let x_ticks = if integer_x { integer_ticks(x.0, x.1, 8.0) } else { ticks(x.0, x.1, 8.0) };
-    for t in x_ticks {
-        let (px, _) = to_px(t, y.0);
-        root.draw(&PathElement::new(vec![(px, y0), (px, y0 + 5)], INK)).map_err(plot_err)?;
-        let l = label(t);
-        text(root, &l, (px - text_width(&l, 1) / 2, y0 + 9), 1, INK)?;
-    }
-    for t in ticks(y.0, y.1, 8.0) {
-        let (_, py) = to_px(x.0, t);
-        root.draw(&PathElement::new(vec![(x0 - 5, py), (x0, py)], INK)).map_err(plot_err)?;
-        let l = label(t);
-        text(root, &l, (x0 - 9 - text_width(&l, 1), py - 4), 1, INK)?;
-    }
-    text(root, names.0, ((x0 + x1) / 2 - text_width(names.0, 1) / 2, y0 + 24), 1, INK)?;
-    // The y axis's name above its top end, where it has room.
-    text(root, names.1, (x0 - 9 - text_width("00", 1), y1 - 14), 1, INK)?;
-    Ok(())
-}
-
-/// Legend entries, a colour swatch and its text each, left to right, wrapping
-/// before `right`.
-struct Legend {
-    left: i32,
-    right: i32,
-    at: (i32, i32),
-}
-
-impl Legend {
-    fn add(&mut self, root: &Area, color: RGBColor, s: &str) -> anyhow::Result<()> {
-        let width = 15 + text_width(s, 1);
-        if self.at.0 + width > self.right && self.at.0 > self.left {
-            self.at = (self.left, self.at.1 + 18);
-        }
-        let (x, y) = self.at;
-        root.draw(&Rectangle::new([(x, y), (x + 10, y + 10)], color.filled())).map_err(plot_err)?;
-        text(root, s, (x + 15, y + 1), 1, INK)?;
-        self.at.0 = x + width + 20;
-        Ok(())
-    }
-}
-
-/// Figs. 6-8: the archive's BCs over the maze, as they stood after `upto` generations.
-fn draw_archive(path: &Path, spec: &EnvSpec, points: &[Point], upto: u32, generations: u32, pct: u32, title: &str) -> anyhow::Result<()> {
-    const SIZE: (u32, u32) = (760, 820);
-    let walls = spec.walls();
-    // The maze's extent: the grid of cells, whatever the layout.
-    let (rows, cols) = (spec.layout.rows(), spec.layout.cols());
-    let [x_lo, y_lo] = spec.cell_center(0, 0);
-    let [x_hi, y_hi] = spec.cell_center(rows - 1, cols - 1);
-    let half = spec.cell_size / 2.0;
-    let (xr, yr) = ((x_lo - half, x_hi + half), (y_lo - half, y_hi + half));
-    let shown: Vec<&Point> = points.iter().filter(|p| p.generation < upto).collect();
-    let improved = shown.iter().filter(|p| p.improved).count();
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        // Square cells: the plot's pixel box follows the maze's aspect ratio.
-        // The plot fits a 660-pixel square whatever the maze's shape (Ant-Fall is 6 x 4).
-        let (left, top, side) = (70i32, 80i32, 660.0);
-        let scale = (side / (xr.1 - xr.0)).min(side / (yr.1 - yr.0));
-        let plot_w = ((xr.1 - xr.0) * scale).round() as i32;
-        let plot_h = ((yr.1 - yr.0) * scale).round() as i32;
-        let to_px = |x: f64, y: f64| (left + ((x - xr.0) * scale).round() as i32, top + plot_h - ((y - yr.0) * scale).round() as i32);
-        let plot = root.clone().shrink((left, top), (plot_w as u32, plot_h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
-        // Cell grid lines, light.
-        let grid: Vec<f64> = (0..=cols).map(|j| xr.0 + j as f64 * spec.cell_size).collect();
-        for gx in &grid {
-            chart.draw_series(std::iter::once(PathElement::new(vec![(*gx, yr.0), (*gx, yr.1)], GRID))).map_err(plot_err)?;
-        }
-        for i in 0..=rows {
-            let gy = yr.0 + i as f64 * spec.cell_size;
-            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, gy), (xr.1, gy)], GRID))).map_err(plot_err)?;
-        }
-        let footprint = |c: [f64; 3], h: [f64; 3]| [(c[0] - h[0], c[1] - h[1]), (c[0] + h[0], c[1] + h[1])];
-        chart
-            .draw_series(walls.iter().map(|w| Rectangle::new(footprint(w.geom.center, w.geom.half), WALL.filled())))
-            .map_err(plot_err)?;
-        chart
-            .draw_series(spec.chasms().into_iter().map(|c| Rectangle::new([(c[0] - half, c[1] - half), (c[0] + half, c[1] + half)], CHASM.filled())))
-            .map_err(plot_err)?;
-        chart
-            .draw_series(spec.movable_blocks().into_iter().map(|(b, _)| Rectangle::new(footprint(b.geom.center, b.geom.half), BLOCK.stroke_width(3))))
-            .map_err(plot_err)?;
-        // The goal and its success radius (drawn in data units, so a polygon).
-        let ring: Vec<(f64, f64)> = (0..=72)
-            .map(|k| {
-                let a = k as f64 * std::f64::consts::TAU / 72.0;
-                (spec.goal[0] + spec.success_threshold * a.cos(), spec.goal[1] + spec.success_threshold * a.sin())
-            })
-            .collect();
-        chart.draw_series(std::iter::once(PathElement::new(ring, GOAL.stroke_width(2)))).map_err(plot_err)?;
-        // Population first, improved on top: they are fewer.
-        for (want_improved, color) in [(false, POPULATION), (true, IMPROVED)] {
-            chart
-                .draw_series(shown.iter().filter(|p| p.improved == want_improved).map(|p| Circle::new((p.xy[0], p.xy[1]), 2, color.filled())))
-                .map_err(plot_err)?;
-        }
-        chart.draw_series(std::iter::once(Cross::new((spec.goal[0], spec.goal[1]), 6, GOAL.stroke_width(3)))).map_err(plot_err)?;
-        chart.draw_series(std::iter::once(TriangleMarker::new((0.0, 0.0), 7, INK.filled()))).map_err(plot_err)?;
-
-        axes(&root, to_px, xr, yr, ("torso x", "torso y"), false)?;
-        let head = format!("Archive at generation {upto} of {generations} ({pct}%)");
-        text(&root, &head, (left, 14), if text_width(&head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
-        let sub = format!("{title}: {} BCs ({} population, {} improved), final torso x, y", shown.len(), shown.len() - improved, improved);
-        text(&root, &sub, (left, 40), 1, INK)?;
-        let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + plot_h + 44) };
-        legend.add(&root, POPULATION, "population")?;
-        legend.add(&root, IMPROVED, "improved (RL)")?;
-        legend.add(&root, WALL, "wall")?;
-        if !spec.chasms().is_empty() {
-            legend.add(&root, CHASM, "chasm")?;
-        }
-        if !spec.movable_blocks().is_empty() {
-            legend.add(&root, BLOCK, "movable block")?;
-        }
-        legend.add(&root, GOAL, &format!("goal, success within {}", label(spec.success_threshold)))?;
-        root.present().map_err(plot_err)?;
-    }
-    save_png(path, &buf, SIZE)
-}
-
-/// Fig. 4: mean novelty of the k policies before and after improvement, per generation.
-fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow::Result<()> {
-    const SIZE: (u32, u32) = (900, 560);
-    let g_lo = k.first().map_or(0, |p| p.0) as f64;
-    let g_hi = (k.last().map_or(1, |p| p.0) as f64).max(g_lo + 1.0);
-    let v_hi = k.iter().map(|p| p.1.max(p.2)).fold(0.0f64, f64::max);
-    let v_hi = if v_hi > 0.0 { v_hi * 1.08 } else { 1.0 };
-    let (xr, yr) = ((g_lo, g_hi), (0.0, v_hi));
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let (left, top, w, h) = (80i32, 70i32, 790i32, 400i32);
-        let to_px = |x: f64, y: f64| {
-            (left + ((x - xr.0) / (xr.1 - xr.0) * w as f64).round() as i32, top + h - ((y - yr.0) / (yr.1 - yr.0) * h as f64).round() as i32)
-        };
-        let plot = root.clone().shrink((left, top), (w as u32, h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
-        for t in ticks(yr.0, yr.1, 8.0) {
-            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, t), (xr.1, t)], GRID))).map_err(plot_err)?;
-        }
-        for (pick, color) in [(0usize, POPULATION), (1, IMPROVED)] {
-            let series: Vec<(f64, f64)> = k.iter().map(|p| (p.0 as f64, if pick == 0 { p.1 } else { p.2 })).collect();
-            chart.draw_series(LineSeries::new(series.clone(), color.stroke_width(2))).map_err(plot_err)?;
-            chart.draw_series(series.into_iter().map(|xy| Circle::new(xy, 3, color.filled()))).map_err(plot_err)?;
-        }
-        axes(&root, to_px, xr, yr, ("generation", "mean novelty"), true)?;
-        let head = "Novelty of the k improved policies";
-        text(&root, head, (left, 14), if text_width(head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
-        let gain = k.iter().filter(|p| p.2 > p.1).count();
-        let sub = format!("{title}: mean over the k; after > before in {gain} of {} generations", k.len());
-        text(&root, &sub, (left, 40), 1, INK)?;
-        let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + h + 44) };
-        legend.add(&root, POPULATION, "before improvement")?;
-        legend.add(&root, IMPROVED, "after improvement")?;
-        root.present().map_err(plot_err)?;
-    }
-    save_png(path, &buf, SIZE)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use evolver::figures::{pixels_of as count, read_png, BLOCK, CHASM, IMPROVED, INK, POPULATION, WALL};
     use shared::recording::{RecordingWriter, WriterOptions};
     use shared::slab::{env_code, SlabHeader};
 
@@ -826,21 +562,6 @@ mod tests {
         path
     }
 
-    /// Width, height and RGB pixels of a PNG.
-    fn decode(path: &Path) -> (u32, u32, Vec<u8>) {
-        let decoder = png::Decoder::new(File::open(path).unwrap());
-        let mut reader = decoder.read_info().unwrap();
-        let mut buf = vec![0; reader.output_buffer_size()];
-        let info = reader.next_frame(&mut buf).unwrap();
-        assert_eq!(info.color_type, png::ColorType::Rgb);
-        buf.truncate(info.buffer_size());
-        (info.width, info.height, buf)
-    }
-
-    fn count(pixels: &[u8], color: RGBColor) -> usize {
-        pixels.chunks_exact(3).filter(|p| *p == [color.0, color.1, color.2]).count()
-    }
-
     #[test]
     fn ns_rl_recordings_get_every_figure() {
         let dir = tempfile::tempdir().unwrap();
@@ -855,15 +576,15 @@ mod tests {
         assert_eq!(json["skipped"].as_array().unwrap().len(), 0, "{json}");
         assert_eq!(json["figures"].as_array().unwrap().len(), 6);
 
-        let (w, h, px) = decode(&out.join("k_novelty.png"));
+        let (w, h, px) = read_png(&out.join("k_novelty.png")).unwrap();
         assert_eq!((w, h), (900, 560));
         // Both curves are drawn, and so is text (ink-coloured pixels beyond the frame).
         assert!(count(&px, POPULATION) > 500 && count(&px, IMPROVED) > 500);
         assert!(count(&px, INK) > 3000, "{}", count(&px, INK));
 
         // 20% of 4 generations is the first one: its 8 points only; 100% shows all 32.
-        let (_, _, first) = decode(&out.join("archive_020pct.png"));
-        let (w, h, all) = decode(&out.join("archive_100pct.png"));
+        let (_, _, first) = read_png(&out.join("archive_020pct.png")).unwrap();
+        let (w, h, all) = read_png(&out.join("archive_100pct.png")).unwrap();
         assert_eq!((w, h), (760, 820));
         assert!(count(&all, IMPROVED) > count(&first, IMPROVED) && count(&all, POPULATION) > count(&first, POPULATION));
         assert!(count(&all, WALL) > (w * h / 5) as usize, "the maze's walls are drawn");
@@ -875,7 +596,7 @@ mod tests {
         for env in EnvName::ALL {
             let out = dir.path().join(env.as_str());
             report(&ns_rl_recording(dir.path(), env), &out).unwrap();
-            let (w, h, px) = decode(&out.join("archive_100pct.png"));
+            let (w, h, px) = read_png(&out.join("archive_100pct.png")).unwrap();
             assert_eq!((w, h), (760, 820));
             // The frame's bottom-right corner lies inside the image, above the legend.
             let spec = env.spec();
@@ -886,13 +607,5 @@ mod tests {
             // Nothing drawn is cut at the image's bottom edge: the last rows are white.
             assert!(px[px.len() - 3 * w as usize * 4..].iter().all(|&b| b == 255), "{env}: drawn past the bottom");
         }
-    }
-
-    #[test]
-    fn ticks_are_round_numbers() {
-        assert_eq!(ticks(-12.0, 28.0, 8.0), [-10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0, 25.0]);
-        assert_eq!(ticks(0.0, 1.0, 8.0), [0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]);
-        assert_eq!(label(0.6000000000000001), "0.6");
-        assert_eq!(label(-5.0), "-5");
     }
 }
