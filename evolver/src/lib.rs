@@ -4,6 +4,7 @@
 //! - [`novelty`]: the [`novelty::Archive`] of behaviour characteristics and K-nearest novelty.
 //! - [`ga`]: elitism, binary tournaments on novelty, mutation.
 //! - [`bench`]: timings behind `evolver bench`.
+//! - [`results`]: Table 1 and Fig. 5 from run directories (`results`).
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
 //! - [`ns_rl`]: the generation loop (Algorithm 1), run over the processes of a run:
 //!   [`hub`] (who is attached, run control), [`pool`] (evaluations on the sims,
@@ -20,4 +21,5 @@ pub mod novelty;
 pub mod ns_rl;
 pub mod overrides;
 pub mod pool;
+pub mod results;
 pub mod run_dir;

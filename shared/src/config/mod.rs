@@ -28,7 +28,7 @@ use crate::transport::{RunId, TransportConfig};
 pub const CONFIG_FILE: &str = "config.toml";
 
 /// Which search runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
     NsGa,

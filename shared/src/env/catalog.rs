@@ -12,7 +12,7 @@ const CELL_SIZE: f64 = 8.0;
 const BLOCK_HEIGHT: f64 = 4.0;
 
 /// The environments nsrl knows, by their command-line names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum EnvName {
     AntMaze,
     AntPush,

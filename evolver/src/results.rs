@@ -1,0 +1,397 @@
+//! The paper's Table 1 and Fig. 5 from run directories: what each run took to reach
+//! the goal (episodes, generations, wall seconds, from its metrics.jsonl), the
+//! means per env, method and preset, and the paper's figures beside them.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+use shared::config::{Algo, RunConfig, CONFIG_FILE};
+use shared::env::EnvName;
+
+use crate::figures::EpisodesBox;
+use crate::run_dir::METRICS_FILE;
+
+/// One cell of the paper's Table 1 (means of 5 runs, population 50).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PaperResult {
+    pub env: EnvName,
+    /// NS-GA, NS-LC, NS-ES or NS-RL.
+    pub method: &'static str,
+    pub episodes: f64,
+    pub generations: f64,
+    pub wall_s: f64,
+}
+
+const fn paper(env: EnvName, method: &'static str, episodes: f64, generations: f64, wall_s: f64) -> PaperResult {
+    PaperResult { env, method, episodes, generations, wall_s }
+}
+
+/// Table 1 of the paper and its wall-clock times to goal (SPEC.md §7).
+pub const TABLE_1: [PaperResult; 12] = [
+    paper(EnvName::AntMaze, "NS-GA", 33_290.0, 665.8, 20_573.0),
+    paper(EnvName::AntMaze, "NS-LC", 36_190.0, 723.8, 23_632.0),
+    paper(EnvName::AntMaze, "NS-ES", 69_220.0, 692.2, 42_017.0),
+    paper(EnvName::AntMaze, "NS-RL", 26_856.0, 447.6, 19_985.0),
+    paper(EnvName::AntPush, "NS-GA", 29_010.0, 580.2, 23_063.0),
+    paper(EnvName::AntPush, "NS-LC", 30_110.0, 602.2, 24_359.0),
+    paper(EnvName::AntPush, "NS-ES", 26_240.0, 262.4, 20_493.0),
+    paper(EnvName::AntPush, "NS-RL", 21_624.0, 360.4, 19_930.0),
+    paper(EnvName::AntFall, "NS-GA", 41_480.0, 829.6, 41_936.0),
+    paper(EnvName::AntFall, "NS-LC", 37_860.0, 757.2, 39_639.0),
+    paper(EnvName::AntFall, "NS-ES", 15_060.0, 150.6, 15_226.0),
+    paper(EnvName::AntFall, "NS-RL", 36_300.0, 605.0, 42_350.0),
+];
+
+fn method_name(algo: Algo) -> &'static str {
+    match algo {
+        Algo::NsGa => "NS-GA",
+        Algo::NsRl => "NS-RL",
+    }
+}
+
+pub fn paper_result(env: EnvName, algo: Algo) -> Option<PaperResult> {
+    TABLE_1.iter().copied().find(|p| p.env == env && p.method == method_name(algo))
+}
+
+/// The fields of a metrics.jsonl line that the table needs.
+#[derive(Deserialize)]
+struct MetricsLine {
+    generation: u32,
+    episodes: u64,
+    wall_s: f64,
+    best_goal_distance: f64,
+    reached: bool,
+    learner_s: f64,
+    sims: usize,
+}
+
+/// How one run went, up to the generation that first reached the goal (or to its
+/// last finished generation if none did).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunOutcome {
+    pub dir: PathBuf,
+    pub env: EnvName,
+    pub algo: Algo,
+    pub preset: String,
+    pub seed: u64,
+    pub reached: bool,
+    /// Generations evaluated (to the goal if reached).
+    pub generations: u32,
+    /// The run's generation limit (`run.generations`).
+    pub generation_limit: u32,
+    pub episodes: u64,
+    pub wall_s: f64,
+    pub best_goal_distance: f64,
+    /// Fewest and most sims attached in a generation: wall seconds depend on them.
+    pub sims: [usize; 2],
+    /// The RL step's share of the wall time (time waiting for learners over the
+    /// whole), NS-RL only; the paper reports 17%.
+    pub rl_step_share: Option<f64>,
+}
+
+impl RunOutcome {
+    /// Reads a run directory's config.toml and metrics.jsonl.
+    pub fn read(dir: &Path) -> anyhow::Result<RunOutcome> {
+        let cfg = RunConfig::load(dir)?;
+        let path = dir.join(METRICS_FILE);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut last: Option<MetricsLine> = None;
+        let (mut learner_s, mut sims) = (0.0, [usize::MAX, 0]);
+        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let m: MetricsLine = serde_json::from_str(line).with_context(|| format!("{} line {}: not a generation's metrics", path.display(), i + 1))?;
+            learner_s += m.learner_s;
+            sims = [sims[0].min(m.sims), sims[1].max(m.sims)];
+            let reached = m.reached;
+            last = Some(m);
+            if reached {
+                break;
+            }
+        }
+        let Some(last) = last else { bail!("{}: no generation has finished yet", path.display()) };
+        let algo = cfg.run.algo;
+        Ok(RunOutcome {
+            dir: dir.to_path_buf(),
+            env: cfg.run.env,
+            algo,
+            preset: cfg.run.preset.clone(),
+            seed: cfg.run.seed,
+            reached: last.reached,
+            generations: last.generation + 1,
+            generation_limit: cfg.run.generations,
+            episodes: last.episodes,
+            wall_s: last.wall_s,
+            best_goal_distance: last.best_goal_distance,
+            sims,
+            rl_step_share: (algo == Algo::NsRl && last.wall_s > 0.0).then(|| learner_s / last.wall_s),
+        })
+    }
+
+    /// Did the run end (goal or generation limit), or was it stopped before either?
+    pub fn finished(&self) -> bool {
+        self.reached || self.generations >= self.generation_limit
+    }
+}
+
+/// The run directories among `paths`: each is a run directory (it has a
+/// config.toml) or a folder whose direct subfolders that are run directories are
+/// taken, in name order.
+pub fn find_runs(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut runs = Vec::new();
+    for p in paths {
+        if p.join(CONFIG_FILE).is_file() {
+            runs.push(p.clone());
+            continue;
+        }
+        let entries = std::fs::read_dir(p).with_context(|| format!("{} is neither a run directory nor a folder of them", p.display()))?;
+        let mut found: Vec<PathBuf> = entries.filter_map(Result::ok).map(|e| e.path()).filter(|d| d.join(CONFIG_FILE).is_file()).collect();
+        if found.is_empty() {
+            bail!("{} is not a run directory (no {CONFIG_FILE}) and holds none", p.display());
+        }
+        found.sort();
+        runs.append(&mut found);
+    }
+    Ok(runs)
+}
+
+/// The runs of one env, method and preset, with their means over the runs that
+/// reached the goal.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Group {
+    pub env: EnvName,
+    pub algo: Algo,
+    pub preset: String,
+    pub runs: usize,
+    pub reached: usize,
+    pub mean_episodes: Option<f64>,
+    pub mean_generations: Option<f64>,
+    pub mean_wall_s: Option<f64>,
+    pub paper: Option<PaperResult>,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Groups runs by env, method and preset (in that order).
+pub fn group(runs: &[RunOutcome]) -> Vec<(Group, Vec<&RunOutcome>)> {
+    let mut by_key: BTreeMap<(EnvName, Algo, &str), Vec<&RunOutcome>> = BTreeMap::new();
+    for r in runs {
+        by_key.entry((r.env, r.algo, r.preset.as_str())).or_default().push(r);
+    }
+    by_key
+        .into_iter()
+        .map(|((env, algo, preset), members)| {
+            let reached: Vec<&&RunOutcome> = members.iter().filter(|r| r.reached).collect();
+            let g = Group {
+                env,
+                algo,
+                preset: preset.to_string(),
+                runs: members.len(),
+                reached: reached.len(),
+                mean_episodes: mean(reached.iter().map(|r| r.episodes as f64)),
+                mean_generations: mean(reached.iter().map(|r| r.generations as f64)),
+                mean_wall_s: mean(reached.iter().map(|r| r.wall_s)),
+                paper: paper_result(env, algo),
+            };
+            (g, members)
+        })
+        .collect()
+}
+
+/// Fig. 5's boxes for one env.
+pub fn episode_boxes(groups: &[(Group, Vec<&RunOutcome>)], env: EnvName) -> Vec<EpisodesBox> {
+    groups
+        .iter()
+        .filter(|(g, _)| g.env == env)
+        .map(|(g, members)| EpisodesBox {
+            label: vec![method_name(g.algo).to_string(), g.preset.clone(), format!("{} of {} reached", g.reached, g.runs)],
+            reached: members.iter().filter(|r| r.reached).map(|r| r.episodes as f64).collect(),
+            not_reached: members.iter().filter(|r| !r.reached).map(|r| r.episodes as f64).collect(),
+            paper_mean: g.paper.map(|p| p.episodes),
+        })
+        .collect()
+}
+
+fn or_dash(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
+    v.map_or("-".to_string(), f)
+}
+
+/// Table 1 as Markdown, ours beside the paper's, then a row per run.
+pub fn markdown(groups: &[(Group, Vec<&RunOutcome>)]) -> String {
+    let mut s = String::new();
+    s.push_str("| env | method | preset | runs | reached | episodes to goal (generations), mean | wall s to goal, mean | paper: episodes (generations) | paper: wall s |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    for (g, _) in groups {
+        let ours = match (g.mean_episodes, g.mean_generations) {
+            (Some(e), Some(n)) => format!("{e:.0} ({n:.1})"),
+            _ => "-".to_string(),
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {ours} | {} | {} | {} |",
+            g.env,
+            method_name(g.algo),
+            g.preset,
+            g.runs,
+            g.reached,
+            or_dash(g.mean_wall_s, |w| format!("{w:.0}")),
+            g.paper.map_or("-".to_string(), |p| format!("{:.0} ({:.1})", p.episodes, p.generations)),
+            g.paper.map_or("-".to_string(), |p| format!("{:.0}", p.wall_s)),
+        );
+    }
+    s.push_str("\n| run | env | method | preset | seed | outcome | generations | episodes | wall s | best goal distance | sims | RL step share |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in groups.iter().flat_map(|(_, m)| m) {
+        let outcome = if r.reached {
+            "reached".to_string()
+        } else if r.finished() {
+            format!("not reached in {}", r.generation_limit)
+        } else {
+            "not reached yet (stopped or running)".to_string()
+        };
+        let sims = if r.sims[0] == r.sims[1] { r.sims[0].to_string() } else { format!("{}-{}", r.sims[0], r.sims[1]) };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {outcome} | {} | {} | {:.0} | {:.2} | {sims} | {} |",
+            r.dir.display(),
+            r.env,
+            method_name(r.algo),
+            r.preset,
+            r.seed,
+            r.generations,
+            r.episodes,
+            r.wall_s,
+            r.best_goal_distance,
+            or_dash(r.rl_step_share, |v| format!("{:.0}%", v * 100.0)),
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run_dir::GenerationMetrics;
+    use shared::config::RunSection;
+
+    /// A run directory with a config and these (generation, reached, sims) lines:
+    /// 50 episodes and 10 s a generation, 1 s of it in the learners.
+    fn run_dir(root: &Path, name: &str, algo: Algo, preset: &str, lines: &[(bool, usize)]) -> PathBuf {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunSection {
+            run_id: "0000abcd".into(),
+            env: EnvName::AntMaze,
+            algo,
+            preset: String::new(),
+            seed: 1,
+            generations: 5,
+            success_threshold: 5.0,
+            stop_at_goal: true,
+            checkpoint_every: 10,
+        };
+        RunConfig::from_preset(run, preset.parse().unwrap()).save(&dir).unwrap();
+        let mut text = String::new();
+        for (g, &(reached, sims)) in lines.iter().enumerate() {
+            let m = GenerationMetrics {
+                generation: g as u32,
+                episodes: 50 * (g as u64 + 1),
+                wall_s: 10.0 * (g as f64 + 1.0),
+                best_goal_distance: 20.0 - g as f64,
+                reached,
+                learner_s: 1.0,
+                sims,
+                ..GenerationMetrics::default()
+            };
+            text += &serde_json::to_string(&m).unwrap();
+            text.push('\n');
+        }
+        std::fs::write(dir.join(METRICS_FILE), text).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_run_counts_up_to_the_generation_that_first_reached_the_goal() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = run_dir(root.path(), "a", Algo::NsRl, "paper", &[(false, 1), (false, 2), (true, 2), (true, 2)]);
+        let r = RunOutcome::read(&dir).unwrap();
+        assert!(r.reached && r.finished());
+        assert_eq!((r.generations, r.episodes, r.wall_s, r.best_goal_distance), (3, 150, 30.0, 18.0));
+        assert_eq!(r.sims, [1, 2]);
+        assert_eq!(r.rl_step_share, Some(0.1));
+
+        let stopped = RunOutcome::read(&run_dir(root.path(), "b", Algo::NsGa, "paper", &[(false, 1), (false, 1)])).unwrap();
+        assert!(!stopped.reached && !stopped.finished());
+        assert_eq!((stopped.generations, stopped.rl_step_share), (2, None));
+        let limit = RunOutcome::read(&run_dir(root.path(), "c", Algo::NsGa, "paper", &[(false, 1); 5])).unwrap();
+        assert!(!limit.reached && limit.finished());
+    }
+
+    #[test]
+    fn groups_average_the_runs_that_reached_and_sit_beside_the_paper() {
+        let root = tempfile::tempdir().unwrap();
+        run_dir(root.path(), "rl-1", Algo::NsRl, "paper", &[(false, 1), (true, 1)]);
+        run_dir(root.path(), "rl-2", Algo::NsRl, "paper", &[(false, 1), (false, 1), (false, 1), (true, 1)]);
+        run_dir(root.path(), "rl-3", Algo::NsRl, "paper", &[(false, 1); 5]);
+        run_dir(root.path(), "ga-1", Algo::NsGa, "authors-code", &[(true, 1)]);
+        std::fs::create_dir(root.path().join("not-a-run")).unwrap();
+        let dirs = find_runs(&[root.path().to_path_buf()]).unwrap();
+        assert_eq!(dirs.len(), 4, "{dirs:?}");
+        let runs: Vec<RunOutcome> = dirs.iter().map(|d| RunOutcome::read(d).unwrap()).collect();
+        let groups = group(&runs);
+        assert_eq!(groups.len(), 2);
+        let (ga, rl) = (&groups[0].0, &groups[1].0);
+        assert_eq!((ga.algo, ga.preset.as_str(), ga.runs, ga.reached), (Algo::NsGa, "authors-code", 1, 1));
+        assert_eq!((rl.algo, rl.runs, rl.reached), (Algo::NsRl, 3, 2));
+        assert_eq!((rl.mean_episodes, rl.mean_generations, rl.mean_wall_s), (Some(150.0), Some(3.0), Some(30.0)));
+        assert_eq!(rl.paper.unwrap().episodes, 26_856.0);
+        assert_eq!(ga.paper.unwrap().generations, 665.8);
+
+        let boxes = episode_boxes(&groups, EnvName::AntMaze);
+        assert_eq!(boxes[1].reached, [100.0, 200.0]);
+        assert_eq!(boxes[1].not_reached, [250.0]);
+        assert_eq!(boxes[1].label, ["NS-RL", "paper", "2 of 3 reached"]);
+        assert!(episode_boxes(&groups, EnvName::AntFall).is_empty());
+
+        let table = markdown(&groups);
+        assert!(table.contains("| ant-maze | NS-RL | paper | 3 | 2 | 150 (3.0) | 30 | 26856 (447.6) | 19985 |"), "{table}");
+        assert!(table.contains("| not reached in 5 | 5 | 250 |"), "{table}");
+    }
+
+    #[test]
+    fn table_1_has_every_env_and_method_once() {
+        for env in EnvName::ALL {
+            for method in ["NS-GA", "NS-LC", "NS-ES", "NS-RL"] {
+                let rows: Vec<_> = TABLE_1.iter().filter(|p| p.env == env && p.method == method).collect();
+                assert_eq!(rows.len(), 1, "{env} {method}");
+                // Each method's generations are its episodes over its episodes per generation.
+                let per_generation = match method {
+                    "NS-ES" => 100.0,
+                    "NS-RL" => 60.0,
+                    _ => 50.0,
+                };
+                assert!((rows[0].episodes / rows[0].generations - per_generation).abs() < 0.1, "{env} {method}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_run_directories_are_refused_with_their_name() {
+        let root = tempfile::tempdir().unwrap();
+        let err = find_runs(&[root.path().join("missing")]).unwrap_err();
+        assert!(format!("{err:#}").contains("missing"), "{err:#}");
+        let empty = root.path().join("empty");
+        std::fs::create_dir(&empty).unwrap();
+        assert!(format!("{:#}", find_runs(&[empty]).unwrap_err()).contains("holds none"));
+        let dir = run_dir(root.path(), "bad", Algo::NsGa, "paper", &[(false, 1)]);
+        std::fs::write(dir.join(METRICS_FILE), "{\"generation\":0}\nnot json\n").unwrap();
+        let err = format!("{:#}", RunOutcome::read(&dir).unwrap_err());
+        assert!(err.contains("line 1"), "{err}");
+        std::fs::write(dir.join(METRICS_FILE), "").unwrap();
+        assert!(format!("{:#}", RunOutcome::read(&dir).unwrap_err()).contains("no generation"));
+    }
+}
