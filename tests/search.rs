@@ -115,3 +115,35 @@ fn resume_without_a_checkpoint_is_a_clear_error() {
     assert!(stderr(&out).contains("no checkpoint"), "{}", stderr(&out));
     assert_eq!(stderr(&out).trim_end().lines().count(), 1);
 }
+
+#[test]
+fn results_tabulates_runs_to_the_goal_beside_the_paper() {
+    let _serial = serial();
+    // Every episode ends within 100 of the goal: the first generation reaches it.
+    let reached = Run::init("ant-maze", 31, 4, &[TINY, &["run.success_threshold=100", "run.stop_at_goal=true"]].concat());
+    assert!(run_to_end(&reached, 1).status.success());
+    let not_reached = Run::init("ant-maze", 32, 2, TINY);
+    assert!(run_to_end(&not_reached, 1).status.success());
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = Command::new(bin("results")).arg(reached.path()).arg(not_reached.path()).arg("--out").arg(out_dir.path()).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8(out.stdout).unwrap();
+    // One group (same env, method and preset): 2 runs, 1 reached at generation 0, 8 episodes.
+    let group = table.lines().find(|l| l.starts_with("| ant-maze | NS-GA | paper |")).unwrap_or_else(|| panic!("{table}"));
+    assert!(group.starts_with("| ant-maze | NS-GA | paper | 2 | 1 | 8 (1.0) |"), "{group}");
+    assert!(group.ends_with("| 33290 (665.8) | 20573 |"), "{group}");
+
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.path().join("results.json")).unwrap()).unwrap();
+    let runs = json["runs"].as_array().unwrap();
+    for (run, metrics) in runs.iter().zip([reached.metrics(), not_reached.metrics()]) {
+        let last = metrics.last().unwrap();
+        assert_eq!(run["episodes"], last["episodes"]);
+        assert_eq!(run["wall_s"], last["wall_s"]);
+        assert_eq!(run["reached"], last["reached"]);
+        assert_eq!(run["generations"].as_u64().unwrap(), metrics.len() as u64);
+    }
+    assert_eq!((runs[0]["reached"].as_bool(), runs[1]["reached"].as_bool()), (Some(true), Some(false)));
+    assert!(table.contains("| not reached in 2 | 2 | 16 |"), "{table}");
+    assert!(out_dir.path().join("episodes_to_goal_ant-maze.png").is_file());
+    assert_eq!(std::fs::read_to_string(out_dir.path().join("results.md")).unwrap(), table);
+}
