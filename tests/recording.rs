@@ -596,6 +596,8 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     assert_eq!(wait_with_timeout(evolver, TIMEOUT).status.code(), Some(130));
     wait_with_timeout(sim0, TIMEOUT);
     wait_with_timeout(recorder, TIMEOUT);
+    let checkpoint: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint.json")).unwrap()).unwrap();
+    let resumed_at = checkpoint["generation"].as_u64().unwrap() as usize;
 
     // The resumed run records into recording-1.mcap and re-runs the generation it was stopped in.
     let recorder = start_recorder(dir.path(), &[]);
@@ -618,4 +620,11 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     assert_eq!(report["episodes"], generations as usize * POPULATION, "{report}");
     assert_eq!(report["generations"], generations, "{report}");
     assert_eq!(report["summaries"], generations, "{report}");
+
+    // The later recording holds the summaries from the checkpoint on, each once, as
+    // metrics.jsonl has them: the earlier ones are in recording.mcap.
+    let later = export(&dir.path().join("recording-1.mcap"), &out_dir.path().join("export-1"));
+    let lines: Vec<String> = std::fs::read_to_string(&metrics).unwrap().lines().map(str::to_string).collect();
+    let recorded: Vec<&str> = later.summaries.lines().collect();
+    assert_eq!(recorded, lines[resumed_at..], "resumed at generation {resumed_at}");
 }

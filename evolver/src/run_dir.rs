@@ -70,13 +70,19 @@ pub struct RunLog {
     archive: BufWriter<File>,
 }
 
-/// Keeps the first `lines` lines of a file.
+/// Keeps the first `lines` lines of a file. The cut file is written aside and renamed
+/// over the old one: a crash leaves one or the other whole, and a reader following
+/// the file (the recorder) sees it replaced.
 fn truncate_lines(path: &Path, lines: usize) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let have = text.lines().count();
     anyhow::ensure!(have >= lines, "{} has {have} lines, the checkpoint expects at least {lines}", path.display());
     let kept: String = text.split_inclusive('\n').take(lines).collect();
-    std::fs::write(path, kept).with_context(|| format!("cannot rewrite {}", path.display()))
+    let mut aside = path.as_os_str().to_owned();
+    aside.push(".tmp");
+    let aside = PathBuf::from(aside);
+    std::fs::write(&aside, kept).with_context(|| format!("cannot write {}", aside.display()))?;
+    std::fs::rename(&aside, path).with_context(|| format!("cannot move {} into place", aside.display()))
 }
 
 fn open_append(path: &Path) -> anyhow::Result<File> {

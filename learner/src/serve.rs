@@ -361,8 +361,11 @@ impl Learner {
         learner.snapshots = Some(Snapshots::new(run_dir, learner_id, cfg.run.checkpoint_every as usize + 1));
         // Before the first heartbeat: the evolver sends no job until we are warm.
         let warm = learner.warm_up(run_dir)?;
-        if warm.files > 0 {
+        if warm.slabs > 0 {
             eprintln!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
+        } else if warm.files > 0 {
+            // A fresh run: the recorder made its file before any episode ended.
+            eprintln!("learner {learner_id}: the run's recording holds no episode yet; the replay fills from live slabs");
         }
         Ok(learner)
     }

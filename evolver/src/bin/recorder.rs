@@ -19,6 +19,7 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Read, Seek, SeekFrom};
+use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -36,11 +37,12 @@ use shared::env::{EnvName, EPISODE_STEPS, TIME_OBS_SCALE};
 use shared::messages::{PopulationMember, Role};
 use shared::policy::Policy;
 use shared::recording::{
-    next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
+    self, next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
 };
 use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::sequence::SequenceGaps;
 use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab};
+use evolver::checkpoint::{Checkpoint, CHECKPOINT_FILE};
 use evolver::run_dir::METRICS_FILE;
 use shared::transport;
 use shared::worker_link::{Exit as WorkerExit, WorkerLink};
@@ -153,23 +155,66 @@ impl Populations {
 struct MetricsTail {
     path: PathBuf,
     offset: u64,
+    /// The file being read: a resumed evolver replaces it by one cut at its checkpoint.
+    inode: Option<u64>,
+    /// The next generation whose line is wanted: the evolver writes them in order, so
+    /// a line of an earlier one was recorded already, here or in an earlier recording.
+    next_generation: u32,
+    /// Lines starting before this byte were there before the run resumed: those of
+    /// generations past its checkpoint are replaced by the resumed run, so none is taken.
+    stale_below: u64,
+}
+
+/// The generation field of a metrics line.
+#[derive(serde::Deserialize)]
+struct GenerationOf {
+    generation: u32,
 }
 
 impl MetricsTail {
-    /// New whole lines since the last call.
+    /// `resumed_at`: the checkpoint's generation when this is a later recording of a
+    /// resumed run (the lines before it are in the earlier recordings).
+    fn new(run_dir: &Path, resumed_at: Option<u32>) -> MetricsTail {
+        let path = run_dir.join(METRICS_FILE);
+        let (inode, stale_below) = match (resumed_at, std::fs::metadata(&path)) {
+            (Some(_), Ok(m)) => (Some(m.ino()), m.len()),
+            _ => (None, 0),
+        };
+        MetricsTail { path, offset: 0, inode, next_generation: resumed_at.unwrap_or(0), stale_below }
+    }
+
+    /// The lines of generations not recorded yet, and lines that name no generation
+    /// (the writer says what is wrong with those).
     fn poll(&mut self) -> anyhow::Result<Vec<String>> {
+        let mut fresh = Vec::new();
+        for (start, line) in self.new_lines()? {
+            match serde_json::from_str::<GenerationOf>(&line) {
+                Ok(g) if g.generation < self.next_generation || start < self.stale_below => continue,
+                Ok(g) => self.next_generation = g.generation + 1,
+                Err(_) => {}
+            }
+            fresh.push(line);
+        }
+        Ok(fresh)
+    }
+
+    /// New whole lines since the last call, with the byte each starts at.
+    fn new_lines(&mut self) -> anyhow::Result<Vec<(u64, String)>> {
         let mut file = match File::open(&self.path) {
             Ok(f) => f,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
             Err(e) => return Err(e).with_context(|| format!("cannot open {}", self.path.display())),
         };
-        let len = file.metadata()?.len();
-        if len < self.offset {
-            // The evolver rewrote the file (a run resumed from a checkpoint keeps only
-            // the lines up to it): those lines were recorded already.
-            eprintln!("recorder: {} shrank from {} to {len} bytes; following it from its new end", self.path.display(), self.offset);
-            self.offset = len;
+        let meta = file.metadata()?;
+        let replaced = self.inode.is_some_and(|i| i != meta.ino());
+        if replaced || meta.len() < self.offset {
+            // A resumed evolver cut the file at its checkpoint: read it again from the
+            // start; lines recorded already are skipped by generation.
+            eprintln!("recorder: {} was rewritten; reading it again", self.path.display());
+            (self.offset, self.stale_below) = (0, 0);
         }
+        self.inode = Some(meta.ino());
+        let len = meta.len();
         if len == self.offset {
             return Ok(Vec::new());
         }
@@ -178,9 +223,17 @@ impl MetricsTail {
         file.take(len - self.offset).read_to_end(&mut bytes)?;
         // Only whole lines: the evolver may be half-way through writing one.
         let Some(end) = bytes.iter().rposition(|&b| b == b'\n') else { return Ok(Vec::new()) };
+        let mut lines = Vec::new();
+        let mut start = self.offset;
+        for raw in bytes[..=end].split_inclusive(|&b| b == b'\n') {
+            let text = String::from_utf8_lossy(raw);
+            if !text.trim().is_empty() {
+                lines.push((start, text.trim_end_matches('\n').to_string()));
+            }
+            start += raw.len() as u64;
+        }
         self.offset += end as u64 + 1;
-        let text = String::from_utf8_lossy(&bytes[..end]);
-        Ok(text.lines().filter(|l| !l.trim().is_empty()).map(str::to_string).collect())
+        Ok(lines)
     }
 }
 
@@ -230,6 +283,10 @@ impl Recorder {
         let population = ep.subscriber::<PopulationMember>()?;
         let wake_me = ep.listener(Wake::Recorder)?;
         let path = out.unwrap_or_else(|| next_recording_path(run_dir));
+        // A later recording of a resumed run: the summaries before its checkpoint are
+        // in the earlier ones.
+        let later_recording = recording::run_recordings(run_dir)?.iter().any(|p| *p != path);
+        let resumed_at = if later_recording && run_dir.join(CHECKPOINT_FILE).exists() { Some(Checkpoint::load(run_dir)?.generation) } else { None };
         let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
         eprintln!(
             "recorder: recording run {} to {} ({}, chunks of {} KiB or {} s)",
@@ -247,7 +304,7 @@ impl Recorder {
             wake_me,
             writer,
             path,
-            metrics: MetricsTail { path: run_dir.join(METRICS_FILE), offset: 0 },
+            metrics: MetricsTail::new(run_dir, resumed_at),
             slab_gaps: SequenceGaps::default(),
             populations: Populations::default(),
             transitions: 0,
@@ -520,6 +577,53 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
 mod tests {
     use super::*;
     use shared::recording::SUMMARY_KEYS;
+
+    fn line(generation: u32, tag: &str) -> String {
+        format!("{{\"generation\":{generation},\"tag\":\"{tag}\"}}\n")
+    }
+
+    fn append(path: &Path, text: &str) {
+        use std::io::Write;
+        std::fs::OpenOptions::new().create(true).append(true).open(path).unwrap().write_all(text.as_bytes()).unwrap();
+    }
+
+    fn tags(lines: Vec<String>) -> Vec<String> {
+        lines.iter().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["tag"].as_str().unwrap().to_string()).collect()
+    }
+
+    #[test]
+    fn a_fresh_runs_tail_takes_every_line_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let metrics = dir.path().join(METRICS_FILE);
+        let mut tail = MetricsTail::new(dir.path(), None);
+        assert!(tail.poll().unwrap().is_empty(), "no file yet");
+        append(&metrics, &(line(0, "a") + &line(1, "b") + "{\"generation\":2"));
+        assert_eq!(tags(tail.poll().unwrap()), ["a", "b"], "half a line waits");
+        append(&metrics, ",\"tag\":\"c\"}\nnot json\n");
+        assert_eq!(tail.poll().unwrap(), [line(2, "c").trim_end(), "not json"]);
+        assert!(tail.poll().unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_resumed_runs_tail_takes_only_what_the_resumed_evolver_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let metrics = dir.path().join(METRICS_FILE);
+        // The first session ran generations 0-4; its checkpoint is at generation 3.
+        append(&metrics, &(0..5).map(|g| line(g, "old")).collect::<String>());
+        std::fs::write(dir.path().join(evolver::run_dir::ARCHIVE_FILE), "x,y,generation,origin,novelty\n").unwrap();
+        let mut tail = MetricsTail::new(dir.path(), Some(3));
+        assert!(tail.poll().unwrap().is_empty(), "every line there is in the earlier recording or replaced");
+        // The resumed evolver cuts the file at its checkpoint and writes generations 3-5
+        // before the tail looks again: the file is as long as before, only replaced.
+        drop(evolver::run_dir::RunLog::open_resumed(dir.path(), 3, 0).unwrap());
+        append(&metrics, &(line(3, "new") + &line(4, "new") + &line(5, "new")));
+        assert_eq!(tags(tail.poll().unwrap()), ["new", "new", "new"]);
+        append(&metrics, &line(6, "new"));
+        assert_eq!(tags(tail.poll().unwrap()), ["new"]);
+        // Cut in place (same file, shorter): read again, nothing twice.
+        std::fs::write(&metrics, (0..7).map(|g| line(g, "again")).collect::<String>().split_at(10).0).unwrap();
+        assert!(tail.poll().unwrap().is_empty());
+    }
 
     /// The recording's summary schema must describe the lines this evolver writes.
     #[test]
