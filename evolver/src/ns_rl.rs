@@ -160,7 +160,7 @@ impl Search<'_> {
                 Err(e) => return Err(e),
             }
             state.generation += 1;
-            if state.generation % cfg.run.checkpoint_every == 0 {
+            if state.generation.is_multiple_of(cfg.run.checkpoint_every) {
                 self.checkpoint(state, wall(state), &self.counters(state))?;
             }
             if state.reached && cfg.run.stop_at_goal {

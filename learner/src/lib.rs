@@ -2,7 +2,7 @@
 //!
 //! - [`actor`]: the policy MLP in `shared::policy`'s flat layout, as tch tensors.
 //! - [`critic`]: the UVFA critic Q(s, a, g).
-//! Its hyperparameters are `shared::config::DdpgConfig` (presets `paper`, `authors-code`).
+//!   Its hyperparameters are `shared::config::DdpgConfig` (presets `paper`, `authors-code`).
 //! - [`replay`]: the replay buffer and its reusable minibatch tensors.
 //! - [`ddpg`]: the update and the improvement step.
 //! - [`device`]: device choice (CUDA loading) and torch threads.

@@ -87,7 +87,7 @@ impl EnvSpec {
         let col = (x / self.cell_size + rj as f64).round();
         let row = (y / self.cell_size + ri as f64).round();
         let inside = |v: f64, n: usize| v >= 0.0 && v < n as f64;
-        (inside(row, self.layout.rows()) && inside(col, self.layout.cols())).then(|| (row as usize, col as usize))
+        (inside(row, self.layout.rows()) && inside(col, self.layout.cols())).then_some((row as usize, col as usize))
     }
 
     /// Height of the walkable surface: the platform top when elevated.
