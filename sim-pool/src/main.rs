@@ -141,7 +141,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "bench": "pipeline-summary",
                     "env": env.as_str(),
                     "rounds": ratios.len(),
-                    "median_ratio": ratios[ratios.len() / 2],
+                    // An even count's median is the mean of its middle two.
+                    "median_ratio": (ratios[(ratios.len() - 1) / 2] + ratios[ratios.len() / 2]) / 2.0,
                     "min_ratio": ratios[0],
                     "max_ratio": ratios[ratios.len() - 1],
                     "target_ratio": bench::PIPELINE_TARGET_RATIO,
