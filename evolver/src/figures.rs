@@ -8,6 +8,7 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::Context;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use shared::env::EnvSpec;
@@ -245,6 +246,37 @@ pub fn draw_archive(path: &Path, spec: &EnvSpec, points: &[ArchivePoint], upto: 
     save_png(path, &buf, SIZE)
 }
 
+/// A chart's plotting box in pixels of the image and the data ranges it shows.
+#[derive(Clone, Copy)]
+struct Frame {
+    left: i32,
+    top: i32,
+    w: i32,
+    h: i32,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+impl Frame {
+    fn to_px(&self, x: f64, y: f64) -> (i32, i32) {
+        let px = self.left + ((x - self.x.0) / (self.x.1 - self.x.0) * self.w as f64).round() as i32;
+        let py = self.top + self.h - ((y - self.y.0) / (self.y.1 - self.y.0) * self.h as f64).round() as i32;
+        (px, py)
+    }
+
+    /// The chart over the box, with light horizontal lines at the y ticks.
+    fn chart<'a>(&self, root: &Area<'a>) -> anyhow::Result<Chart<'a>> {
+        let plot = root.clone().shrink((self.left, self.top), (self.w as u32, self.h as u32));
+        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(self.x.0..self.x.1, self.y.0..self.y.1).map_err(plot_err)?;
+        for t in ticks(self.y.0, self.y.1, 8.0) {
+            chart.draw_series(std::iter::once(PathElement::new(vec![(self.x.0, t), (self.x.1, t)], GRID))).map_err(plot_err)?;
+        }
+        Ok(chart)
+    }
+}
+
 /// Fig. 4: mean novelty of the k policies before and after improvement, per generation.
 pub fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow::Result<()> {
     const SIZE: (u32, u32) = (900, 560);
@@ -257,15 +289,10 @@ pub fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow
     {
         let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(plot_err)?;
-        let (left, top, w, h) = (80i32, 70i32, 790i32, 400i32);
-        let to_px = |x: f64, y: f64| {
-            (left + ((x - xr.0) / (xr.1 - xr.0) * w as f64).round() as i32, top + h - ((y - yr.0) / (yr.1 - yr.0) * h as f64).round() as i32)
-        };
-        let plot = root.clone().shrink((left, top), (w as u32, h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
-        for t in ticks(yr.0, yr.1, 8.0) {
-            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, t), (xr.1, t)], GRID))).map_err(plot_err)?;
-        }
+        let frame = Frame { left: 80, top: 70, w: 790, h: 400, x: xr, y: yr };
+        let (left, top, h) = (frame.left, frame.top, frame.h);
+        let to_px = |x: f64, y: f64| frame.to_px(x, y);
+        let mut chart = frame.chart(&root)?;
         for (pick, color) in [(0usize, POPULATION), (1, IMPROVED)] {
             let series: Vec<(f64, f64)> = k.iter().map(|p| (p.0 as f64, if pick == 0 { p.1 } else { p.2 })).collect();
             chart.draw_series(LineSeries::new(series.clone(), color.stroke_width(2))).map_err(plot_err)?;
@@ -325,15 +352,10 @@ pub fn draw_episodes_to_goal(path: &Path, boxes: &[EpisodesBox], title: &str) ->
     {
         let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(plot_err)?;
-        let (left, top, w, h) = (80i32, 70i32, 790i32, 380i32);
-        let to_px = |x: f64, y: f64| {
-            (left + ((x - xr.0) / (xr.1 - xr.0) * w as f64).round() as i32, top + h - ((y - yr.0) / (yr.1 - yr.0) * h as f64).round() as i32)
-        };
-        let plot = root.clone().shrink((left, top), (w as u32, h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
-        for t in ticks(yr.0, yr.1, 8.0) {
-            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, t), (xr.1, t)], GRID))).map_err(plot_err)?;
-        }
+        let frame = Frame { left: 80, top: 70, w: 790, h: 380, x: xr, y: yr };
+        let (left, top, h) = (frame.left, frame.top, frame.h);
+        let to_px = |x: f64, y: f64| frame.to_px(x, y);
+        let mut chart = frame.chart(&root)?;
         for (i, b) in boxes.iter().enumerate() {
             let x = i as f64 + 1.0;
             let mut sorted = b.reached.clone();
