@@ -159,6 +159,8 @@ while kill -0 "$evolver_pid" 2>/dev/null; do wait "$evolver_pid" || status=$?; d
 stop_all
 if [ "$status" = 0 ]; then
   echo "run $run_id done: $(cat "$run_dir/result.json")" >&2
+  [ "$record" = 1 ] && echo "  figures: launch/replay.sh $run_dir --report" >&2
+  echo "  beside the paper's Table 1: launch/results.sh $run_dir" >&2
 else
   echo "run $run_id ended with status $status; what it computed is in $run_dir" >&2
 fi
