@@ -598,6 +598,15 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     wait_with_timeout(recorder, TIMEOUT);
     let checkpoint: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint.json")).unwrap()).unwrap();
     let resumed_at = checkpoint["generation"].as_u64().unwrap() as usize;
+    // The stopped run's report counts what its metrics.jsonl counts: not the episodes
+    // of the generation it was stopped in.
+    let stopped_dir = tempfile::tempdir().unwrap();
+    let out = replay(&[s(dir.path()), "--report", "--out", s(stopped_dir.path())]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stopped: Value = serde_json::from_str(&std::fs::read_to_string(stopped_dir.path().join("report.json")).unwrap()).unwrap();
+    let last: Value = serde_json::from_str(std::fs::read_to_string(&metrics).unwrap().lines().last().unwrap()).unwrap();
+    assert_eq!(stopped["episodes"], last["episodes"], "{stopped}");
+    assert_eq!(stopped["generations"].as_u64(), Some(resumed_at as u64), "{stopped}");
 
     // The resumed run records into recording-1.mcap and re-runs the generation it was stopped in.
     let recorder = start_recorder(dir.path(), &[]);

@@ -4,7 +4,8 @@
 //!   recorder's file reads up to its last finished chunk).
 //! - `replay RECORDING|RUN_DIR --report [--out DIR]`: a summary (episodes, generations,
 //!   best goal distance, first success; each job's episode once, a resumed run's
-//!   recordings read as one) and the paper's figures as PNGs: the archive's BCs
+//!   recordings read as one, a stopped run's unfinished generation left out, all as
+//!   metrics.jsonl counts) and the paper's figures as PNGs: the archive's BCs
 //!   over the maze at 20/40/60/80/100% of the run's generations (Figs. 6-8), and the
 //!   k improved policies' mean novelty before and after improvement (Fig. 4).
 //! - `replay RECORDING --export DIR`: the messages as plain files for tools without
@@ -278,6 +279,9 @@ struct Contents {
     population_episodes: u64,
     improved_episodes: u64,
     other_slabs: u64,
+    /// Episodes of generations past the last summary: a stopped (or still running)
+    /// run's generation in progress, which metrics.jsonl does not count either.
+    unfinished_episodes: u64,
     best: Option<Episode>,
     first_success: Option<Episode>,
     /// generation -> (k_novelty_before, k_novelty_after), null where the summary has null.
@@ -325,8 +329,13 @@ fn read_contents(recs: &[Recording]) -> anyhow::Result<Contents> {
     }
     let mut seen = HashSet::new();
     search.retain(|e| seen.insert(e.job_id));
-    // A resumed run's recorder records metrics.jsonl from its first line again.
+    // A generation a resumed run ran again has its summary in two recordings: the later counts.
     c.summaries = c.k_novelty.len() as u64;
+    if let Some(&last_summary) = c.k_novelty.keys().next_back() {
+        let before = search.len();
+        search.retain(|e| e.point.generation <= last_summary);
+        c.unfinished_episodes = (before - search.len()) as u64;
+    }
     for (n, SearchEpisode { point, episode: mut ep, success, .. }) in search.into_iter().enumerate() {
         ep.episode = n as u64 + 1;
         if point.improved {
@@ -393,6 +402,7 @@ struct ReportJson {
     population_episodes: u64,
     improved_episodes: u64,
     other_slabs: u64,
+    unfinished_episodes: u64,
     episodes_in_last_summary: Option<u64>,
     generations: u32,
     summaries: u64,
@@ -472,10 +482,11 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
         println!("run {}: {} {} (preset {}), seed {}", i.run_id, i.env, i.algo, i.preset, i.seed);
     }
     println!(
-        "episodes: {episodes} recorded ({} population, {} improved){}{}",
+        "episodes: {episodes} recorded ({} population, {} improved){}{}{}",
         c.population_episodes,
         c.improved_episodes,
         if c.other_slabs > 0 { format!(", and {} other slabs", c.other_slabs) } else { String::new() },
+        if c.unfinished_episodes > 0 { format!("; not counted: {} of the generation in progress when the recording ends", c.unfinished_episodes) } else { String::new() },
         c.last_summary_episodes.map_or(String::new(), |e| format!("; the last summary counts {e}")),
     );
     println!("generations: {generations} ({} summaries, {} populations recorded)", c.summaries, c.populations);
@@ -504,6 +515,7 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
         population_episodes: c.population_episodes,
         improved_episodes: c.improved_episodes,
         other_slabs: c.other_slabs,
+        unfinished_episodes: c.unfinished_episodes,
         episodes_in_last_summary: c.last_summary_episodes,
         generations,
         summaries: c.summaries,
@@ -528,6 +540,12 @@ mod tests {
     /// An NS-RL-like recording: 4 generations of 6 population and 2 improved slabs
     /// spreading out from the start, and summaries with k novelty.
     fn ns_rl_recording(dir: &Path, env: EnvName) -> PathBuf {
+        recording_with_summaries(dir, env, 4)
+    }
+
+    /// The same, with summaries for the first `summaries` generations only (the
+    /// others were in progress when the run stopped).
+    fn recording_with_summaries(dir: &Path, env: EnvName, summaries: u32) -> PathBuf {
         let path = dir.join(format!("{}.mcap", env.as_str()));
         let info = RunInfo { run_id: "0000beef".into(), env: env.as_str().into(), algo: "ns-rl".into(), seed: 1, ..RunInfo::default() };
         let mut w = RecordingWriter::create(&path, &info, WriterOptions::default()).unwrap();
@@ -555,8 +573,10 @@ mod tests {
                 w.write_slab(&slab, n).unwrap();
                 n += 1;
             }
-            let line = format!("{{\"generation\":{g},\"episodes\":{},\"k_novelty_before\":{},\"k_novelty_after\":{}}}", (g + 1) * 8, 1.0 + g as f64, 1.5 + g as f64 * 1.2);
-            w.write_summary(&line, n).unwrap();
+            if g < summaries {
+                let line = format!("{{\"generation\":{g},\"episodes\":{},\"k_novelty_before\":{},\"k_novelty_after\":{}}}", (g + 1) * 8, 1.0 + g as f64, 1.5 + g as f64 * 1.2);
+                w.write_summary(&line, n).unwrap();
+            }
         }
         w.finish().unwrap();
         path
@@ -588,6 +608,17 @@ mod tests {
         assert_eq!((w, h), (760, 820));
         assert!(count(&all, IMPROVED) > count(&first, IMPROVED) && count(&all, POPULATION) > count(&first, POPULATION));
         assert!(count(&all, WALL) > (w * h / 5) as usize, "the maze's walls are drawn");
+    }
+
+    #[test]
+    fn a_generation_without_its_summary_is_not_counted() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("report");
+        report(&recording_with_summaries(dir.path(), EnvName::AntMaze, 3), &out).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        assert_eq!((json["episodes"].as_u64(), json["unfinished_episodes"].as_u64()), (Some(24), Some(8)), "{json}");
+        assert_eq!(json["generations"], 3);
+        assert!(json["first_success"].is_null(), "the success was in generation 3: {json}");
     }
 
     #[test]
