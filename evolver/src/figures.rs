@@ -260,7 +260,7 @@ struct Frame {
 type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 impl Frame {
-    fn to_px(&self, x: f64, y: f64) -> (i32, i32) {
+    fn to_px(self, x: f64, y: f64) -> (i32, i32) {
         let px = self.left + ((x - self.x.0) / (self.x.1 - self.x.0) * self.w as f64).round() as i32;
         let py = self.top + self.h - ((y - self.y.0) / (self.y.1 - self.y.0) * self.h as f64).round() as i32;
         (px, py)
