@@ -515,7 +515,11 @@ fn a_killed_recorder_leaves_a_recoverable_file() {
     let out = replay(&[s(&recording), "--report", "--out", s(dir.path())]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stderr(&out).contains("was not closed"), "{}", stderr(&out));
-    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("episodes: {} recorded", report["slabs"])));
+    // Every recovered slab is there: counted, or left out as its generation's summary was not recorded.
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
+    let (counted, unfinished) = (summary["episodes"].as_u64().unwrap(), summary["unfinished_episodes"].as_u64().unwrap());
+    assert_eq!(counted + unfinished, report["slabs"].as_u64().unwrap(), "{summary}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("episodes: {counted} recorded")));
 }
 
 /// One MCAP record: opcode, u64 length, body.
