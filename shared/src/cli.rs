@@ -1,9 +1,47 @@
-//! What every nsrl command line shares: bad input gets one line and exit code 2.
+//! What every nsrl command line shares: bad input gets one line and exit code 2, a
+//! runtime failure one line and exit code 1, so a script can tell them apart.
 
+use std::fmt::Display;
 use std::process::ExitCode;
 
 /// Exit code for bad input: command line, config, input files.
 pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a failure while running (a dead peer, a full disk, an I/O error).
+pub const EXIT_RUNTIME: u8 = 1;
+
+/// An error caused by what the user gave: a flag, a config value, an input file.
+/// Anywhere in an error's chain it makes the process exit with [`EXIT_BAD_INPUT`].
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
+/// A bad-input error with this message.
+pub fn bad_input(message: impl Display) -> anyhow::Error {
+    anyhow::Error::new(BadInput(message.to_string()))
+}
+
+/// Marks any error as bad input, keeping its whole message.
+pub trait OrBadInput<T> {
+    fn or_bad_input(self) -> anyhow::Result<T>;
+}
+
+impl<T, E: Into<anyhow::Error>> OrBadInput<T> for Result<T, E> {
+    fn or_bad_input(self) -> anyhow::Result<T> {
+        self.map_err(|e| {
+            let e: anyhow::Error = e.into();
+            if is_bad_input(&e) {
+                e
+            } else {
+                bad_input(format!("{e:#}"))
+            }
+        })
+    }
+}
+
+/// Whether the error (or any cause in its chain) is bad input.
+pub fn is_bad_input(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.is::<BadInput>())
+}
 
 /// Parses the command line; on bad input prints one line (clap's message with its
 /// details folded in) and returns the exit code to leave with.
@@ -41,10 +79,19 @@ pub fn one_line(e: &clap::Error) -> String {
     }
 }
 
-/// Prints a run-time error on one line and gives exit code 2.
+/// Prints an error on one line and gives its exit code: 2 for bad input, 1 otherwise.
 pub fn fail(e: &anyhow::Error) -> ExitCode {
     eprintln!("error: {e:#}");
-    ExitCode::from(EXIT_BAD_INPUT)
+    ExitCode::from(exit_code(e))
+}
+
+/// The exit code an error ends a process with.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    if is_bad_input(e) {
+        EXIT_BAD_INPUT
+    } else {
+        EXIT_RUNTIME
+    }
 }
 
 /// clap value parser: a finite number above zero.
@@ -93,6 +140,19 @@ mod tests {
         assert!(line.contains("'x'") && line.contains("--a"), "{line}");
         let e = Demo::try_parse_from(["demo", "--a", "1", "--b", "1", "--env", "ant-swim"]).unwrap_err();
         assert!(one_line(&e).contains("valid choices: ant-maze, ant-push, ant-fall"));
+    }
+
+    #[test]
+    fn bad_input_anywhere_in_the_chain_exits_2_and_the_rest_1() {
+        use anyhow::Context;
+        let runtime = anyhow::anyhow!("the evolver died");
+        assert_eq!(exit_code(&runtime), EXIT_RUNTIME);
+        let bad = Err::<(), _>(bad_input("ga.population = 0 is out of range")).context("config.toml").unwrap_err();
+        assert_eq!(exit_code(&bad), EXIT_BAD_INPUT);
+        assert_eq!(format!("{bad:#}"), "config.toml: ga.population = 0 is out of range");
+        let io = std::fs::read("/nonexistent/policy.bin").or_bad_input().unwrap_err();
+        assert_eq!(exit_code(&io), EXIT_BAD_INPUT);
+        assert!(format!("{io:#}").contains("No such file"));
     }
 
     #[test]

@@ -7,7 +7,10 @@
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
 //! - [`sequence`]: loss counting from per-publisher sequence numbers.
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
+//! - [`validate`]: checks of every message where it enters a process.
+//! - [`atomic_file`]: durable, atomic replacement of run-directory files.
 
+pub mod atomic_file;
 pub mod cli;
 pub mod config;
 pub mod env;
@@ -18,4 +21,5 @@ pub mod sequence;
 pub mod services;
 pub mod slab;
 pub mod transport;
+pub mod validate;
 pub mod worker_link;
