@@ -19,6 +19,8 @@ pub struct LearnRequest<'a> {
     pub params: &'a [f32],
     pub goal: [f64; 2],
     pub steps: u32,
+    /// The learner trains on the run's episodes of jobs below this id.
+    pub replay_through_job: u64,
 }
 
 /// An improved policy and how its training went.
@@ -135,6 +137,7 @@ impl LearnerPool {
             job.learner_id = learner;
             job.goal = [req.goal[0] as f32, req.goal[1] as f32];
             job.steps = req.steps;
+            job.replay_through_job = req.replay_through_job;
             job.params.copy_from_slice(req.params);
         })
     }

@@ -282,6 +282,7 @@ impl Search<'_> {
                 params: state.population[i].policy.params(),
                 goal,
                 steps: cfg.ddpg.steps_per_improvement as u32,
+                replay_through_job: self.sims.next_job_id(),
             })
             .collect();
         let improved = self.learners.improve(self.hub, generation, &requests)?;

@@ -28,11 +28,15 @@ pub struct EvalJob {
 /// Evolver -> one learner: improve this policy towards `goal` with `steps` DDPG updates.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("nsrl.LearnJob.v1")]
+#[type_name("nsrl.LearnJob.v2")]
 pub struct LearnJob {
     pub run_id: u64,
     pub job_id: u64,
     pub policy_id: u64,
+    /// The replay this job trains on: every episode of the run's evaluation jobs with
+    /// a job id below this (the sims' next job id when the job was issued), each once,
+    /// in job-id order. It fixes the replay whatever order slabs arrived in.
+    pub replay_through_job: u64,
     pub generation: u32,
     pub learner_id: u32,
     pub goal: [f32; 2],
