@@ -149,8 +149,12 @@ if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
   pids+=($!)
 fi
 
-# The evolver shows the progress: one line per generation, and who attaches or leaves.
-"$bin/evolver" run --run-dir "$run_dir" $resume_flag 2> >(tee -a "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
+# The evolver waits for the learners and the recorder started here before its first
+# generation (so none misses a slab), then shows the progress: one line per
+# generation, and who attaches or leaves.
+expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)")
+[ "$record" = 1 ] && [ -x "$bin/recorder" ] && expect+=(--expect-recorder)
+"$bin/evolver" run --run-dir "$run_dir" $resume_flag "${expect[@]}" 2> >(tee -a "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
 evolver_pid=$!
 status=0
 wait "$evolver_pid" || status=$?

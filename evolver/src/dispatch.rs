@@ -141,6 +141,20 @@ impl Dispatcher {
         true
     }
 
+    /// A job that needs no worker (it is known to be invalid): done now.
+    pub fn complete_unsent(&mut self, job: JobIndex) {
+        if !self.done[job] {
+            self.done[job] = true;
+            self.remaining -= 1;
+            self.pending.retain(|j| *j != job);
+        }
+    }
+
+    /// Whether `worker` holds `job` (was sent it and has not reported it).
+    pub fn holds(&self, worker: WorkerId, job: JobIndex) -> bool {
+        self.outstanding.get(&worker).is_some_and(|held| held.contains(&job))
+    }
+
     /// Time until the earliest deadline of a job in flight.
     pub fn next_deadline(&self, now: Instant) -> Option<Duration> {
         self.in_flight.values().map(|f| (f.since + self.deadline).saturating_duration_since(now)).min()
@@ -207,6 +221,19 @@ mod tests {
         assert!(d.is_done());
         assert_eq!(d.stats.reissued, 1);
         assert_eq!(d.stats.duplicates, 1);
+    }
+
+    #[test]
+    fn jobs_done_without_a_worker_are_never_sent() {
+        let mut d = Dispatcher::new(3, 2, Duration::from_secs(1));
+        d.complete_unsent(1);
+        d.complete_unsent(1);
+        d.add_worker(4);
+        let now = Instant::now();
+        assert_eq!(d.assign(now), vec![(4, 0), (4, 2)]);
+        assert!(d.holds(4, 2) && !d.holds(4, 1) && !d.holds(5, 0));
+        assert!(d.complete(4, 0) && d.complete(4, 2));
+        assert!(d.is_done());
     }
 
     #[test]

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::policy::PARAM_COUNT;
 use shared::services::{send_in_place, Pub, Sub};
+use shared::validate::{self, Refusals};
 
 use crate::dispatch::Dispatcher;
 use crate::hub::Hub;
@@ -46,11 +47,14 @@ pub struct LearnerPool {
     /// Jobs given up because no learner was left to run them.
     pub abandoned: u64,
     pub reissued: u64,
+    /// Results refused by their check (non-finite weights): the job is done, unimproved.
+    pub bad_results: u64,
+    refused: Refusals,
 }
 
 impl LearnerPool {
     pub fn new(hub: &Hub) -> anyhow::Result<LearnerPool> {
-        Ok(LearnerPool { jobs: hub.ep.publisher::<LearnJob>()?, results: hub.ep.subscriber::<LearnResult>()?, next_job_id: 0, abandoned: 0, reissued: 0 })
+        Ok(LearnerPool { jobs: hub.ep.publisher::<LearnJob>()?, results: hub.ep.subscriber::<LearnResult>()?, next_job_id: 0, abandoned: 0, reissued: 0, bad_results: 0, refused: Refusals::default() })
     }
 
     pub fn set_next_job_id(&mut self, id: u64) {
@@ -112,6 +116,14 @@ impl LearnerPool {
                 continue;
             }
             let index = (r.job_id - base) as usize;
+            if let Err(why) = validate::learn_result(r) {
+                // The learner answered: its job is done, and the policy stays as it was.
+                if dispatch.complete(r.learner_id, index) {
+                    self.bad_results += 1;
+                    self.refused.refuse("evolver", "learn result", (Role::Learner, r.learner_id), &why);
+                }
+                continue;
+            }
             if dispatch.complete(r.learner_id, index) {
                 results[index] = Some(Improved {
                     params: r.params.to_vec(),

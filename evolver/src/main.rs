@@ -60,9 +60,67 @@ enum Command {
         /// Continue from the run's last checkpoint, as if it had never stopped.
         #[arg(long)]
         resume: bool,
+        #[command(flatten)]
+        expect: Expected,
     },
     /// Time novelty queries and archive inserts on random archives; prints JSON lines.
     Bench(BenchArgs),
+}
+
+/// Who must have joined before the first generation: a learner or the recorder that
+/// joined later would miss that generation's slabs, and the run would depend on when
+/// each process happened to start.
+#[derive(Args, Clone, Copy)]
+struct Expected {
+    /// Learners the run was started with.
+    #[arg(long, default_value_t = 0)]
+    expect_learners: usize,
+    /// The run was started with a recorder.
+    #[arg(long)]
+    expect_recorder: bool,
+    /// Seconds to wait for them (a learner loads libtorch and reads the recordings first).
+    #[arg(long, default_value_t = 300.0, value_parser = shared::cli::positive)]
+    join_timeout_s: f64,
+}
+
+/// How often the evolver says whom it still waits for.
+const WAITING_REPORT_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// Waits until the expected learners and recorder have joined (sent a heartbeat:
+/// their subscribers exist by then, so they see every slab from here on).
+fn wait_for_expected(hub: &mut Hub, expected: Expected, run_dir: &std::path::Path) -> anyhow::Result<()> {
+    use shared::messages::Role;
+    let wanted = [(Role::Learner, expected.expect_learners), (Role::Recorder, usize::from(expected.expect_recorder))];
+    let missing = |hub: &Hub| -> Vec<String> {
+        wanted
+            .iter()
+            .filter(|&&(role, n)| hub.count(role) < n)
+            .map(|&(role, n)| format!("{} of {n} {}(s)", hub.count(role), role.as_str()))
+            .collect()
+    };
+    let start = std::time::Instant::now();
+    let mut last_report = start;
+    loop {
+        hub.pump()?;
+        let still = missing(hub);
+        if still.is_empty() {
+            return Ok(());
+        }
+        let waited = start.elapsed();
+        if waited.as_secs_f64() > expected.join_timeout_s {
+            anyhow::bail!(
+                "only {} joined within {:.0} s; see the logs in {}",
+                still.join(" and "),
+                expected.join_timeout_s,
+                run_dir.join("logs").display()
+            );
+        }
+        if last_report.elapsed() >= WAITING_REPORT_EVERY {
+            eprintln!("waiting {:.0} s for the run's processes to join: {} so far", waited.as_secs_f64(), still.join(", "));
+            last_report = std::time::Instant::now();
+        }
+        hub.wait(std::time::Duration::from_millis(50));
+    }
 }
 
 #[derive(Args)]
@@ -181,7 +239,7 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
 }
 
 /// Runs the search of an initialised run directory.
-fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
+fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> anyhow::Result<()> {
     let config = RunConfig::load(run_dir)?;
     let run_id = config.run.run_id()?;
     // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
@@ -213,8 +271,9 @@ fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
         config.run.seed,
         if resume { format!(", resumed at generation {}", state.generation) } else { String::new() },
     );
+    let started = wait_for_expected(&mut hub, expected, run_dir);
     let mut search = Search { cfg: &config, hub: &mut hub, sims: &mut sims, learners: &mut learners, log: &mut log };
-    match search.run(&mut state) {
+    match started.and_then(|()| search.run(&mut state)) {
         Ok(outcome) => {
             println!(
                 "{}",
@@ -290,7 +349,7 @@ fn feed(run_dir: &std::path::Path, seconds: f64, sims: usize) -> anyhow::Result<
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Init(args) => init(args)?,
-        Command::Run { run_dir, resume } => run_search(&run_dir, resume)?,
+        Command::Run { run_dir, resume, expect } => run_search(&run_dir, resume, expect)?,
         Command::Feed { run_dir, seconds, sims } => feed(&run_dir, seconds, sims)?,
         Command::Cleanup { stale: true, .. } => {
             for run in transport::sweep_stale_runs()? {

@@ -24,7 +24,7 @@ use crate::ga;
 use crate::hub::{Hub, Interrupted};
 use crate::learners::{LearnRequest, LearnerPool};
 use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
-use crate::pool::{EvalRequest, EvalResult, SimPool};
+use crate::pool::{EvalRequest, EvalResult, SimPool, NO_SIM};
 use crate::run_dir::{GenerationMetrics, RunLog};
 
 /// How a run ended.
@@ -48,6 +48,13 @@ fn splitmix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
+}
+
+/// Novelty of each result's BC against the archive; an invalid evaluation gets the
+/// lowest novelty there is (0), so it is never the goal and loses every tournament
+/// against a valid one but an individual as unnovel.
+fn novelty_of(archive: &Archive, results: &[EvalResult]) -> Vec<f64> {
+    results.iter().map(|r| if r.valid { archive.novelty(r.bc) } else { 0.0 }).collect()
 }
 
 /// The loop's state between generations; what a checkpoint holds.
@@ -187,12 +194,13 @@ impl Search<'_> {
         self.hub.publish_population(generation, state.population.iter().map(|i| (i.id, i.policy.params())))?;
         let bcs: Vec<Bc> = results.iter().map(|r| r.bc).collect();
         // Line 7: novelty against the archive of earlier generations.
-        let mut novelty = state.archive.novelty_batch(&bcs);
+        let mut novelty = novelty_of(&state.archive, &results);
         let mut joined: Vec<(ArchiveEntry, f64)> = state
             .population
             .iter()
             .zip(&results)
             .zip(&novelty)
+            .filter(|((_, r), _)| r.valid)
             .map(|((ind, r), &n)| (ArchiveEntry { bc: r.bc, generation, origin: ind.origin }, n))
             .collect();
         let mut all_results = results.clone();
@@ -201,7 +209,10 @@ impl Search<'_> {
         let rl = match cfg.run.algo {
             Algo::NsGa => RlStep::skipped("off (ns-ga)"),
             Algo::NsRl if self.hub.count(Role::Learner) == 0 => RlStep::skipped("skipped: no learner attached, generation ran as NS-GA"),
-            Algo::NsRl => self.improve_least_novel(state, generation, &bcs, &mut novelty, &mut joined, &mut all_results, &mut sim_s)?,
+            Algo::NsRl => {
+                let valid: Vec<bool> = results.iter().map(|r| r.valid).collect();
+                self.improve_least_novel(state, generation, &bcs, &valid, &mut novelty, &mut joined, &mut all_results, &mut sim_s)?
+            }
         };
 
         // The generation (and its improved policies) join the archive only after scoring.
@@ -234,13 +245,16 @@ impl Search<'_> {
             evolver_s: (gen_start.elapsed().as_secs_f64() - sim_s - rl.seconds).max(0.0),
             sims: self.hub.count(Role::Sim),
             learners: self.hub.count(Role::Learner),
-            sim_episodes: all_results.iter().fold(Default::default(), |mut m, r| {
+            sim_episodes: all_results.iter().filter(|r| r.sim_id != NO_SIM).fold(Default::default(), |mut m, r| {
                 *m.entry(r.sim_id).or_insert(0) += 1;
                 m
             }),
             rl_step: rl.status,
             learner_jobs: rl.learner_jobs,
             lost_slabs: totals.lost_slabs,
+            bad_slabs: totals.bad_slabs,
+            bad_results: self.learners.bad_results,
+            bad_policies: totals.bad_policies,
             replayed_slabs: totals.replayed_slabs,
             reissued_jobs: totals.dispatch.reissued,
             duplicate_results: totals.dispatch.duplicates,
@@ -262,15 +276,21 @@ impl Search<'_> {
         state: &mut State,
         generation: u32,
         bcs: &[Bc],
+        valid: &[bool],
         novelty: &mut [f64],
         joined: &mut Vec<(ArchiveEntry, f64)>,
         all_results: &mut Vec<EvalResult>,
         sim_s: &mut f64,
     ) -> anyhow::Result<RlStep> {
         let cfg = self.cfg;
-        let most_novel = (0..novelty.len()).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a))).expect("population");
+        // The goal is a valid BC: an invalid individual's novelty is the lowest.
+        let Some(most_novel) = (0..novelty.len()).filter(|&i| valid[i]).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a))) else {
+            return Ok(RlStep::skipped("skipped: no valid evaluation to take a goal from"));
+        };
         let goal = bcs[most_novel];
-        let mut order: Vec<usize> = (0..novelty.len()).collect();
+        // An individual without a valid evaluation is never trained (its weights may
+        // be what made it invalid).
+        let mut order: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
         order.sort_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(a.cmp(&b)));
         let least_novel: Vec<usize> = order.into_iter().take(cfg.rl.k).collect();
 
@@ -306,16 +326,19 @@ impl Search<'_> {
         let results = self.evaluate(generation, &candidates, JobKind::Improved)?;
         *sim_s += eval_start.elapsed().as_secs_f64();
         // Novelty of the improved BCs against the same archive the originals met.
-        let new_novelty = state.archive.novelty_batch(&results.iter().map(|r| r.bc).collect::<Vec<_>>());
+        let new_novelty = novelty_of(&state.archive, &results);
 
         let before: Vec<f64> = done.iter().map(|(i, _)| novelty[*i]).collect();
         let mut replaced = 0;
         for (((i, ind), r), &n) in done.into_iter().zip(&results).zip(&new_novelty) {
-            joined.push((ArchiveEntry { bc: r.bc, generation, origin: Origin::RlImproved }, n));
-            let replace = match cfg.rl.replacement {
-                Replacement::Always => true,
-                Replacement::IfMoreNovel => n > novelty[i],
-            };
+            if r.valid {
+                joined.push((ArchiveEntry { bc: r.bc, generation, origin: Origin::RlImproved }, n));
+            }
+            let replace = r.valid
+                && match cfg.rl.replacement {
+                    Replacement::Always => true,
+                    Replacement::IfMoreNovel => n > novelty[i],
+                };
             if replace {
                 state.population[i] = ind;
                 if cfg.rl.select_on_improved_novelty {

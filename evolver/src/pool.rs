@@ -9,9 +9,13 @@ use shared::policy::PARAM_COUNT;
 use shared::services::{send_in_place, Pub, Sub};
 use shared::sequence::SequenceGaps;
 use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
+use shared::validate::{self, Refusals};
 
 use crate::dispatch::{DispatchStats, Dispatcher};
 use crate::hub::Hub;
+
+/// `sim_id` of a result no sim produced (a policy refused before it was sent).
+pub const NO_SIM: u32 = u32::MAX;
 
 /// One episode to run.
 #[derive(Clone, Copy, Debug)]
@@ -25,6 +29,10 @@ pub struct EvalRequest<'a> {
 /// What the evolver keeps of an evaluated episode.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EvalResult {
+    /// False when the policy had non-finite weights (never sent to a sim) or the
+    /// sim's slab failed its check: such an individual gets the lowest novelty and
+    /// no archive entry, and is never trained.
+    pub valid: bool,
     /// Final torso (x, y).
     pub bc: [f64; 2],
     pub torso_z: f64,
@@ -37,6 +45,7 @@ pub struct EvalResult {
 impl EvalResult {
     fn from_header(h: &SlabHeader) -> EvalResult {
         EvalResult {
+            valid: true,
             bc: [h.final_bc[0] as f64, h.final_bc[1] as f64],
             torso_z: h.final_torso_z as f64,
             goal_distance: h.goal_distance as f64,
@@ -44,6 +53,11 @@ impl EvalResult {
             sim_id: h.sim_id,
             sim_seconds: h.sim_seconds as f64,
         }
+    }
+
+    /// A job that has no usable episode (its BC is the origin, never read).
+    fn invalid(sim_id: u32) -> EvalResult {
+        EvalResult { valid: false, bc: [0.0; 2], torso_z: 0.0, goal_distance: f64::INFINITY, success: false, sim_id, sim_seconds: 0.0 }
     }
 }
 
@@ -59,6 +73,10 @@ pub struct PoolTotals {
     pub lost_slabs: u64,
     /// Slabs `replay --republish` published into the run (not results of its jobs).
     pub replayed_slabs: u64,
+    /// Slabs whose header failed its check (out-of-range fields, non-finite numbers).
+    pub bad_slabs: u64,
+    /// Policies with non-finite weights, never sent to a sim.
+    pub bad_policies: u64,
     pub dispatch: DispatchStats,
 }
 
@@ -69,6 +87,7 @@ pub struct SimPool {
     next_job_id: u64,
     /// Per sim: the evolver is there from the start, so every gap is a loss.
     gaps: SequenceGaps<u32>,
+    refused: Refusals,
     pub totals: PoolTotals,
 }
 
@@ -80,6 +99,7 @@ impl SimPool {
             env_code,
             next_job_id: 0,
             gaps: SequenceGaps::default(),
+            refused: Refusals::default(),
             totals: PoolTotals::default(),
         })
     }
@@ -127,6 +147,14 @@ impl SimPool {
             dispatch.add_worker(sim.id);
         }
         let mut results: Vec<Option<EvalResult>> = vec![None; n];
+        // A policy that is not finite is never evaluated: its job is done, invalid.
+        for (index, result) in results.iter_mut().enumerate() {
+            if validate::params(request(index).params).is_err() {
+                dispatch.complete_unsent(index);
+                *result = Some(EvalResult::invalid(NO_SIM));
+                self.totals.bad_policies += 1;
+            }
+        }
         while !dispatch.is_done() {
             let draining = until.is_some_and(|t| Instant::now() >= t);
             if draining && dispatch.in_flight() == 0 {
@@ -166,19 +194,39 @@ impl SimPool {
                 self.totals.replayed_slabs += 1;
                 continue;
             }
-            self.gaps.see(h.sim_id, h.sequence);
-            self.totals.lost_slabs = self.gaps.total();
+            let checked = validate::slab_header(h);
+            // A bad slab from a sim we know still counts in its sequence; one whose
+            // sender is unknown could claim any sequence number.
+            if checked.is_ok() || dispatch.workers().any(|w| w == h.sim_id) {
+                self.gaps.see(h.sim_id, h.sequence);
+                self.totals.lost_slabs = self.gaps.total();
+            }
+            if let Err(why) = &checked {
+                self.totals.bad_slabs += 1;
+                self.refused.refuse("evolver", "slab", (Role::Sim, h.sim_id), why);
+            }
             if h.job_id < base || h.job_id >= base + results.len() as u64 {
-                // A late duplicate of an earlier batch's job.
-                dispatch.stats.duplicates += 1;
+                if checked.is_ok() {
+                    // A late duplicate of an earlier batch's job.
+                    dispatch.stats.duplicates += 1;
+                }
                 continue;
             }
             let index = (h.job_id - base) as usize;
+            // The job's sim reporting it with a bad slab: the episode ran and is
+            // unusable (a physics blow-up repeats on any sim), so the job is done.
+            if checked.is_err() && !dispatch.holds(h.sim_id, index) {
+                continue;
+            }
             if dispatch.complete(h.sim_id, index) {
-                results[index] = Some(EvalResult::from_header(h));
                 self.totals.episodes += 1;
-                self.totals.env_steps += h.steps as u64;
-                self.totals.sim_seconds += h.sim_seconds as f64;
+                if checked.is_ok() {
+                    results[index] = Some(EvalResult::from_header(h));
+                    self.totals.env_steps += h.steps as u64;
+                    self.totals.sim_seconds += h.sim_seconds as f64;
+                } else {
+                    results[index] = Some(EvalResult::invalid(h.sim_id));
+                }
             }
         }
         Ok(())

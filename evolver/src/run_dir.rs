@@ -49,6 +49,12 @@ pub struct GenerationMetrics {
     /// Why the RL step did not run this generation, if it did not.
     pub rl_step: &'static str,
     pub lost_slabs: u64,
+    /// Slabs refused by their check (out-of-range fields, non-finite numbers), so far.
+    pub bad_slabs: u64,
+    /// Learners' results refused (non-finite weights), so far.
+    pub bad_results: u64,
+    /// Policies with non-finite weights, never evaluated, so far.
+    pub bad_policies: u64,
     /// Recorded slabs a replay tool published into the run: counted, never results.
     pub replayed_slabs: u64,
     pub reissued_jobs: u64,

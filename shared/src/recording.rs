@@ -72,7 +72,7 @@ pub const CONFIG_ATTACHMENT: &str = "config.toml";
 /// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
 /// with their JSON Schema types. When that struct changes, change this list: the
 /// recorder's unit test and the recording process test compare the two.
-pub const SUMMARY_KEYS: [(&str, &str); 23] = [
+pub const SUMMARY_KEYS: [(&str, &str); 26] = [
     ("generation", "integer"),
     ("episodes", "integer"),
     ("env_steps", "integer"),
@@ -93,6 +93,9 @@ pub const SUMMARY_KEYS: [(&str, &str); 23] = [
     ("learner_jobs", "object"),
     ("rl_step", "string"),
     ("lost_slabs", "integer"),
+    ("bad_slabs", "integer"),
+    ("bad_results", "integer"),
+    ("bad_policies", "integer"),
     ("replayed_slabs", "integer"),
     ("reissued_jobs", "integer"),
     ("duplicate_results", "integer"),

@@ -119,7 +119,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let sim_id = args.sim_id.unwrap_or_else(std::process::id);
             let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
             let exit = worker.serve()?;
-            eprintln!("sim {sim_id}: {exit:?}");
+            eprintln!("sim {sim_id}: {exit:?}, {} job(s) refused", worker.refused_jobs());
         }
         Command::Bench(args) if args.local => {
             let env = args.env.first().copied().unwrap_or(EnvName::AntMaze);

@@ -6,7 +6,6 @@ use std::collections::{HashSet, VecDeque};
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::bail;
 use shared::config::RunConfig;
 use shared::env::EnvName;
 use shared::messages::{EvalJob, Role};
@@ -15,6 +14,7 @@ use shared::env::EPISODE_STEPS;
 use shared::services::{send_in_place, wait_for_wake, wake, Endpoint, Pub, Sub, Wake};
 use shared::slab::{env_code, SlabHeader, TrajectorySlab};
 use shared::transport;
+use shared::validate::{self, Refusals};
 pub use shared::worker_link::Exit;
 use shared::worker_link::WorkerLink;
 
@@ -56,6 +56,8 @@ pub struct SimWorker {
     seen: HashSet<u64>,
     seen_order: VecDeque<u64>,
     slab_sequence: u64,
+    /// Jobs refused at the door (another env's, non-finite weights): never run.
+    refused_jobs: Refusals,
 }
 
 impl SimWorker {
@@ -86,6 +88,7 @@ impl SimWorker {
             seen: HashSet::new(),
             seen_order: VecDeque::new(),
             slab_sequence: 0,
+            refused_jobs: Refusals::default(),
         })
     }
 
@@ -131,8 +134,10 @@ impl SimWorker {
                 let old = self.seen_order.pop_front().expect("non-empty");
                 self.seen.remove(&old);
             }
-            if job.env != env_code(self.env_name) {
-                bail!("job {} is for env code {}, this sim runs {}", job.job_id, job.env, self.env_name);
+            if let Err(why) = validate::eval_job(job, env_code(self.env_name)) {
+                // Not ours to run; the evolver re-issues a job that gets no slab.
+                self.refused_jobs.refuse(&format!("sim {}", self.sim_id), &format!("job {}", job.job_id), (Role::Evolver, 0), &why);
+                continue;
             }
             let header = EvalJobHeader {
                 job_id: job.job_id,
@@ -144,6 +149,11 @@ impl SimWorker {
             self.queue.push_back(QueuedJob { job: header, policy: Policy::from_params(job.params.to_vec())? });
         }
         Ok(())
+    }
+
+    /// Jobs refused since the sim started.
+    pub fn refused_jobs(&self) -> u64 {
+        self.refused_jobs.count()
     }
 
     /// Runs the episode straight into a loaned slab and publishes it.

@@ -1,0 +1,54 @@
+//! Runs started the way a user starts them: through `launch/run.sh`.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use common::*;
+
+/// `launch/run.sh ARGS...` with the release binaries already built, to its end.
+fn run_sh(args: &[&str]) -> Output {
+    Command::new(repo_root().join("launch/run.sh")).args(args).env("NSRL_SKIP_SETUP", "1").output().unwrap()
+}
+
+fn read(dir: &Path, file: &str) -> String {
+    std::fs::read_to_string(dir.join(file)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(file).display()))
+}
+
+/// The README's promise, through the user's own command with the default population:
+/// NS-RL with one learner gives the same archive with one sim and with two. (It did
+/// not while the learner could join after the sims had started and miss the first
+/// population slabs.)
+#[test]
+fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
+    let _serial = serial();
+    let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
+    for (dir, sims) in dirs.iter().zip(["1", "2"]) {
+        let run_dir = dir.path().join("run");
+        let out = run_sh(&[
+            "ant-maze", "--algo", "ns-rl", "--sims", sims, "--generations", "3", "--seed", "7", "--no-record",
+            "--run-dir", run_dir.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{sims} sim(s): {}", stderr(&out));
+    }
+    let runs: Vec<_> = dirs.iter().map(|d| d.path().join("run")).collect();
+    let metrics: Vec<Vec<serde_json::Value>> =
+        runs.iter().map(|r| read(r, "metrics.jsonl").lines().map(|l| serde_json::from_str(l).unwrap()).collect()).collect();
+    for m in &metrics {
+        assert_eq!(m.len(), 3);
+        // The RL step ran in every generation, with the one learner.
+        assert!(m.iter().all(|g| g["rl_step"] == "ran" && g["learner_jobs"]["0"] == 10), "{m:?}");
+        assert_eq!(m[2]["episodes"], 3 * 60);
+        assert_eq!(m[2]["lost_slabs"], 0);
+    }
+    assert_eq!(read(&runs[0], "archive.csv"), read(&runs[1], "archive.csv"), "archives differ between 1 and 2 sims");
+    for key in ["episodes", "env_steps", "best_goal_distance", "k_novelty_after", "replaced"] {
+        assert_eq!(metrics[0][2][key], metrics[1][2][key], "{key}");
+    }
+    // The learner saw every slab of the run from its first.
+    for r in &runs {
+        let summary = read(r, "logs/learner-0.log");
+        assert!(summary.contains("\"slabs\":180,") && summary.contains("\"lost_slabs\":0"), "{summary}");
+    }
+}
