@@ -305,6 +305,7 @@ impl Search<'_> {
                 replay_through_job: self.sims.next_job_id(),
             })
             .collect();
+        let refused_before = self.learners.bad_results;
         let improved = self.learners.improve(self.hub, generation, &requests)?;
         let learner_s = learn_start.elapsed().as_secs_f64();
         let mut learner_jobs = BTreeMap::new();
@@ -319,7 +320,12 @@ impl Search<'_> {
             .map(|(i, imp)| Ok((i, Individual { policy: Policy::from_params(imp.params)?, origin: Origin::RlImproved, id: state.new_id() })))
             .collect::<anyhow::Result<_>>()?;
         if done.is_empty() {
-            return Ok(RlStep { seconds: learner_s, ..RlStep::skipped("skipped: the learners left, generation ran as NS-GA") });
+            let why = if self.learners.bad_results > refused_before {
+                "skipped: the learners' results were refused (non-finite weights), generation ran as NS-GA"
+            } else {
+                "skipped: the learners left, generation ran as NS-GA"
+            };
+            return Ok(RlStep { seconds: learner_s, ..RlStep::skipped(why) });
         }
         let eval_start = Instant::now();
         let candidates: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();

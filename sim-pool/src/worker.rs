@@ -136,7 +136,8 @@ impl SimWorker {
             }
             if let Err(why) = validate::eval_job(job, env_code(self.env_name)) {
                 // Not ours to run; the evolver re-issues a job that gets no slab.
-                self.refused_jobs.refuse(&format!("sim {}", self.sim_id), &format!("job {}", job.job_id), (Role::Evolver, 0), &why);
+                let why = validate::Invalid(format!("job {} {why}", job.job_id));
+                self.refused_jobs.refuse(&format!("sim {}", self.sim_id), "job", (Role::Evolver, 0), &why);
                 continue;
             }
             let header = EvalJobHeader {
