@@ -69,6 +69,17 @@ pub const RUN_METADATA: &str = "nsrl.run";
 /// The attachment holding the run's config.toml.
 pub const CONFIG_ATTACHMENT: &str = "config.toml";
 
+/// The largest message a writer takes: a population of 1,258 members (26,664 bytes
+/// each, 25 times the paper's 50); a slab is 76,208 bytes.
+pub const MAX_MESSAGE_BYTES: usize = 32 << 20;
+/// The largest [`WriterOptions::chunk_bytes`]: a writer's chunk holds at most this
+/// many message bytes plus one message.
+pub const MAX_CHUNK_TARGET_BYTES: u64 = 32 << 20;
+/// The most a reader takes for one record, one chunk's compressed data, or one chunk
+/// decompressed: four times the largest chunk a writer makes. A file claiming more is
+/// damaged, and its claim is refused before anything of that size is allocated.
+pub const MAX_RECORD_BYTES: u64 = 4 * (MAX_CHUNK_TARGET_BYTES + MAX_MESSAGE_BYTES as u64);
+
 /// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
 /// with their JSON Schema types. When that struct changes, change this list: the
 /// recorder's unit test and the recording process test compare the two.
@@ -353,8 +364,9 @@ pub enum RecordingError {
     LayoutMismatch { path: String, schema: String, detail: String },
     #[error("{path}: bad {topic} message (log time {log_time}): {detail}")]
     BadMessage { path: String, topic: String, log_time: u64, detail: String },
-    #[error("{path}: damaged at byte {offset}: {source}")]
-    Damaged { path: String, offset: usize, source: mcap::McapError },
+    /// `offset`: where the record (or the chunk holding it) starts in the file.
+    #[error("{path}: damaged at byte {offset}: {detail}")]
+    Damaged { path: String, offset: usize, detail: String },
     #[error("{path}: {source}")]
     Io { path: String, source: std::io::Error },
     #[error("recording: {0}")]
@@ -537,6 +549,13 @@ impl<W: Write + Seek> RecordingWriter<W> {
     /// channel definitions in a first chunk of their own, pushed out at once so that
     /// even a recorder killed before its first full chunk leaves a readable file.
     pub fn new(w: W, info: &RunInfo, options: WriterOptions) -> Result<RecordingWriter<W>> {
+        // Readers refuse chunks beyond MAX_RECORD_BYTES: never write one.
+        if !(1..=MAX_CHUNK_TARGET_BYTES).contains(&options.chunk_bytes) {
+            return Err(RecordingError::Invalid(format!(
+                "chunks of {} bytes; a chunk holds 1 to {MAX_CHUNK_TARGET_BYTES} bytes of messages",
+                options.chunk_bytes
+            )));
+        }
         let mut opts = mcap::WriteOptions::new()
             .profile(PROFILE)
             // Chunks end where this writer says (size or age), not at mcap's default size.
@@ -571,6 +590,13 @@ impl<W: Write + Seek> RecordingWriter<W> {
     }
 
     fn write(&mut self, channel: Channel, sequence: u32, log_time: u64, data: &[u8]) -> Result<()> {
+        if data.len() > MAX_MESSAGE_BYTES {
+            return Err(RecordingError::Invalid(format!(
+                "a {} message of {} bytes; a recording's messages take at most {MAX_MESSAGE_BYTES}",
+                channel.format().topic,
+                data.len()
+            )));
+        }
         let header = mcap::records::MessageHeader { channel_id: self.channel_ids[&channel], sequence, log_time, publish_time: log_time };
         self.mcap.write_to_known_channel(&header, data)?;
         self.stats.payload_bytes += data.len() as u64;
@@ -932,6 +958,21 @@ impl Recording {
     }
 }
 
+/// A record's opcode and u64 length, before its body.
+const RECORD_PREFIX: usize = 9;
+/// The footer record's body: summary start, summary offset start, summary CRC.
+const FOOTER_BODY: u64 = 20;
+
+/// Where the footer record starts and the summary offsets it holds, if the file ends
+/// as a closed MCAP file does: a footer record, then the magic.
+fn closing(buf: &[u8]) -> Option<(usize, u64, u64)> {
+    let footer_at = buf.len().checked_sub(mcap::MAGIC.len() + RECORD_PREFIX + FOOTER_BODY as usize)?;
+    if footer_at < mcap::MAGIC.len() || !buf.ends_with(mcap::MAGIC) || buf[footer_at] != op::FOOTER || le_u64(buf, footer_at + 1) != FOOTER_BODY {
+        return None;
+    }
+    Some((footer_at, le_u64(buf, footer_at + RECORD_PREFIX), le_u64(buf, footer_at + RECORD_PREFIX + 8)))
+}
+
 /// Walks the file's top-level records (headers only; chunks are not decompressed)
 /// to find where the readable data ends and whether the file was closed.
 fn scan(buf: &[u8], path: &str) -> Result<Scan> {
@@ -943,33 +984,41 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
         config_toml: None,
         profile: String::new(),
     };
+    let closed = closing(buf);
     let mut pos = mcap::MAGIC.len();
     // A record is an opcode, a u64 length and that many bytes; one that does not fit
     // in the file is where a killed writer stopped (an unfinished chunk's length is
-    // still the placeholder u64::MAX).
-    while buf.len() - pos >= 9 {
+    // still the placeholder u64::MAX), unless the file was closed after it.
+    while buf.len() - pos >= RECORD_PREFIX {
         let opcode = buf[pos];
         let len = le_u64(buf, pos + 1);
-        if len > (buf.len() - pos - 9) as u64 {
+        let damaged = |detail: String| RecordingError::Damaged { path: path.to_string(), offset: pos, detail };
+        let left = buf.len() - pos - RECORD_PREFIX;
+        if len > left as u64 {
+            if closed.is_some() {
+                return Err(damaged(format!("a record (opcode {opcode:#04x}) claims {len} bytes, the file has {left} after it, yet the file was closed")));
+            }
             break;
         }
-        let body = &buf[pos + 9..pos + 9 + len as usize];
-        let damaged = |source| RecordingError::Damaged { path: path.to_string(), offset: pos, source };
+        if len > MAX_RECORD_BYTES {
+            return Err(damaged(format!("a record (opcode {opcode:#04x}) claims {len} bytes; a recording's records take at most {MAX_RECORD_BYTES}")));
+        }
+        let body = &buf[pos + RECORD_PREFIX..pos + RECORD_PREFIX + len as usize];
         match opcode {
             op::HEADER => {
-                if let Record::Header(h) = mcap::parse_record(opcode, body).map_err(damaged)? {
+                if let Record::Header(h) = parse(opcode, body).map_err(damaged)? {
                     s.profile = h.profile;
                 }
             }
             op::METADATA => {
-                if let Record::Metadata(m) = mcap::parse_record(opcode, body).map_err(damaged)? {
+                if let Record::Metadata(m) = parse(opcode, body).map_err(damaged)? {
                     if m.name == RUN_METADATA {
                         s.run = Some(RunInfo::from_metadata(&m.metadata));
                     }
                 }
             }
             op::ATTACHMENT => {
-                if let Record::Attachment { header, data, .. } = mcap::parse_record(opcode, body).map_err(damaged)? {
+                if let Record::Attachment { header, data, .. } = parse(opcode, body).map_err(damaged)? {
                     if header.name == CONFIG_ATTACHMENT {
                         s.config_toml = Some(String::from_utf8_lossy(&data).into_owned());
                     }
@@ -980,16 +1029,199 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
                 s.data_end = pos;
                 break;
             }
-            _ => {}
+            op::SCHEMA | op::CHANNEL | op::MESSAGE | op::CHUNK | op::MESSAGE_INDEX => {}
+            // MCAP lets readers skip records they do not know; nsrl writes none, so one
+            // here is a damaged opcode, and skipping it would drop its messages unseen.
+            _ => return Err(damaged(format!("a record with opcode {opcode:#04x}, which an MCAP data section never holds"))),
         }
-        pos += 9 + len as usize;
+        pos += RECORD_PREFIX + len as usize;
         s.data_end = pos;
     }
-    if s.data_whole {
-        // Closed properly: footer and magic at the very end.
-        s.complete = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC) && mcap::read::footer(buf).is_ok();
+    if let (true, Some((footer_at, summary_start, summary_offset_start))) = (s.data_whole, closed) {
+        // Other MCAP readers seek to these offsets: they must lie between the data's
+        // end and the footer (0 says there is none).
+        let within = |at: u64, from: usize| at == 0 || (from as u64..=footer_at as u64).contains(&at);
+        if !within(summary_start, s.data_end) || !within(summary_offset_start, s.data_end.max(summary_start as usize)) {
+            return Err(RecordingError::Damaged {
+                path: path.to_string(),
+                offset: footer_at,
+                detail: format!(
+                    "the footer puts the summary at byte {summary_start} and its offsets at byte {summary_offset_start}, \
+                     outside bytes {}..{footer_at} between the data's end and the footer",
+                    s.data_end
+                ),
+            });
+        }
+        s.complete = true;
     }
     Ok(s)
+}
+
+/// Parses a record's body, first checking that every length prefix inside it fits
+/// in the body: mcap's parser reserves what a string's prefix claims (up to 4 GiB)
+/// and slices by what an attachment claims, before it finds them short.
+fn parse(opcode: u8, body: &[u8]) -> std::result::Result<Record<'_>, String> {
+    let mut f = Fields { body, at: 0 };
+    match opcode {
+        op::HEADER => {
+            f.string("profile")?;
+            f.string("library")?;
+        }
+        op::SCHEMA => {
+            f.need(2, "schema id")?;
+            f.string("schema name")?;
+            f.string("schema encoding")?;
+            f.bytes(4, "schema data")?;
+        }
+        op::CHANNEL => {
+            f.need(4, "channel and schema ids")?;
+            f.string("topic")?;
+            f.string("message encoding")?;
+            f.map("channel metadata")?;
+        }
+        op::MESSAGE => f.need(MESSAGE_HEADER_BYTES, "message header")?,
+        op::CHUNK => {
+            f.need(CHUNK_FIXED_BYTES, "chunk header")?;
+            f.string("chunk compression")?;
+            f.bytes(8, "chunk data")?;
+        }
+        op::METADATA => {
+            f.string("metadata name")?;
+            f.map("metadata")?;
+        }
+        op::ATTACHMENT => {
+            f.need(16, "attachment times")?;
+            f.string("attachment name")?;
+            f.string("attachment media type")?;
+            f.bytes(8, "attachment data")?;
+            f.need(4, "attachment CRC")?;
+        }
+        _ => {}
+    }
+    mcap::parse_record(opcode, body).map_err(|e| format!("{} record: {e}", opcode_name(opcode)))
+}
+
+/// A message record's fixed part: channel id u16, sequence u32, log and publish times u64.
+const MESSAGE_HEADER_BYTES: u64 = 2 + 4 + 8 + 8;
+/// A chunk header's part before its compression string: start and end times, uncompressed size (u64), CRC (u32).
+const CHUNK_FIXED_BYTES: u64 = 8 + 8 + 8 + 4;
+
+fn opcode_name(opcode: u8) -> &'static str {
+    match opcode {
+        op::HEADER => "header",
+        op::SCHEMA => "schema",
+        op::CHANNEL => "channel",
+        op::MESSAGE => "message",
+        op::CHUNK => "chunk",
+        op::METADATA => "metadata",
+        op::ATTACHMENT => "attachment",
+        _ => "a",
+    }
+}
+
+/// A walk over a record body's fields that checks each length prefix against what is left.
+struct Fields<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl Fields<'_> {
+    /// Steps over `n` bytes of `what`.
+    fn need(&mut self, n: u64, what: &str) -> std::result::Result<(), String> {
+        let left = self.body.len() - self.at;
+        if n > left as u64 {
+            return Err(format!("its {what} ({n} bytes) runs past the end of the record ({left} bytes left)"));
+        }
+        self.at += n as usize;
+        Ok(())
+    }
+
+    /// Steps over a length prefix of `prefix` bytes (4 or 8, little-endian) and what it claims.
+    fn bytes(&mut self, prefix: usize, what: &str) -> std::result::Result<(), String> {
+        self.need(prefix as u64, what)?;
+        let mut le = [0u8; 8];
+        le[..prefix].copy_from_slice(&self.body[self.at - prefix..self.at]);
+        self.need(u64::from_le_bytes(le), what)
+    }
+
+    fn string(&mut self, what: &str) -> std::result::Result<(), String> {
+        self.bytes(4, what)
+    }
+
+    /// A map of strings: its byte length, then keys and values, read as mcap does
+    /// (until the byte length is reached, each string checked against the record's end).
+    fn map(&mut self, what: &str) -> std::result::Result<(), String> {
+        self.need(4, what)?;
+        let len = u32::from_le_bytes(self.body[self.at - 4..self.at].try_into().expect("4 bytes")) as usize;
+        let end = self.at + len;
+        while self.at < end {
+            self.string(what)?;
+            self.string(what)?;
+        }
+        Ok(())
+    }
+}
+
+/// The records of one chunk, decompressed by mcap's sans-io reader with every length
+/// bounded by the chunk's own sizes (mcap's `ChunkReader` bounds none: a record inside
+/// a chunk that claims 2^62 bytes makes it allocate them).
+struct ChunkRecords<'a> {
+    reader: mcap::sans_io::LinearReader,
+    /// What of the chunk record (opcode, length, body) the reader has not taken yet.
+    input: &'a [u8],
+}
+
+impl<'a> ChunkRecords<'a> {
+    /// `record`: the whole chunk record; `body`: its body.
+    fn new(record: &'a [u8], body: &[u8]) -> std::result::Result<ChunkRecords<'a>, String> {
+        let Record::Chunk { header, data } = parse(op::CHUNK, body)? else { unreachable!("a chunk opcode parses to a chunk") };
+        if header.uncompressed_size > MAX_RECORD_BYTES {
+            return Err(format!("a chunk claims {} bytes decompressed; a recording's chunks hold at most {MAX_RECORD_BYTES}", header.uncompressed_size));
+        }
+        // Bytes after the compressed data are allowed by MCAP, never written by nsrl;
+        // refusing them keeps records inside a chunk from reaching past its data.
+        let header_bytes = CHUNK_FIXED_BYTES as usize + 4 + header.compression.len() + 8;
+        let padding = body.len() - header_bytes - data.len();
+        if padding > 0 {
+            return Err(format!("a chunk's record holds {padding} bytes past its {} bytes of data", data.len()));
+        }
+        if header.compression.is_empty() && header.uncompressed_size != header.compressed_size {
+            return Err(format!("an uncompressed chunk of {} bytes claims {} bytes of records", header.compressed_size, header.uncompressed_size));
+        }
+        // Nothing in a chunk is longer than the chunk, compressed or not.
+        let limit = header.uncompressed_size.max(body.len() as u64) as usize;
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            // The whole chunk is decompressed and its CRC checked before any message of
+            // it is taken: a damaged chunk gives none.
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit);
+        Ok(ChunkRecords { reader: mcap::sans_io::LinearReader::new_with_options(options), input: record })
+    }
+
+    /// The chunk's next schema, channel or message record (others are skipped).
+    fn next(&mut self) -> Option<std::result::Result<Record<'static>, String>> {
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                    // Handing over nothing says the chunk ended.
+                    let n = need.min(self.input.len());
+                    self.reader.insert(n).copy_from_slice(&self.input[..n]);
+                    self.reader.notify_read(n);
+                    self.input = &self.input[n..];
+                }
+                Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
+                    if matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                        return Some(parse(opcode, data).map(Record::into_owned));
+                    }
+                }
+                Err(e) => return Some(Err(format!("chunk: {e}"))),
+            }
+        }
+        None
+    }
 }
 
 /// The messages of a recording, in file order. Stops at the end of the data, or at
@@ -997,7 +1229,8 @@ fn scan(buf: &[u8], path: &str) -> Result<Scan> {
 pub struct Entries<'a> {
     rec: &'a Recording,
     pos: usize,
-    chunk: Option<mcap::read::ChunkReader<'a>>,
+    /// The chunk being read, and where its record starts.
+    chunk: Option<(ChunkRecords<'a>, usize)>,
     schemas: HashMap<u16, (String, String, Vec<u8>)>,
     /// What each channel id of the file stands for.
     channels: HashMap<u16, Channel>,
@@ -1118,11 +1351,12 @@ impl<'a> Entries<'a> {
     }
 
     fn next_record(&mut self) -> Option<Result<Option<Entry>>> {
-        if let Some(chunk) = &mut self.chunk {
+        if let Some((chunk, at)) = &mut self.chunk {
             match chunk.next() {
                 Some(Ok(record)) => return Some(self.handle(record)),
-                Some(Err(source)) => {
-                    return Some(Err(RecordingError::Damaged { path: self.path(), offset: self.pos, source }));
+                Some(Err(detail)) => {
+                    let offset = *at;
+                    return Some(Err(RecordingError::Damaged { path: self.path(), offset, detail }));
                 }
                 None => {
                     self.chunk = None;
@@ -1135,29 +1369,27 @@ impl<'a> Entries<'a> {
         if self.pos >= rec.scan.data_end {
             return None;
         }
-        // The scan checked that every record before data_end is whole.
+        // The scan checked that every record before data_end is whole and within MAX_RECORD_BYTES.
         let at = self.pos;
         let opcode = buf[at];
-        let len = le_u64(buf, at + 1) as usize;
-        let body = &buf[at + 9..at + 9 + len];
-        self.pos = at + 9 + len;
-        let damaged = |source| RecordingError::Damaged { path: rec.path.clone(), offset: at, source };
-        let record = match mcap::parse_record(opcode, body) {
-            Ok(r) => r,
-            Err(e) => return Some(Err(damaged(e))),
-        };
-        match record {
-            Record::Chunk { header, data } => {
-                let Cow::Borrowed(data) = data else { unreachable!("parse_record borrows from its input") };
-                match mcap::read::ChunkReader::new(header, data) {
-                    Ok(reader) => {
-                        self.chunk = Some(reader);
-                        Some(Ok(None))
-                    }
-                    Err(e) => Some(Err(damaged(e))),
+        let end = at + RECORD_PREFIX + le_u64(buf, at + 1) as usize;
+        let body = &buf[at + RECORD_PREFIX..end];
+        self.pos = end;
+        let damaged = |detail| RecordingError::Damaged { path: rec.path.clone(), offset: at, detail };
+        match opcode {
+            op::CHUNK => match ChunkRecords::new(&buf[at..end], body) {
+                Ok(reader) => {
+                    self.chunk = Some((reader, at));
+                    Some(Ok(None))
                 }
-            }
-            other => Some(self.handle(other)),
+                Err(e) => Some(Err(damaged(e))),
+            },
+            op::SCHEMA | op::CHANNEL | op::MESSAGE => match parse(opcode, body) {
+                Ok(record) => Some(self.handle(record)),
+                Err(e) => Some(Err(damaged(e))),
+            },
+            // Indexes, metadata and the like: nothing a reader of messages needs.
+            _ => Some(Ok(None)),
         }
     }
 }
@@ -1527,6 +1759,222 @@ mod tests {
         let rec = Recording::from_bytes(w.finish().unwrap().0.into_inner(), "short.mcap").unwrap();
         let text = rec.slabs().find_map(|e| e.err()).expect("an error").to_string();
         assert!(text.contains(SLAB_TOPIC) && text.contains("3 bytes"), "{text}");
+    }
+
+    /// The top-level records of a file: (offset, opcode, length), up to its DataEnd or
+    /// to the first one that does not fit.
+    fn framing(bytes: &[u8]) -> Vec<(usize, u8, u64)> {
+        let mut records = Vec::new();
+        let mut at = mcap::MAGIC.len();
+        while at + RECORD_PREFIX <= bytes.len() {
+            let (opcode, len) = (bytes[at], le_u64(bytes, at + 1));
+            if len > (bytes.len() - at - RECORD_PREFIX) as u64 {
+                break;
+            }
+            records.push((at, opcode, len));
+            if opcode == op::DATA_END {
+                break;
+            }
+            at += RECORD_PREFIX + len as usize;
+        }
+        records
+    }
+
+    /// Offsets of the file's top-level chunk records.
+    fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+        framing(bytes).into_iter().filter(|r| r.1 == op::CHUNK).map(|r| r.0).collect()
+    }
+
+    fn put_u64(bytes: &mut [u8], at: usize, v: u64) {
+        bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
+    }
+
+    /// `content` as a zstd frame of raw (stored) blocks: compressed the way a crafted
+    /// file would be, without a compressor.
+    fn zstd_stored(content: &[u8]) -> Vec<u8> {
+        const MAX_BLOCK: usize = 128 << 10;
+        // Magic; no content size, checksum or dictionary; a 128 KiB window (2^(10+7)).
+        let mut frame = vec![0x28, 0xb5, 0x2f, 0xfd, 0x00, 7 << 3];
+        let blocks: Vec<&[u8]> = if content.is_empty() { vec![content] } else { content.chunks(MAX_BLOCK).collect() };
+        for (i, block) in blocks.iter().enumerate() {
+            let last = (i + 1 == blocks.len()) as u32;
+            frame.extend_from_slice(&(last | (block.len() as u32) << 3).to_le_bytes()[..3]);
+            frame.extend_from_slice(block);
+        }
+        frame
+    }
+
+    /// A chunk record holding `content` (records, as a chunk decompresses to), with no CRC.
+    fn chunk_record(compression: &str, content: &[u8]) -> Vec<u8> {
+        let data = if compression == "zstd" { zstd_stored(content) } else { content.to_vec() };
+        let mut body = Vec::new();
+        body.extend_from_slice(&[0; 16]);
+        body.extend_from_slice(&(content.len() as u64).to_le_bytes());
+        body.extend_from_slice(&0u32.to_le_bytes());
+        body.extend_from_slice(&(compression.len() as u32).to_le_bytes());
+        body.extend_from_slice(compression.as_bytes());
+        body.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        body.extend_from_slice(&data);
+        let mut record = vec![op::CHUNK];
+        record.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        record.extend_from_slice(&body);
+        record
+    }
+
+    /// Reads everything a tool would; Err with the first error. Never panics on any file.
+    fn read_all(bytes: Vec<u8>) -> Result<(RecoveryReport, Vec<RecordedSlab>)> {
+        let rec = Recording::from_bytes(bytes, "crafted.mcap")?;
+        let report = rec.check()?;
+        let slabs = rec.slabs().collect::<Result<Vec<_>>>()?;
+        Ok((report, slabs))
+    }
+
+    /// The slabs, read once as the learner's warm-up does.
+    fn read_slabs(bytes: Vec<u8>) -> Result<Vec<RecordedSlab>> {
+        Recording::from_bytes(bytes, "crafted.mcap")?.slabs().collect()
+    }
+
+    fn damage(bytes: Vec<u8>) -> String {
+        match read_all(bytes) {
+            Err(e) => e.to_string(),
+            Ok((report, _)) => panic!("read a damaged file as if whole: {report}"),
+        }
+    }
+
+    const HUGE: u64 = 1 << 62;
+
+    #[test]
+    fn absurd_lengths_are_refused_before_anything_is_allocated() {
+        let whole = write_sample(Compression::Lz4);
+        let chunks = chunk_offsets(&whole);
+        assert!(chunks.len() >= 5, "{chunks:?}");
+
+        // A top-level record claiming 2^62 bytes in a closed file is damage ...
+        let mut bytes = whole.clone();
+        put_u64(&mut bytes, chunks[2] + 1, HUGE);
+        let text = damage(bytes.clone());
+        assert!(text.contains("crafted.mcap") && text.contains(&format!("byte {}", chunks[2])) && text.contains(&HUGE.to_string()), "{text}");
+        // ... and in a file that was never closed, where the writer stopped: what is
+        // before it reads.
+        bytes.truncate(framing(&whole).last().unwrap().0);
+        let (report, slabs) = read_all(bytes).unwrap();
+        assert!(!report.complete && report.chunks == 2 && slabs.len() == 3, "{report}");
+
+        // A chunk that claims 2^62 bytes decompressed.
+        let mut bytes = whole.clone();
+        put_u64(&mut bytes, chunks[1] + RECORD_PREFIX + 16, HUGE);
+        let text = damage(bytes);
+        assert!(text.contains("decompressed") && text.contains(&HUGE.to_string()), "{text}");
+
+        // A record inside a chunk that claims 2^62 bytes (what made mcap's chunk reader
+        // allocate them), in a compressed chunk and in a stored one, in place of the
+        // first chunk of messages.
+        let data_only = &whole[..framing(&whole).last().unwrap().0];
+        let mut inner = vec![op::MESSAGE];
+        inner.extend_from_slice(&HUGE.to_le_bytes());
+        inner.extend_from_slice(&[0; 22]);
+        for compression in ["zstd", ""] {
+            let crafted = [&data_only[..chunks[1]], &chunk_record(compression, &inner), &data_only[chunks[2]..]].concat();
+            let text = damage(crafted);
+            assert!(text.contains(&format!("byte {}", chunks[1])) && text.contains(&HUGE.to_string()), "{compression:?}: {text}");
+        }
+        // The crafted chunks are sound otherwise: with a whole message in them, they read.
+        let slab_channel = 1u16;
+        let mut message = vec![op::MESSAGE];
+        let record_body = [&slab_channel.to_le_bytes()[..], &[0; 20], slab(0).as_bytes()].concat();
+        message.extend_from_slice(&(record_body.len() as u64).to_le_bytes());
+        message.extend_from_slice(&record_body);
+        for compression in ["zstd", ""] {
+            let crafted = [&data_only[..chunks[1]], &chunk_record(compression, &message), &data_only[chunks[2]..]].concat();
+            let (_, slabs) = read_all(crafted).unwrap_or_else(|e| panic!("{compression:?}: {e}"));
+            assert_eq!(slabs[0].slab.as_bytes(), slab(0).as_bytes(), "{compression:?}");
+        }
+
+        // A string that claims 4 GiB (mcap's parser reserves what a string claims).
+        let (metadata_at, _, _) = *framing(&whole).iter().find(|r| r.1 == op::METADATA).unwrap();
+        let mut bytes = whole.clone();
+        bytes[metadata_at + RECORD_PREFIX..][..4].copy_from_slice(&u32::MAX.to_le_bytes());
+        let text = damage(bytes);
+        assert!(text.contains("metadata name") && text.contains("4294967295"), "{text}");
+
+        // A footer whose summary lies outside the file.
+        let mut bytes = whole.clone();
+        let footer_at = bytes.len() - mcap::MAGIC.len() - RECORD_PREFIX - FOOTER_BODY as usize;
+        put_u64(&mut bytes, footer_at + RECORD_PREFIX, HUGE);
+        assert!(damage(bytes).contains("footer"));
+
+        // The writer never makes what the reader refuses.
+        let too_big = WriterOptions { chunk_bytes: MAX_CHUNK_TARGET_BYTES + 1, ..WriterOptions::default() };
+        assert!(RecordingWriter::new(Cursor::new(Vec::new()), &info(), too_big).is_err());
+        let mut w = RecordingWriter::new(Cursor::new(Vec::new()), &info(), WriterOptions::default()).unwrap();
+        let members = MAX_MESSAGE_BYTES / std::mem::size_of::<PopulationRow>() + 1;
+        assert!(w.write_population(1, 0, &population(0, members), 0).unwrap_err().to_string().contains("at most"));
+    }
+
+    #[test]
+    fn a_chunk_cut_half_way_reads_up_to_the_chunk_before() {
+        for compression in [Compression::Lz4, Compression::Zstd] {
+            let whole = write_sample(compression);
+            let records = framing(&whole);
+            let mut slabs_before = 0;
+            for &(at, opcode, len) in &records {
+                if opcode != op::CHUNK {
+                    continue;
+                }
+                let (report, slabs) = read_all(whole[..at + RECORD_PREFIX + len as usize / 2].to_vec()).unwrap();
+                assert!(!report.complete && report.recovered_bytes == at as u64, "{compression}: {report}");
+                assert_eq!(slabs.len(), slabs_before, "{compression}: cut in the chunk at byte {at}");
+                for (i, s) in slabs.iter().enumerate() {
+                    assert_eq!(s.slab.as_bytes(), slab(i as u64).as_bytes());
+                }
+                slabs_before = read_all(whole[..at + RECORD_PREFIX + len as usize].to_vec()).unwrap().1.len();
+            }
+            assert_eq!(slabs_before, 12);
+        }
+    }
+
+    #[test]
+    fn flipped_bytes_anywhere_read_what_is_whole_or_give_an_error() {
+        use rand::{Rng, SeedableRng};
+        /// Random positions per sample, beside every byte of the framing and every
+        /// EVERY_NTH byte of the file's first and last records.
+        const RANDOM_FLIPS: usize = 200;
+        const EVERY_NTH: usize = 7;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(97);
+        for compression in [Compression::Lz4, Compression::Zstd] {
+            let whole = write_sample(compression);
+            let mut positions: Vec<usize> = (0..RANDOM_FLIPS).map(|_| rng.gen_range(0..whole.len())).collect();
+            // Every byte of each top-level record's opcode and length, and of each chunk's header.
+            for (at, opcode, _) in framing(&whole) {
+                let header = if opcode == op::CHUNK { CHUNK_FIXED_BYTES as usize + 4 + compression.as_str().len() + 8 } else { 0 };
+                positions.extend(at..at + RECORD_PREFIX + header);
+            }
+            // Header, metadata, attachment and the definitions' chunk; the summary and footer.
+            let definitions_end = chunk_offsets(&whole)[1];
+            positions.extend((0..definitions_end).step_by(EVERY_NTH));
+            positions.extend((whole.len().saturating_sub(2048)..whole.len()).step_by(EVERY_NTH));
+            let (mut errors, mut whole_reads) = (0, 0);
+            for &pos in &positions {
+                let mut bytes = whole.clone();
+                bytes[pos] ^= 0xff;
+                let outcome = std::panic::catch_unwind(|| read_slabs(bytes)).unwrap_or_else(|_| panic!("{compression}: flipping byte {pos} panicked"));
+                match outcome {
+                    Err(e) => {
+                        assert!(e.to_string().contains("crafted.mcap"), "{e}");
+                        errors += 1;
+                    }
+                    // What reads is what was written.
+                    Ok(slabs) => {
+                        for (i, s) in slabs.iter().enumerate() {
+                            assert_eq!(s.slab.as_bytes(), slab(i as u64).as_bytes(), "{compression}: flipping byte {pos} changed slab {i}");
+                        }
+                        whole_reads += (slabs.len() == 12) as usize;
+                    }
+                }
+            }
+            // Both happen: flips in indexes and times are harmless, in data they are caught.
+            assert!(errors > RANDOM_FLIPS / 2 && whole_reads > 0, "{compression}: {errors} errors, {whole_reads} whole reads of {}", positions.len());
+        }
     }
 
     #[test]
