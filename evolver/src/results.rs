@@ -6,8 +6,9 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
+use shared::cli::{bad_input, OrBadInput};
 use shared::config::{Algo, RunConfig, CONFIG_FILE};
 use shared::env::EnvName;
 
@@ -90,18 +91,37 @@ pub struct RunOutcome {
     /// The RL step's share of the wall time (time waiting for learners over the
     /// whole), NS-RL only; the paper reports 17%.
     pub rl_step_share: Option<f64>,
+    /// The 1-based number of metrics.jsonl's last line when it was torn (no newline
+    /// and not JSON: what a crash or a full disk leaves) and so left out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub torn_line: Option<usize>,
 }
 
 impl RunOutcome {
-    /// Reads a run directory's config.toml and metrics.jsonl.
+    /// Reads a run directory's config.toml and metrics.jsonl. What is wrong with
+    /// either is bad input, except a torn last line, which is left out (`torn_line`).
     pub fn read(dir: &Path) -> anyhow::Result<RunOutcome> {
-        let cfg = RunConfig::load(dir)?;
+        let cfg = RunConfig::load(dir).or_bad_input()?;
         let path = dir.join(METRICS_FILE);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display())).or_bad_input()?;
+        // Not UTF-8 is not JSON either: such a line fails below, where it is named.
+        let text = String::from_utf8_lossy(&bytes);
+        let lines: Vec<(usize, &str)> = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).collect();
+        // The evolver ends each line with its newline: a last line without one was cut
+        // while being written.
+        let unfinished = if text.ends_with('\n') { None } else { lines.last().map(|&(i, _)| i) };
         let mut last: Option<MetricsLine> = None;
+        let mut torn_line = None;
         let (mut learner_s, mut sims) = (0.0, [usize::MAX, 0]);
-        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-            let m: MetricsLine = serde_json::from_str(line).with_context(|| format!("{} line {}: not a generation's metrics", path.display(), i + 1))?;
+        for (i, line) in lines {
+            let m: MetricsLine = match serde_json::from_str(line) {
+                Ok(m) => m,
+                Err(_) if unfinished == Some(i) => {
+                    torn_line = Some(i + 1);
+                    break;
+                }
+                Err(e) => return Err(bad_input(format!("{} line {}: not a generation's metrics ({e})", path.display(), i + 1))),
+            };
             learner_s += m.learner_s;
             sims = [sims[0].min(m.sims), sims[1].max(m.sims)];
             let reached = m.reached;
@@ -110,7 +130,7 @@ impl RunOutcome {
                 break;
             }
         }
-        let Some(last) = last else { bail!("{}: no generation has finished yet", path.display()) };
+        let Some(last) = last else { return Err(bad_input(format!("{}: no generation has finished yet", path.display()))) };
         let algo = cfg.run.algo;
         Ok(RunOutcome {
             dir: dir.to_path_buf(),
@@ -126,6 +146,7 @@ impl RunOutcome {
             best_goal_distance: last.best_goal_distance,
             sims,
             rl_step_share: (algo == Algo::NsRl && last.wall_s > 0.0).then(|| learner_s / last.wall_s),
+            torn_line,
         })
     }
 
@@ -145,10 +166,10 @@ pub fn find_runs(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
             runs.push(p.clone());
             continue;
         }
-        let entries = std::fs::read_dir(p).with_context(|| format!("{} is neither a run directory nor a folder of them", p.display()))?;
+        let entries = std::fs::read_dir(p).with_context(|| format!("{} is neither a run directory nor a folder of them", p.display())).or_bad_input()?;
         let mut found: Vec<PathBuf> = entries.filter_map(Result::ok).map(|e| e.path()).filter(|d| d.join(CONFIG_FILE).is_file()).collect();
         if found.is_empty() {
-            bail!("{} is not a run directory (no {CONFIG_FILE}) and holds none", p.display());
+            return Err(bad_input(format!("{} is not a run directory (no {CONFIG_FILE}) and holds none", p.display())));
         }
         found.sort();
         runs.append(&mut found);
@@ -383,15 +404,45 @@ mod tests {
     fn bad_run_directories_are_refused_with_their_name() {
         let root = tempfile::tempdir().unwrap();
         let err = find_runs(&[root.path().join("missing")]).unwrap_err();
-        assert!(format!("{err:#}").contains("missing"), "{err:#}");
+        assert!(format!("{err:#}").contains("missing") && shared::cli::is_bad_input(&err), "{err:#}");
         let empty = root.path().join("empty");
         std::fs::create_dir(&empty).unwrap();
-        assert!(format!("{:#}", find_runs(&[empty]).unwrap_err()).contains("holds none"));
+        let err = find_runs(&[empty]).unwrap_err();
+        assert!(format!("{err:#}").contains("holds none") && shared::cli::is_bad_input(&err), "{err:#}");
         let dir = run_dir(root.path(), "bad", Algo::NsGa, "paper", &[(false, 1)]);
         std::fs::write(dir.join(METRICS_FILE), "{\"generation\":0}\nnot json\n").unwrap();
-        let err = format!("{:#}", RunOutcome::read(&dir).unwrap_err());
-        assert!(err.contains("line 1"), "{err}");
+        let err = RunOutcome::read(&dir).unwrap_err();
+        assert!(format!("{err:#}").contains("line 1"), "{err:#}");
+        assert!(shared::cli::is_bad_input(&err));
         std::fs::write(dir.join(METRICS_FILE), "").unwrap();
         assert!(format!("{:#}", RunOutcome::read(&dir).unwrap_err()).contains("no generation"));
+        std::fs::remove_file(dir.join(METRICS_FILE)).unwrap();
+        assert!(shared::cli::is_bad_input(&RunOutcome::read(&dir).unwrap_err()));
+        assert!(shared::cli::is_bad_input(&RunOutcome::read(&root.path().join("empty")).unwrap_err()));
+    }
+
+    #[test]
+    fn a_torn_last_line_is_left_out_and_a_bad_middle_one_refused() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = run_dir(root.path(), "torn", Algo::NsGa, "paper", &[(false, 1), (false, 1), (false, 1)]);
+        let metrics = dir.join(METRICS_FILE);
+        let whole = std::fs::read_to_string(&metrics).unwrap();
+        let lines: Vec<&str> = whole.lines().collect();
+        // Cut in the third line, or a crash's tail of zeros after the second.
+        for torn in [format!("{}\n{}\n{}", lines[0], lines[1], &lines[2][..20]), format!("{}\n{}\n\0\0\0\0", lines[0], lines[1])] {
+            std::fs::write(&metrics, &torn).unwrap();
+            let r = RunOutcome::read(&dir).unwrap();
+            assert_eq!((r.generations, r.episodes, r.torn_line), (2, 100, Some(3)), "{torn:?}");
+        }
+        // A whole last line without its newline is still a line.
+        std::fs::write(&metrics, whole.trim_end()).unwrap();
+        assert_eq!(RunOutcome::read(&dir).unwrap().torn_line, None);
+        assert_eq!(RunOutcome::read(&dir).unwrap().generations, 3);
+        // The same cut line in the middle, or ended by its newline, is damage.
+        for bad in [format!("{}\n{}\n{}\n", lines[0], &lines[1][..20], lines[2]), format!("{}\n{}\n", lines[0], &lines[1][..20])] {
+            std::fs::write(&metrics, &bad).unwrap();
+            let err = RunOutcome::read(&dir).unwrap_err();
+            assert!(shared::cli::is_bad_input(&err) && format!("{err:#}").contains("line 2"), "{err:#}");
+        }
     }
 }

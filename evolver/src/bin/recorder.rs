@@ -37,11 +37,12 @@ use shared::env::{EnvName, EPISODE_STEPS, TIME_OBS_SCALE};
 use shared::messages::{PopulationMember, Role};
 use shared::policy::Policy;
 use shared::recording::{
-    self, next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions,
+    self, next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions, MAX_CHUNK_TARGET_BYTES,
 };
 use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::sequence::SequenceGaps;
-use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab};
+use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab, REPLAY_STREAM_BASE};
+use shared::validate::{self, Invalid, Refusals};
 use evolver::checkpoint::{Checkpoint, CHECKPOINT_FILE};
 use evolver::run_dir::METRICS_FILE;
 use shared::transport;
@@ -64,7 +65,7 @@ struct Cli {
     #[arg(long)]
     compression: Option<Compression>,
     /// A chunk ends once it holds this many KiB of messages (before compression).
-    #[arg(long, value_name = "KIB", default_value_t = WriterOptions::default().chunk_bytes / 1024, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "KIB", default_value_t = WriterOptions::default().chunk_bytes / 1024, value_parser = clap::value_parser!(u64).range(1..=MAX_CHUNK_TARGET_BYTES / 1024))]
     chunk_kib: u64,
     /// A chunk also ends this many seconds after its first message: the most a killed recorder loses.
     #[arg(long, value_name = "S", default_value_t = WriterOptions::default().max_chunk_age.as_secs_f64(), value_parser = shared::cli::positive)]
@@ -112,25 +113,34 @@ struct Partial {
 }
 
 /// Puts populations back together from their members.
-#[derive(Default)]
 struct Populations {
+    /// The run's `ga.population`: the evolver publishes each generation's population,
+    /// improved policies in their originals' places, so no generation has more.
+    max_population: u32,
     open: BTreeMap<(u64, u32), Partial>,
     gaps: SequenceGaps<u64>,
     /// Generations dropped because members never came (lost in the queue).
     incomplete: u64,
 }
 
+/// A whole population: run id, generation, members in order.
+type Population = (u64, u32, Vec<PopulationRow>);
+
 impl Populations {
-    /// Takes a member; returns the whole population once its last member arrived.
-    fn add(&mut self, m: &PopulationMember) -> Option<(u64, u32, Vec<PopulationRow>)> {
+    fn new(max_population: u32) -> Populations {
+        Populations { max_population, open: BTreeMap::new(), gaps: SequenceGaps::default(), incomplete: 0 }
+    }
+
+    /// Takes a member; returns the whole population once its last member arrived,
+    /// Err for a member that cannot be one (it is left out).
+    fn add(&mut self, m: &PopulationMember) -> Result<Option<Population>, Invalid> {
+        // Received, so not lost, whatever it holds.
         self.gaps.see(m.run_id, m.sequence);
-        if m.count == 0 || m.index >= m.count {
-            return None;
-        }
+        validate::population_member(m, self.max_population)?;
         let key = (m.run_id, m.generation);
         let p = self.open.entry(key).or_insert_with(|| Partial { count: m.count, rows: vec![None; m.count as usize], have: 0 });
         if p.count != m.count {
-            return None;
+            return Err(Invalid(format!("claims a population of {} in generation {}, whose first member said {}", m.count, m.generation, p.count)));
         }
         let slot = &mut p.rows[m.index as usize];
         if slot.is_none() {
@@ -144,10 +154,10 @@ impl Populations {
                 self.open.remove(&k);
                 self.incomplete += 1;
             }
-            return None;
+            return Ok(None);
         }
         let p = self.open.remove(&key).expect("just filled");
-        Some((key.0, key.1, p.rows.into_iter().map(|r| r.expect("all members present")).collect()))
+        Ok(Some((key.0, key.1, p.rows.into_iter().map(|r| r.expect("all members present")).collect())))
     }
 }
 
@@ -163,6 +173,9 @@ struct MetricsTail {
     /// Lines starting before this byte were there before the run resumed: those of
     /// generations past its checkpoint are replaced by the resumed run, so none is taken.
     stale_below: u64,
+    /// Bytes after the last newline at the last look: a line being written, or torn
+    /// by an evolver that died while writing it.
+    unfinished: u64,
 }
 
 /// The generation field of a metrics line.
@@ -180,7 +193,7 @@ impl MetricsTail {
             (Some(_), Ok(m)) => (Some(m.ino()), m.len()),
             _ => (None, 0),
         };
-        MetricsTail { path, offset: 0, inode, next_generation: resumed_at.unwrap_or(0), stale_below }
+        MetricsTail { path, offset: 0, inode, next_generation: resumed_at.unwrap_or(0), stale_below, unfinished: 0 }
     }
 
     /// The lines of generations not recorded yet, and lines that name no generation
@@ -222,17 +235,18 @@ impl MetricsTail {
         let mut bytes = Vec::with_capacity((len - self.offset) as usize);
         file.take(len - self.offset).read_to_end(&mut bytes)?;
         // Only whole lines: the evolver may be half-way through writing one.
-        let Some(end) = bytes.iter().rposition(|&b| b == b'\n') else { return Ok(Vec::new()) };
+        let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |end| end + 1);
+        self.unfinished = (bytes.len() - whole) as u64;
         let mut lines = Vec::new();
         let mut start = self.offset;
-        for raw in bytes[..=end].split_inclusive(|&b| b == b'\n') {
+        for raw in bytes[..whole].split_inclusive(|&b| b == b'\n') {
             let text = String::from_utf8_lossy(raw);
             if !text.trim().is_empty() {
                 lines.push((start, text.trim_end_matches('\n').to_string()));
             }
             start += raw.len() as u64;
         }
-        self.offset += end as u64 + 1;
+        self.offset += whole as u64;
         Ok(lines)
     }
 }
@@ -247,6 +261,9 @@ struct Recorder {
     metrics: MetricsTail,
     slab_gaps: SequenceGaps<(u64, u32)>,
     populations: Populations,
+    /// Slabs and members that failed their checks: never recorded.
+    bad_slabs: Refusals,
+    bad_members: Refusals,
     transitions: u64,
     bad_summaries: u64,
     last_tail: Instant,
@@ -267,6 +284,9 @@ struct Report {
     missed_slabs_at_start: u64,
     missed_population_members: u64,
     incomplete_populations: u64,
+    /// Refused by `shared::validate` (logged once per sender), never recorded.
+    bad_slabs: u64,
+    bad_members: u64,
     bad_summary_lines: u64,
     seconds: f64,
 }
@@ -306,7 +326,9 @@ impl Recorder {
             path,
             metrics: MetricsTail::new(run_dir, resumed_at),
             slab_gaps: SequenceGaps::default(),
-            populations: Populations::default(),
+            populations: Populations::new(u32::try_from(cfg.ga.population).unwrap_or(u32::MAX)),
+            bad_slabs: Refusals::default(),
+            bad_members: Refusals::default(),
             transitions: 0,
             bad_summaries: 0,
             last_tail: long_ago,
@@ -347,14 +369,23 @@ impl Recorder {
         while let Some(sample) = self.slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
             let slab: &TrajectorySlab = sample.payload();
             self.slab_gaps.see((slab.header.run_id, slab.header.sim_id), slab.header.sequence);
+            if let Err(why) = validate::slab(slab) {
+                let sender = if slab.header.sim_id >= REPLAY_STREAM_BASE { Role::Tool } else { Role::Sim };
+                self.bad_slabs.refuse("recorder", "slab", (sender, slab.header.sim_id), &why);
+                continue;
+            }
             // Straight from shared memory into the compressor: no copy of our own.
             self.writer.write_slab(slab, now_ns())?;
             self.transitions += slab.header.steps as u64;
         }
         while let Some(sample) = self.population.receive().map_err(|e| anyhow::anyhow!("receive population: {e:?}"))? {
-            if let Some((run_id, generation, rows)) = self.populations.add(sample.payload()) {
-                drop(sample);
-                self.writer.write_population(run_id, generation, &rows, now_ns())?;
+            match self.populations.add(sample.payload()) {
+                Ok(Some((run_id, generation, rows))) => {
+                    drop(sample);
+                    self.writer.write_population(run_id, generation, &rows, now_ns())?;
+                }
+                Ok(None) => {}
+                Err(why) => self.bad_members.refuse("recorder", "population member", (Role::Evolver, 0), &why),
             }
         }
         Ok(())
@@ -388,6 +419,13 @@ impl Recorder {
             eprintln!("recorder: could not send the leaving heartbeat: {e:#}");
         }
         let incomplete = self.populations.incomplete + self.populations.open.len() as u64;
+        if self.metrics.unfinished > 0 {
+            eprintln!(
+                "recorder: {} ends with {} bytes of an unfinished line (torn by a crash?): not recorded",
+                self.metrics.path.display(),
+                self.metrics.unfinished
+            );
+        }
         let (file, written) = self.writer.finish().with_context(|| format!("cannot close {}", self.path.display()))?;
         let file = file.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.path.display(), e.error()))?;
         file.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))?;
@@ -400,6 +438,8 @@ impl Recorder {
             missed_slabs_at_start: self.slab_gaps.at_start(),
             missed_population_members: self.populations.gaps.total(),
             incomplete_populations: incomplete,
+            bad_slabs: self.bad_slabs.count(),
+            bad_members: self.bad_members.count(),
             bad_summary_lines: self.bad_summaries,
             seconds: self.started.elapsed().as_secs_f64(),
         })
@@ -429,7 +469,7 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
     let peer_timeout_ms = recorder.link.ep.cfg.peer_timeout_ms;
     let report = recorder.close(exit)?;
     eprintln!(
-        "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}",
+        "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}; refused {} bad slabs and {} bad population members",
         report.written.slabs,
         report.written.summaries,
         report.written.populations,
@@ -441,6 +481,8 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
         } else {
             String::new()
         },
+        report.bad_slabs,
+        report.bad_members,
     );
     println!("{}", serde_json::to_string(&report)?);
     if exit == Exit::EvolverSilent {
@@ -599,9 +641,11 @@ mod tests {
         assert!(tail.poll().unwrap().is_empty(), "no file yet");
         append(&metrics, &(line(0, "a") + &line(1, "b") + "{\"generation\":2"));
         assert_eq!(tags(tail.poll().unwrap()), ["a", "b"], "half a line waits");
+        assert_eq!(tail.unfinished, "{\"generation\":2".len() as u64);
         append(&metrics, ",\"tag\":\"c\"}\nnot json\n");
         assert_eq!(tail.poll().unwrap(), [line(2, "c").trim_end(), "not json"]);
         assert!(tail.poll().unwrap().is_empty());
+        assert_eq!(tail.unfinished, 0);
     }
 
     #[test]
@@ -662,14 +706,28 @@ mod tests {
             reserved: 0,
             params: [index as f32; shared::policy::PARAM_COUNT],
         };
-        let mut p = Populations::default();
-        assert!(p.add(&member(0, 1, 2, 0)).is_none());
-        let (run, generation, rows) = p.add(&member(0, 0, 2, 1)).expect("complete");
+        let mut p = Populations::new(2);
+        assert!(p.add(&member(0, 1, 2, 0)).unwrap().is_none());
+        let (run, generation, rows) = p.add(&member(0, 0, 2, 1)).unwrap().expect("complete");
         assert_eq!((run, generation, rows.len()), (1, 0, 2));
         assert_eq!((rows[0].policy_id, rows[1].params[0]), (0, 1.0));
         // Generation 1 loses a member; generation 3 arriving gives it up.
-        assert!(p.add(&member(1, 0, 2, 2)).is_none());
-        assert!(p.add(&member(3, 0, 2, 4)).is_none());
+        assert!(p.add(&member(1, 0, 2, 2)).unwrap().is_none());
+        assert!(p.add(&member(3, 0, 2, 4)).unwrap().is_none());
         assert_eq!((p.incomplete, p.gaps.total()), (1, 1));
+
+        // Members that cannot be part of this run's populations are refused before
+        // anything is allocated for them, and counted as received.
+        let huge = member(4, 0, u32::MAX, 5);
+        assert!(p.add(&huge).unwrap_err().0.contains("4294967295"));
+        assert!(p.add(&member(4, 2, 2, 6)).is_err(), "index past its count");
+        let mut nan = member(4, 0, 2, 7);
+        nan.params[9] = f32::NAN;
+        assert!(p.add(&nan).unwrap_err().0.contains("parameter 9"));
+        // One that disagrees with its generation's first member about the count.
+        assert!(p.add(&member(4, 1, 2, 8)).unwrap().is_none());
+        assert!(p.add(&member(4, 0, 1, 9)).unwrap_err().0.contains("first member said 2"));
+        assert_eq!(p.gaps.total(), 1, "refused members were received, not lost");
+        assert!(p.open.values().all(|g| g.rows.len() <= 2));
     }
 }

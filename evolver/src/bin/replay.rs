@@ -24,6 +24,10 @@
 //! (launch/replay.sh --to-learner runs it).
 //!
 //! The figures are drawn by `evolver::figures`.
+//!
+//! Exit codes: 2 for bad input (flags, a recording that is missing or damaged, a run
+//! directory that is not one or whose run cannot take the recording), 1 for a failure
+//! while running (writing the outputs, the live run's transport).
 
 use std::collections::{BTreeMap, HashSet};
 use std::fs::File;
@@ -32,11 +36,12 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::{ArgGroup, Parser, ValueEnum};
 use evolver::figures::{draw_archive, draw_k_novelty, ArchivePoint};
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
+use shared::cli::{bad_input, OrBadInput};
 use shared::config::RunConfig;
 use shared::env::EnvName;
 use shared::messages::{Heartbeat, Role};
@@ -105,8 +110,9 @@ fn main() -> ExitCode {
     }
 }
 
+/// Opens a recording: what is wrong with it is bad input.
 fn open(path: &Path) -> anyhow::Result<Recording> {
-    let rec = Recording::open(path)?;
+    let rec = Recording::open(path).or_bad_input()?;
     if !rec.is_complete() {
         eprintln!("replay: {} was not closed (its recorder was killed?): reading it up to its last finished chunk", path.display());
     }
@@ -114,8 +120,8 @@ fn open(path: &Path) -> anyhow::Result<Recording> {
 }
 
 fn check(path: &Path) -> anyhow::Result<()> {
-    let rec = Recording::open(path)?;
-    let report = rec.check()?;
+    let rec = Recording::open(path).or_bad_input()?;
+    let report = rec.check().or_bad_input()?;
     eprintln!("{report}");
     println!("{}", serde_json::to_string(&report)?);
     Ok(())
@@ -136,7 +142,7 @@ fn export(path: &Path, dir: &Path) -> anyhow::Result<()> {
     let (mut slabs, mut summaries, mut populations) = (create("slabs.bin")?, create("summaries.jsonl")?, create("populations.bin")?);
     let mut counts = (0u64, 0u64, 0u64);
     for entry in rec.entries() {
-        match entry? {
+        match entry.or_bad_input()? {
             Entry::Slab(s) => {
                 slabs.write_all(s.slab.as_bytes())?;
                 counts.0 += 1;
@@ -173,20 +179,26 @@ fn export(path: &Path, dir: &Path) -> anyhow::Result<()> {
 
 fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
     let rec = open(path)?;
-    let cfg = RunConfig::load(run_dir)?;
+    let cfg = RunConfig::load(run_dir).or_bad_input()?;
     if let Some(info) = rec.run_info() {
         // The run's learners already hold its own episodes (live or from their warm-up).
         if info.run_id == cfg.run.run_id {
-            bail!(
+            return Err(bad_input(format!(
                 "{} is a recording of run {}, the very run in {}: its learners already have these episodes, replaying them would count each twice",
                 path.display(),
                 info.run_id,
                 run_dir.display()
-            );
+            )));
         }
         // Experience of another maze would teach the run's critic the wrong walls.
         if !info.env.is_empty() && info.env != cfg.run.env.as_str() {
-            bail!("{} is a recording of {}, the run in {} is {}: replay a recording of the same env", path.display(), info.env, run_dir.display(), cfg.run.env.as_str());
+            return Err(bad_input(format!(
+                "{} is a recording of {}, the run in {} is {}: replay a recording of the same env",
+                path.display(),
+                info.env,
+                run_dir.display(),
+                cfg.run.env.as_str()
+            )));
         }
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
@@ -211,7 +223,7 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
     let stream = replay_stream_id(std::process::id());
     let mut sent = 0u64;
     for entry in rec.entries() {
-        let Entry::Slab(recorded) = entry? else { continue };
+        let Entry::Slab(recorded) = entry.or_bad_input()? else { continue };
         if ep.node.wait(Duration::ZERO).is_err() {
             eprintln!("replay: interrupted after {sent} slabs");
             break;
@@ -295,7 +307,7 @@ struct Contents {
 /// The generation of a recording's first slab of the search, if it has one.
 fn first_search_generation(rec: &Recording) -> anyhow::Result<Option<u32>> {
     for entry in rec.slabs() {
-        let h = entry?.slab.header;
+        let h = entry.or_bad_input()?.slab.header;
         if matches!(JobKind::from_u32(h.job_kind), Some(JobKind::Population | JobKind::Improved)) {
             return Ok(Some(h.generation));
         }
@@ -357,7 +369,7 @@ fn read_contents(recs: &[Recording]) -> anyhow::Result<Contents> {
 
 fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>) -> anyhow::Result<()> {
     for entry in rec.entries() {
-        match entry? {
+        match entry.or_bad_input()? {
             Entry::Slab(s) => {
                 let h = s.slab.header;
                 let kind = JobKind::from_u32(h.job_kind);
@@ -424,16 +436,20 @@ struct RunInfoJson {
 
 fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
     // A run directory: all its recordings (a resumed run has one per start).
-    let files = if path.is_dir() { recording::run_recordings(path)? } else { vec![path.to_path_buf()] };
+    let files = if path.is_dir() {
+        recording::run_recordings(path).with_context(|| format!("cannot list {}", path.display())).or_bad_input()?
+    } else {
+        vec![path.to_path_buf()]
+    };
     if files.is_empty() {
-        bail!("{} holds no recording (recording*.mcap)", path.display());
+        return Err(bad_input(format!("{} holds no recording (recording*.mcap)", path.display())));
     }
     let recs = files.iter().map(|f| open(f)).collect::<anyhow::Result<Vec<_>>>()?;
     let complete = recs.iter().all(Recording::is_complete);
     let c = read_contents(&recs)?;
     let generations = c.max_generation.map_or(0, |g| g + 1);
     let Some(env) = c.env else {
-        bail!("{}: no slab of the search and no run metadata: nothing says which maze this is", path.display());
+        return Err(bad_input(format!("{}: no slab of the search and no run metadata: nothing says which maze this is", path.display())));
     };
     let spec = c
         .info

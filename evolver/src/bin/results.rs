@@ -3,6 +3,11 @@
 //! results.md, results.json (every run and every group) and, per env,
 //! episodes_to_goal_<env>.png (Fig. 5: a box over the runs of each method and
 //! preset that reached the goal, each run as a dot, the paper's mean as a cross).
+//!
+//! Exit codes: 2 for bad input (flags, a path that is not a run directory nor holds
+//! any, a run's config.toml or metrics.jsonl missing or malformed), 1 for a failure
+//! while writing the outputs. A metrics.jsonl whose last line is torn (a run killed
+//! while writing it) is read without that line, with a warning.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,6 +16,7 @@ use anyhow::Context;
 use clap::Parser;
 use evolver::figures::draw_episodes_to_goal;
 use evolver::results::{episode_boxes, find_runs, group, markdown, Group, RunOutcome};
+use evolver::run_dir::METRICS_FILE;
 use serde::Serialize;
 use shared::env::EnvName;
 
@@ -46,6 +52,9 @@ fn main() -> ExitCode {
 fn results(cli: &Cli) -> anyhow::Result<()> {
     let dirs = find_runs(&cli.runs)?;
     let runs = dirs.iter().map(|d| RunOutcome::read(d)).collect::<anyhow::Result<Vec<_>>>()?;
+    for (run, line) in runs.iter().filter_map(|r| Some((r, r.torn_line?))) {
+        eprintln!("results: {}: line {line}, the last, is torn (the run stopped while writing it): left out", run.dir.join(METRICS_FILE).display());
+    }
     let groups = group(&runs);
     std::fs::create_dir_all(&cli.out).with_context(|| format!("cannot create {}", cli.out.display()))?;
     let mut figures = Vec::new();

@@ -7,18 +7,22 @@
 //! are the recording's last population where it holds populations, else random
 //! ones (N(0, 0.3^2), as the GA starts). Stats go to stdout as JSON lines; --save
 //! writes the improved policies as raw f32 files that `sim-pool` can evaluate.
+//!
+//! Exit codes: 2 for bad input (flags, a recording that is missing, damaged or holds
+//! nothing to learn from), 1 for a failure while running (torch, writing --save).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::Parser;
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
 use learner::Ddpg;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
+use shared::cli::{bad_input, OrBadInput};
 use shared::config::{DdpgConfig, Preset};
 use shared::env::{EnvName, EPISODE_STEPS};
 use shared::policy::Policy;
@@ -89,16 +93,21 @@ struct Candidate {
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
-    let rec = Recording::open(&cli.recording)?;
+    let rec = Recording::open(&cli.recording).or_bad_input()?;
     if !rec.is_complete() {
         eprintln!("learn-offline: {} was not closed (its recorder was killed?): using it up to its last finished chunk", cli.recording.display());
     }
     let info = rec.run_info();
-    let run_config = info.as_ref().and_then(|i| i.config()).transpose().context("the recording's run configuration")?;
+    let run_config = info
+        .as_ref()
+        .and_then(|i| i.config())
+        .transpose()
+        .with_context(|| format!("{}: the recording's run configuration", cli.recording.display()))
+        .or_bad_input()?;
     let config: DdpgConfig = match (cli.preset, &run_config) {
         (Some(p), _) => DdpgConfig::preset(p),
         (None, Some(cfg)) => cfg.ddpg.clone(),
-        (None, None) => bail!("{} carries no config.toml: say which DDPG settings to use with --preset", cli.recording.display()),
+        (None, None) => return Err(bad_input(format!("{} carries no config.toml: say which DDPG settings to use with --preset", cli.recording.display()))),
     };
     let env = match (&run_config, &info) {
         (Some(cfg), _) => Some(cfg.run.env_spec()),
@@ -108,7 +117,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let goal = match (cli.goal, &env) {
         (Some(g), _) => g,
         (None, Some(spec)) => [spec.goal[0] as f32, spec.goal[1] as f32],
-        (None, None) => bail!("{} does not say which maze it is: give the goal with --goal X,Y", cli.recording.display()),
+        (None, None) => return Err(bad_input(format!("{} does not say which maze it is: give the goal with --goal X,Y", cli.recording.display()))),
     };
     let steps = cli.steps.unwrap_or(config.steps_per_improvement);
     let device = TorchSettings { device: cli.device, threads: cli.threads }.apply()?;
@@ -120,7 +129,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let mut episodes = 0usize;
     let mut last_population = None;
     for entry in rec.entries() {
-        match entry? {
+        match entry.or_bad_input()? {
             Entry::Slab(s) if cli.max_episodes.is_none_or(|m| episodes < m) => {
                 let kind = JobKind::from_u32(s.slab.header.job_kind);
                 if !matches!(kind, Some(JobKind::Population | JobKind::Improved | JobKind::Replayed)) {
@@ -135,7 +144,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         }
     }
     if episodes == 0 {
-        bail!("{} holds no episode to learn from (population, improved or replayed slabs)", cli.recording.display());
+        return Err(bad_input(format!("{} holds no episode to learn from (population, improved or replayed slabs)", cli.recording.display())));
     }
     println!(
         "{}",
