@@ -641,3 +641,60 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     let recorded: Vec<&str> = later.summaries.lines().collect();
     assert_eq!(recorded, lines[resumed_at..], "resumed at generation {resumed_at}");
 }
+
+/// A recording of `good` finite population slabs of ant-maze and, last, one whose
+/// observation 3 is NaN, as a broken sim would publish it.
+fn recording_with_a_bad_slab_last(path: &Path, good: u64) {
+    use shared::recording::{RecordingWriter, RunInfo, WriterOptions};
+    use shared::slab::{env_code, JobKind, TrajectorySlab};
+    let info = RunInfo { run_id: "0000bad0".into(), env: "ant-maze".into(), algo: "ns-ga".into(), ..RunInfo::default() };
+    let mut w = RecordingWriter::create(path, &info, WriterOptions::default()).unwrap();
+    for i in 0..=good {
+        let mut slab: Box<TrajectorySlab> = bytemuck::zeroed_box();
+        slab.header.job_id = i;
+        slab.header.job_kind = JobKind::Population as u32;
+        slab.header.env = env_code(shared::env::EnvName::AntMaze);
+        slab.header.steps = 500;
+        if i == good {
+            slab.obs[3][0] = f32::NAN;
+        }
+        w.write_slab(&slab, i).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn the_recorder_refuses_bad_slabs_and_records_the_rest() {
+    const GOOD: u64 = 3;
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let crafted = dir.path().join("bad-slab.mcap");
+    recording_with_a_bad_slab_last(&crafted, GOOD);
+    let live = dir.path().join("live");
+    init_run(&live, 5, GENERATIONS);
+    let log = dir.path().join("recorder.log");
+    let recorder = Command::new(bin("recorder"))
+        .arg("--run-dir")
+        .arg(&live)
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    wait_for_text(&log, "recording run", TIMEOUT);
+    // The replay tool publishes what the file holds, the bad slab too.
+    let out = replay(&[s(&crafted), "--republish", "--pace", "max", "--run-dir", s(&live)]);
+    assert!(out.status.success(), "republish: {}", stderr(&out));
+    assert_eq!(last_json(&out)["republished"], GOOD + 1);
+    // Slabs of one publisher arrive in order: once the last one is refused, all are in.
+    let said = wait_for_text(&log, "refused a slab", TIMEOUT);
+    assert!(said.lines().any(|l| l.contains("from tool") && l.contains("observation 3 is not finite")), "{said}");
+    kill(&recorder, libc::SIGTERM);
+    let out = wait_with_timeout(recorder, TIMEOUT);
+    assert!(out.status.success(), "{}", std::fs::read_to_string(&log).unwrap());
+    let report = last_json(&out);
+    assert_eq!((report["slabs"].as_u64(), report["bad_slabs"].as_u64(), report["bad_members"].as_u64()), (Some(GOOD), Some(1), Some(0)), "{report}");
+    assert!(std::fs::read_to_string(&log).unwrap().contains("refused 1 bad slabs and 0 bad population members"));
+    let check = last_json(&replay(&[s(&live.join("recording.mcap")), "--check"]));
+    assert_eq!(check["slabs"].as_u64(), Some(GOOD), "{check}");
+    cleanup(&live);
+}

@@ -25,6 +25,12 @@
 //! mid-run therefore leaves a file whose every finished chunk is readable:
 //! [`Recording::open`] accepts it and reads up to the last complete chunk, and
 //! [`Recording::check`] says how much was recovered and how much was lost.
+//!
+//! A reader trusts no length in a file: every record, string, chunk (compressed and
+//! decompressed) and footer offset is checked against what the file still holds and
+//! [`MAX_RECORD_BYTES`] before anything is allocated or sliced by it, so a damaged or
+//! crafted file gives a [`RecordingError`] naming the file and the byte where the
+//! damage is, never an abort or a panic.
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
