@@ -5,18 +5,21 @@
 //! (a UVFA: the goal is an input, so one critic serves every generation's goal).
 //! Each improvement copies an individual into the actor and the target actor,
 //! runs M updates towards the goal, and hands the actor's weights back.
-
-use std::path::Path;
+//!
+//! What carries over from one improvement to the next besides the replay is a
+//! [`LearnerState`]: the critics, the critic's Adam moments and step counts, and the
+//! actor's when its optimiser persists across copies (`reset_actor_optimizer`
+//! false). Restored, a learner continues exactly (see `snapshot`).
 
 use anyhow::{ensure, Context};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::env::{ACT_DIM, OBS_DIM};
 use shared::policy::PARAM_COUNT;
-use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
+use crate::adam::{self, Adam, AdamConfig, AdamState};
 use shared::config::DdpgConfig;
 use crate::critic::{Critic, GOAL_DIM};
 use crate::params;
@@ -34,9 +37,15 @@ pub struct ImproveStats {
     pub updates: usize,
 }
 
-/// Tensor names in a critic file.
-const CRITIC_TENSOR: &str = "critic";
-const TARGET_CRITIC_TENSOR: &str = "target_critic";
+/// Everything a learner carries from one improvement to the next besides its replay.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LearnerState {
+    pub critic: Vec<f32>,
+    pub target_critic: Vec<f32>,
+    pub critic_adam: AdamState,
+    /// None where the actor's optimiser starts afresh at each copy (nothing of it persists).
+    pub actor_adam: Option<AdamState>,
+}
 
 pub struct Ddpg {
     config: DdpgConfig,
@@ -45,30 +54,48 @@ pub struct Ddpg {
     target_actor: TchActor,
     critic: Critic,
     target_critic: Critic,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
+    actor_opt: Adam,
+    critic_opt: Adam,
     replay: ReplayBuffer,
     batch: Batch,
 }
 
 impl Ddpg {
-    /// Everything that depends on `seed` (critic init, replay sampling) is drawn
-    /// from Rust RNGs seeded by it; torch's global generator is never used, so the
-    /// result does not depend on what else the process does with torch.
+    /// Everything that depends on `seed` (critic init, replay reservoir and
+    /// sampling) is drawn from Rust RNGs seeded by it; torch's global generator is
+    /// never used, so the result does not depend on what else the process does with torch.
     pub fn new(config: DdpgConfig, device: Device, seed: u64) -> anyhow::Result<Ddpg> {
-        config.validate()?;
+        // The critic draws first, the replay's seed after it.
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Ddpg::build(config, device, &mut rng, None)
+    }
+
+    /// The critic drawn from `critic_seed`; the replay's reservoir (and sampling,
+    /// until [`Ddpg::reseed_sampling`]) from `replay_seed`.
+    pub fn with_seeds(config: DdpgConfig, device: Device, critic_seed: u64, replay_seed: u64) -> anyhow::Result<Ddpg> {
+        Ddpg::build(config, device, &mut ChaCha8Rng::seed_from_u64(critic_seed), Some(replay_seed))
+    }
+
+    /// `replay_seed` None: drawn from `critic_rng` after the critic.
+    fn build(config: DdpgConfig, device: Device, critic_rng: &mut ChaCha8Rng, replay_seed: Option<u64>) -> anyhow::Result<Ddpg> {
+        config.validate()?;
         let actor = TchActor::new(device);
         let mut target_actor = TchActor::new(device);
         target_actor.freeze();
-        let critic = Critic::new(device, &mut rng);
+        let critic = Critic::new(device, critic_rng);
         let mut target_critic = critic.duplicate();
         target_critic.freeze();
-        let actor_opt = adam(actor.var_store(), config.actor_lr)?;
-        let critic_opt = adam(critic.var_store(), config.critic_lr)?;
-        let replay = ReplayBuffer::from_config(&config, rng.gen());
+        let actor_opt = Adam::new(actor.params(), AdamConfig::with_lr(config.actor_lr));
+        let critic_opt = Adam::new(critic.params(), AdamConfig::with_lr(config.critic_lr));
+        let replay = ReplayBuffer::from_config(&config, replay_seed.unwrap_or_else(|| critic_rng.gen()));
         let batch = Batch::new(config.batch_size, device);
         Ok(Ddpg { config, device, actor, target_actor, critic, target_critic, actor_opt, critic_opt, replay, batch })
+    }
+
+    /// Seeds the replay's minibatch sampling afresh (a learn job seeds it from its
+    /// id, so the job's draws depend on nothing the learner did before).
+    pub fn reseed_sampling(&mut self, seed: u64) {
+        self.replay.reseed_sampling(seed);
     }
 
     pub fn config(&self) -> &DdpgConfig {
@@ -96,33 +123,47 @@ impl Ddpg {
         &self.target_critic
     }
 
-    /// Writes the critic and the target critic (safetensors, one flat F32 tensor
-    /// each): what a learner has learned over the run, beyond its replay. The Adam
-    /// moments are not in it (tch does not expose them).
-    pub fn save_critics(&self, path: &Path) -> anyhow::Result<()> {
-        let tensors = [(CRITIC_TENSOR, self.critic.to_flat()?), (TARGET_CRITIC_TENSOR, self.target_critic.to_flat()?)]
-            .map(|(name, flat)| (name, Tensor::from_slice(&flat)));
-        Tensor::write_safetensors(&tensors, path).with_context(|| format!("cannot write {}", path.display()))
+    /// What carries over to the next improvement: critics and optimiser state.
+    pub fn state(&self) -> anyhow::Result<LearnerState> {
+        Ok(LearnerState {
+            critic: self.critic.to_flat()?,
+            target_critic: self.target_critic.to_flat()?,
+            critic_adam: self.critic_opt.state()?,
+            actor_adam: if self.config.reset_actor_optimizer { None } else { Some(self.actor_opt.state()?) },
+        })
     }
 
-    /// Loads what [`Ddpg::save_critics`] wrote, into the critics in place (their
-    /// optimiser keeps its tensors; its moments start afresh).
-    pub fn load_critics(&mut self, path: &Path) -> anyhow::Result<()> {
-        let tensors = Tensor::read_safetensors(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let expected = self.critic.to_flat()?.len();
-        // Both read and checked before either critic changes.
-        let flats = [CRITIC_TENSOR, TARGET_CRITIC_TENSOR].map(|name| -> anyhow::Result<Vec<f32>> {
-            let tensor = tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t).with_context(|| format!("{} has no tensor {name:?}", path.display()))?;
-            let flat = Vec::<f32>::try_from(&tensor.to_kind(Kind::Float).reshape([-1])).context("cannot read a saved critic")?;
-            ensure!(flat.len() == expected, "{}: {name} has {} values, a critic has {expected}", path.display(), flat.len());
-            Ok(flat)
-        });
-        let [critic, target] = flats;
-        let (critic, target) = (critic?, target?);
-        params::load_flat(self.critic.params(), &critic)?;
-        params::load_flat(self.target_critic.params(), &target)?;
-        self.critic_opt = adam(self.critic.var_store(), self.config.critic_lr)?;
+    /// Puts back what [`Ddpg::state`] returned, in place (the optimisers keep their
+    /// tensors). Everything is checked before anything changes.
+    pub fn restore(&mut self, state: &LearnerState) -> anyhow::Result<()> {
+        let expected = self.critic.params().iter().map(Tensor::numel).sum::<usize>();
+        ensure!(state.critic.len() == expected && state.target_critic.len() == expected, "critics of {} and {} values, a critic has {expected}", state.critic.len(), state.target_critic.len());
+        ensure!(
+            state.actor_adam.is_none() == self.config.reset_actor_optimizer,
+            "the state {} the actor's Adam moments, and this learner's actor optimiser {}",
+            if state.actor_adam.is_some() { "holds" } else { "lacks" },
+            if self.config.reset_actor_optimizer { "starts afresh at each copy" } else { "persists across copies" }
+        );
+        ensure!(state.critic.iter().chain(&state.target_critic).all(|v| v.is_finite()), "a critic weight is not finite");
+        // Checked on scratch optimisers first, so a bad state changes nothing.
+        Adam::new(self.critic.params(), *self.critic_opt.config()).set_state(&state.critic_adam).context("the critic's Adam state")?;
+        match &state.actor_adam {
+            Some(a) => {
+                Adam::new(self.actor.params(), *self.actor_opt.config()).set_state(a).context("the actor's Adam state")?;
+                self.actor_opt.set_state(a)?;
+            }
+            // Nothing of it persists: the next copy resets it anyway.
+            None => self.actor_opt.reset(),
+        }
+        self.critic_opt.set_state(&state.critic_adam)?;
+        params::load_flat(self.critic.params(), &state.critic)?;
+        params::load_flat(self.target_critic.params(), &state.target_critic)?;
         Ok(())
+    }
+
+    /// Whether the critics and the optimisers' moments are all finite.
+    pub fn is_finite(&self) -> bool {
+        adam::all_finite(self.critic.params()) && adam::all_finite(self.target_critic.params()) && self.critic_opt.is_finite() && self.actor_opt.is_finite()
     }
 
     pub fn actor(&self) -> &TchActor {
@@ -137,7 +178,7 @@ impl Ddpg {
         self.actor.load_flat(policy)?;
         params::hard_copy(self.target_actor.params(), self.actor.params());
         if self.config.reset_actor_optimizer {
-            self.actor_opt = adam(self.actor.var_store(), self.config.actor_lr)?;
+            self.actor_opt.reset();
         }
         let stats = self.train(goal, steps)?;
         Ok((self.actor.to_flat()?, stats))
@@ -197,8 +238,7 @@ impl Ddpg {
         let critic_loss = q.mse_loss(&y, Reduction::Mean);
         self.critic_opt.backward_step(&critic_loss);
 
-        // Actor: maximise Q(s, pi(s), g). (This backward also fills the critic's
-        // gradients; the critic's next backward_step zeroes them first.)
+        // Actor: maximise Q(s, pi(s), g). Gradients only for the actor's tensors.
         let actor_loss = -self.critic.forward(s, &self.actor.forward(s), goal).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
 
@@ -208,12 +248,6 @@ impl Ddpg {
 
         (critic_loss.detach(), actor_loss.detach(), q.detach())
     }
-}
-
-/// Adam with torch's defaults (beta 0.9 / 0.999, eps 1e-8, no weight decay),
-/// which are also TF1's defaults, as in the authors' code.
-fn adam(vs: &nn::VarStore, lr: f64) -> anyhow::Result<nn::Optimizer> {
-    nn::Adam::default().build(vs, lr).context("cannot build the Adam optimiser")
 }
 
 #[cfg(test)]
@@ -392,31 +426,52 @@ mod tests {
         assert!(Ddpg::new(bad, Device::Cpu, 0).err().unwrap().to_string().contains("gamma"));
     }
 
+    /// The state of a learner put into another (other seeds, other history): its
+    /// next improvement is the original's bit for bit, for both presets (the
+    /// authors' persists the actor's Adam moments too).
     #[test]
-    fn saved_critics_load_exactly_into_another_learner() {
-        let mut trained = point_mass_learner(DdpgConfig::preset(Preset::Paper), 1);
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        trained.improve(&small_random_policy(&mut rng), [1.0, -1.0], 20).unwrap();
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("critics.safetensors");
-        trained.save_critics(&path).unwrap();
+    fn a_restored_state_continues_bit_for_bit() {
+        for preset in [Preset::Paper, Preset::AuthorsCode] {
+            let mut trained = point_mass_learner(DdpgConfig::preset(preset), 1);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let (p, q) = (small_random_policy(&mut rng), small_random_policy(&mut rng));
+            trained.improve(&p, [1.0, -1.0], 20).unwrap();
+            let state = trained.state().unwrap();
+            assert_eq!(state.actor_adam.is_some(), preset == Preset::AuthorsCode);
+            assert_eq!(state.critic_adam.steps, vec![20; 6]);
 
-        let mut fresh = point_mass_learner(DdpgConfig::preset(Preset::Paper), 2);
-        assert_ne!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
-        fresh.load_critics(&path).unwrap();
-        assert_eq!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
-        assert_eq!(fresh.target_critic().to_flat().unwrap(), trained.target_critic().to_flat().unwrap());
-        // The loaded critic trains on (its optimiser holds the same tensors).
-        fresh.improve(&small_random_policy(&mut rng), [1.0, -1.0], 5).unwrap();
-        assert_ne!(fresh.critic().to_flat().unwrap(), trained.critic().to_flat().unwrap());
+            // Same replay (same episodes, same order), other critic init and history.
+            let mut other = point_mass_learner(DdpgConfig::preset(preset), 1);
+            other.improve(&q, [3.0, 3.0], 7).unwrap();
+            assert_ne!(other.state().unwrap(), state);
+            other.restore(&state).unwrap();
+            assert_eq!(other.state().unwrap(), state);
+            for d in [&mut trained, &mut other] {
+                d.reseed_sampling(42);
+            }
+            let (a, _) = trained.improve(&q, [2.0, 0.5], 15).unwrap();
+            let (b, _) = other.improve(&q, [2.0, 0.5], 15).unwrap();
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{preset}: actor weights differ");
+            assert_eq!(trained.state().unwrap(), other.state().unwrap(), "{preset}: states differ");
+        }
+    }
 
-        // A file of other tensors is refused with its name.
-        let other = dir.path().join("other.safetensors");
-        Tensor::write_safetensors(&[("critic", Tensor::from_slice(&[1.0f32, 2.0]))], &other).unwrap();
-        let before = fresh.critic().to_flat().unwrap();
-        let err = format!("{:#}", fresh.load_critics(&other).unwrap_err());
-        assert!(err.contains("other.safetensors"), "{err}");
-        // ... and leaves both critics as they were.
-        assert_eq!(fresh.critic().to_flat().unwrap(), before);
+    #[test]
+    fn a_state_of_another_shape_or_preset_is_refused_and_changes_nothing() {
+        let mut paper = point_mass_learner(DdpgConfig::preset(Preset::Paper), 1);
+        let authors = point_mass_learner(DdpgConfig::preset(Preset::AuthorsCode), 1);
+        let before = paper.state().unwrap();
+        let err = paper.restore(&authors.state().unwrap()).unwrap_err().to_string();
+        assert!(err.contains("actor's Adam moments"), "{err}");
+        let mut short = before.clone();
+        short.critic.pop();
+        assert!(paper.restore(&short).unwrap_err().to_string().contains("a critic has"));
+        let mut bad_adam = before.clone();
+        bad_adam.critic_adam.steps.push(1);
+        assert!(format!("{:#}", paper.restore(&bad_adam).unwrap_err()).contains("step counts"));
+        let mut nan = before.clone();
+        nan.target_critic[3] = f32::NAN;
+        assert!(paper.restore(&nan).unwrap_err().to_string().contains("not finite"));
+        assert_eq!(paper.state().unwrap(), before);
     }
 }

@@ -4,13 +4,15 @@
 //! - [`critic`]: the UVFA critic Q(s, a, g).
 //!   Its hyperparameters are `shared::config::DdpgConfig` (presets `paper`, `authors-code`).
 //! - [`replay`]: the replay buffer and its reusable minibatch tensors.
-//! - [`ddpg`]: the update and the improvement step.
+//! - [`adam`]: Adam over tch tensors with its moments and step counts in the open.
+//! - [`ddpg`]: the update and the improvement step, and the learner state it carries.
 //! - [`device`]: device choice (CUDA loading) and torch threads.
 //! - [`bench`]: update throughput against a bare tch loop.
 //! - [`serve`]: the learner process of a run (`learner serve`).
-//! - [`snapshot`]: critic snapshots in the run directory, for resumed runs.
+//! - [`snapshot`]: learner-state snapshots in the run directory, for resumed runs.
 
 pub mod actor;
+pub mod adam;
 pub mod bench;
 pub mod critic;
 pub mod ddpg;
@@ -22,6 +24,6 @@ pub mod snapshot;
 
 pub use actor::TchActor;
 pub use critic::Critic;
-pub use ddpg::{Ddpg, ImproveStats};
+pub use ddpg::{Ddpg, ImproveStats, LearnerState};
 pub use device::{DeviceChoice, TorchSettings};
 pub use replay::{Batch, ReplayBuffer, Transition};

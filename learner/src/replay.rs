@@ -1,6 +1,8 @@
 //! The replay buffer: transitions (s, a, s', last) in flat contiguous arrays,
 //! filled from whole episodes, sampled uniformly with a seeded RNG into reusable
-//! tensors. Rewards are not stored: they depend on the goal, which changes every
+//! tensors. Two RNGs: the reservoir's (KeepAll once full), consumed only by pushes,
+//! so the same episodes pushed in the same order give the same buffer; and the
+//! sampler's, which a learn job seeds afresh ([`ReplayBuffer::reseed_sampling`]). Rewards are not stored: they depend on the goal, which changes every
 //! generation, so the update computes them from s' (SPEC.md §5).
 
 use anyhow::ensure;
@@ -14,6 +16,8 @@ use shared::config::{DdpgConfig, ReplayKind};
 /// Storage grows in steps of at least this many transitions (then doubling, up to
 /// the capacity), so a 2,000,000-transition buffer is not allocated up front.
 const MIN_GROWTH: usize = 4096;
+/// Keeps the reservoir's stream apart from the sampler's default one.
+const RESERVOIR_STREAM_TAG: u64 = 0x7265_7365_7276_6f69;
 
 /// One stored transition, borrowed from the buffer.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -28,7 +32,8 @@ pub struct Transition<'a> {
 pub struct ReplayBuffer {
     capacity: usize,
     kind: ReplayKind,
-    rng: ChaCha8Rng,
+    reservoir_rng: ChaCha8Rng,
+    sample_rng: ChaCha8Rng,
     /// Row i of each array is transition i: obs/next_obs OBS_DIM floats, act
     /// ACT_DIM, last one float (1.0 at an episode's end), ready to copy into tensors.
     obs: Vec<f32>,
@@ -48,7 +53,9 @@ impl ReplayBuffer {
         ReplayBuffer {
             capacity,
             kind,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            // Apart from the sampler's, so sampling never shifts what pushes draw.
+            reservoir_rng: ChaCha8Rng::seed_from_u64(seed ^ RESERVOIR_STREAM_TAG),
+            sample_rng: ChaCha8Rng::seed_from_u64(seed),
             obs: Vec::new(),
             act: Vec::new(),
             next_obs: Vec::new(),
@@ -91,7 +98,7 @@ impl ReplayBuffer {
                 // random slot with probability capacity / n, so every transition
                 // seen so far is held with the same probability.
                 ReplayKind::KeepAll => {
-                    let j = self.rng.gen_range(0..self.seen);
+                    let j = self.reservoir_rng.gen_range(0..self.seen);
                     if j >= self.capacity as u64 {
                         self.skipped += 1;
                         return;
@@ -113,6 +120,11 @@ impl ReplayBuffer {
             self.next_obs[slot * OBS_DIM..][..OBS_DIM].copy_from_slice(next_obs);
             self.last[slot] = f32::from(u8::from(last));
         }
+    }
+
+    /// Minibatch draws from here on come from `seed` (the reservoir is not touched).
+    pub fn reseed_sampling(&mut self, seed: u64) {
+        self.sample_rng = ChaCha8Rng::seed_from_u64(seed);
     }
 
     /// Transitions held now.
@@ -174,7 +186,7 @@ impl ReplayBuffer {
         let len = self.len();
         let [obs, act, next_obs, last] = batch.host_rows();
         for b in 0..last.len() {
-            let i = self.rng.gen_range(0..len);
+            let i = self.sample_rng.gen_range(0..len);
             obs[b * OBS_DIM..][..OBS_DIM].copy_from_slice(&self.obs[i * OBS_DIM..][..OBS_DIM]);
             act[b * ACT_DIM..][..ACT_DIM].copy_from_slice(&self.act[i * ACT_DIM..][..ACT_DIM]);
             next_obs[b * OBS_DIM..][..OBS_DIM].copy_from_slice(&self.next_obs[i * OBS_DIM..][..OBS_DIM]);
@@ -387,5 +399,38 @@ mod tests {
         };
         assert_eq!(draw(5), draw(5));
         assert_ne!(draw(5), draw(6));
+    }
+
+    #[test]
+    fn reseeded_sampling_repeats_its_draws_and_leaves_the_reservoir_alone() {
+        let fill = |r: &mut ReplayBuffer, from: usize| {
+            for e in from..from + 5 {
+                let (o, a) = episode(e, 100);
+                r.push_episode(&o, &a).unwrap();
+            }
+        };
+        let draw = |r: &mut ReplayBuffer| {
+            let mut batch = Batch::new(16, Device::Cpu);
+            r.sample_into(&mut batch);
+            Vec::<f32>::try_from(&batch.obs().reshape([-1])).unwrap()
+        };
+        // Two buffers of one seed, one sampled in between: after the same pushes
+        // they hold the same transitions (sampling never moves the reservoir) ...
+        let (mut a, mut b) = (ReplayBuffer::new(300, ReplayKind::KeepAll, 1), ReplayBuffer::new(300, ReplayKind::KeepAll, 1));
+        fill(&mut a, 0);
+        fill(&mut b, 0);
+        draw(&mut a);
+        fill(&mut a, 5);
+        fill(&mut b, 5);
+        assert!(a.skipped() > 0, "the reservoir never had to choose");
+        assert!(a.iter().eq(b.iter()));
+        // ... and reseeded alike they draw alike, whatever each drew before.
+        a.reseed_sampling(9);
+        b.reseed_sampling(9);
+        assert_eq!(draw(&mut a), draw(&mut b));
+        a.reseed_sampling(9);
+        let again = draw(&mut a);
+        b.reseed_sampling(10);
+        assert_ne!(again, draw(&mut b));
     }
 }
