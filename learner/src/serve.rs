@@ -46,7 +46,7 @@ use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
@@ -670,7 +670,8 @@ impl Learner {
         // Two learners with one id would be one peer to the evolver, which then
         // sends one's jobs to whichever reads first: refuse before joining.
         if let Some(pid) = live_node_named(iox, &name)? {
-            bail!("learner id {learner_id} is taken in run {} (process {pid}); pick another --learner-id", run.hex());
+            // The user's --learner-id: bad input (exit 2), not a runtime failure.
+            return Err(shared::cli::bad_input(format!("learner id {learner_id} is taken in run {} (process {pid}); pick another --learner-id", run.hex())));
         }
         let node = transport::create_node(iox, &name)?;
         let ep = Endpoint::new(node, cfg.transport.clone());

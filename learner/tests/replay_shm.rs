@@ -54,19 +54,26 @@ impl Bench {
     }
 
     /// Publishes a slab written in place; returns copies of its obs and act rows.
-    fn publish(&self, run_id: u64, sim_id: u32, sequence: u64, steps: usize, rng: &mut ChaCha8Rng) -> (Vec<[f32; OBS_DIM]>, Vec<[f32; ACT_DIM]>) {
+    fn publish(&self, run_id: u64, sim_id: u32, sequence: u64, job_id: u64, steps: usize, rng: &mut ChaCha8Rng) -> (Vec<[f32; OBS_DIM]>, Vec<[f32; ACT_DIM]>) {
         let (_, publisher) = self.publisher.as_ref().unwrap();
         send_in_place(publisher, |slab: &mut TrajectorySlab| {
-            // Any bit pattern, NaNs included: the replay must move bits, not values.
+            // Any finite bit pattern (non-finite ones are refused), actions within
+            // the motors' range: the replay must move bits, not values.
+            let finite = |rng: &mut ChaCha8Rng, bound: f32| loop {
+                let v = f32::from_bits(rng.gen());
+                if v.is_finite() && v.abs() <= bound {
+                    return v;
+                }
+            };
             for row in slab.obs.iter_mut() {
-                row.iter_mut().for_each(|v| *v = f32::from_bits(rng.gen()));
+                row.iter_mut().for_each(|v| *v = finite(rng, f32::MAX));
             }
             for row in slab.act.iter_mut() {
-                row.iter_mut().for_each(|v| *v = f32::from_bits(rng.gen()));
+                row.iter_mut().for_each(|v| *v = finite(rng, shared::env::ACTION_BOUND));
             }
             slab.header = SlabHeader {
                 run_id,
-                job_id: sequence,
+                job_id,
                 policy_id: 1,
                 episode_seed: 0,
                 sequence,
@@ -106,12 +113,13 @@ fn replay_holds_exactly_the_published_transitions() {
     let mut bench = Bench::new();
     let run_id = bench.run.0;
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    // Two sims interleaved, one partial episode, and a slab of another run.
-    let mut expected = Vec::new();
-    for (sim, seq, steps) in [(0, 0, EPISODE_STEPS), (1, 0, EPISODE_STEPS), (0, 1, 123), (1, 1, EPISODE_STEPS), (0, 2, 1)] {
-        expected.push(bench.publish(run_id, sim, seq, steps, &mut rng));
+    // Two sims interleaved and finishing out of job order, one partial episode,
+    // and a slab of another run.
+    let mut expected = vec![Default::default(); 5];
+    for (sim, seq, job, steps) in [(0, 0, 1, EPISODE_STEPS), (1, 0, 0, EPISODE_STEPS), (0, 1, 2, 123), (1, 1, 4, EPISODE_STEPS), (0, 2, 3, 1)] {
+        expected[job as usize] = bench.publish(run_id, sim, seq, job, steps, &mut rng);
         if sim == 1 && seq == 0 {
-            bench.publish(run_id ^ 1, 0, 0, EPISODE_STEPS, &mut rng);
+            bench.publish(run_id ^ 1, 0, 0, 0, EPISODE_STEPS, &mut rng);
         }
     }
     assert_eq!(bench.learner().drain_slabs().unwrap(), 5);
@@ -121,7 +129,7 @@ fn replay_holds_exactly_the_published_transitions() {
     let replay = learner.ddpg().replay();
     assert_eq!(replay.len(), total);
     assert_eq!(replay.seen(), total as u64);
-    // Below its capacity the paper's keep-all replay holds transitions in arrival order.
+    // Below its capacity the paper's keep-all replay holds transitions in job order.
     let mut held = replay.iter();
     for (e, (obs, act)) in expected.iter().enumerate() {
         for i in 0..act.len() {
@@ -146,12 +154,12 @@ fn a_learner_that_falls_behind_loses_the_oldest_slabs_and_counts_them() {
     let buffer = run_config(bench.run).transport.slab_buffer;
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     // The sim's first slab is where its sequence starts for this learner.
-    bench.publish(run_id, 4, 0, 10, &mut rng);
+    bench.publish(run_id, 4, 0, 0, 10, &mut rng);
     assert_eq!(bench.learner().drain_slabs().unwrap(), 1);
     let extra = 5;
     let mut sent = Vec::new();
     for seq in 1..=(buffer + extra) as u64 {
-        sent.push(bench.publish(run_id, 4, seq, 10, &mut rng));
+        sent.push(bench.publish(run_id, 4, seq, seq, 10, &mut rng));
     }
     // Safe overflow: the subscriber's buffer kept the newest `buffer` slabs.
     assert_eq!(bench.learner().drain_slabs().unwrap(), buffer);
@@ -160,8 +168,9 @@ fn a_learner_that_falls_behind_loses_the_oldest_slabs_and_counts_them() {
     let replay = bench.learner().ddpg().replay();
     assert_eq!(bits(replay.get(10).obs), bits(first_kept), "the oldest slabs were the ones dropped");
     // A gap inside a sim's sequence counts too; a restarted sim (sequence 0 again) does not.
-    bench.publish(run_id, 4, (buffer + extra + 3) as u64, 10, &mut rng);
-    bench.publish(run_id, 4, 0, 10, &mut rng);
+    let next = (buffer + extra + 1) as u64;
+    bench.publish(run_id, 4, (buffer + extra + 3) as u64, next, 10, &mut rng);
+    bench.publish(run_id, 4, 0, next + 1, 10, &mut rng);
     assert_eq!(bench.learner().drain_slabs().unwrap(), 2);
     assert_eq!(bench.learner().ingest().lost(), extra as u64 + 2);
     assert_eq!(bench.learner().ddpg().replay().len(), (1 + buffer + 2) * 10);

@@ -24,6 +24,8 @@ const STARTUP: Duration = Duration::from_secs(60);
 const HEARTBEAT_MS: u64 = 100;
 const PEER_TIMEOUT_MS: u64 = 1000;
 const LEARNER: u32 = 7;
+/// The run's M: the most DDPG steps a job may ask for.
+const MAX_STEPS: u32 = 1500;
 
 /// Each test starts learner processes that load libtorch; on 2 cores, one at a time.
 fn serial() -> MutexGuard<'static, ()> {
@@ -77,6 +79,7 @@ impl FakeEvolver {
         let mut cfg = RunConfig::from_preset(section, Preset::Paper);
         cfg.transport.heartbeat_ms = HEARTBEAT_MS;
         cfg.transport.peer_timeout_ms = PEER_TIMEOUT_MS;
+        cfg.ddpg.steps_per_improvement = MAX_STEPS as usize;
         cfg.save(dir.path()).unwrap();
         transport::write_iceoryx_config(dir.path(), run).unwrap();
         // The learner loads the file; this process builds the same settings in memory.
@@ -161,10 +164,12 @@ impl FakeEvolver {
         self.beats.last().expect("a heartbeat").1
     }
 
-    fn send_job(&self, job_id: u64, learner_id: u32, params: &[f32], steps: u32) {
+    /// A job to train on the episodes of job ids below `through`.
+    fn send_job(&self, job_id: u64, learner_id: u32, params: &[f32], steps: u32, through: u64) {
         send_in_place(&self.ports().jobs, |j: &mut LearnJob| {
             j.run_id = self.run.0;
             j.job_id = job_id;
+            j.replay_through_job = through;
             j.policy_id = 100 + job_id;
             j.generation = 3;
             j.learner_id = learner_id;
@@ -176,8 +181,13 @@ impl FakeEvolver {
         wake(&self.ports().wake_learners);
     }
 
-    /// A whole episode of plausible numbers from sim 0.
+    /// A whole episode of plausible numbers from sim 0, of job id = its sequence.
     fn publish_slab(&mut self, rng: &mut ChaCha8Rng) {
+        self.publish_slab_with(rng, |_| {});
+    }
+
+    /// Like publish_slab, with `spoil` applied last.
+    fn publish_slab_with(&mut self, rng: &mut ChaCha8Rng, spoil: impl FnOnce(&mut TrajectorySlab)) {
         let (run_id, sequence) = (self.run.0, self.slab_sequence);
         send_in_place(&self.ports().slabs, |slab: &mut TrajectorySlab| {
             slab.obs.iter_mut().flatten().for_each(|v| *v = rng.gen_range(-1.0..1.0));
@@ -188,6 +198,7 @@ impl FakeEvolver {
             slab.header.job_kind = JobKind::Population as u32;
             slab.header.env = 1;
             slab.header.steps = EPISODE_STEPS as u32;
+            spoil(slab);
         })
         .unwrap();
         self.slab_sequence += 1;
@@ -248,7 +259,7 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
 
     // Before any slab: answered with the policy unchanged and NaN losses.
     let p1 = random_policy(1);
-    fake.send_job(1, LEARNER, &p1, 20);
+    fake.send_job(1, LEARNER, &p1, 20, 0);
     fake.pump_until("result of job 1", STARTUP, |f| f.result(1).is_some());
     let r1 = fake.result(1).unwrap();
     assert_eq!(bits(&r1.params), bits(&p1));
@@ -264,10 +275,10 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
     // Two jobs at once (a learner queues what it cannot run yet), a re-sent copy
     // of the first, and a job for another learner.
     let (p2, p3) = (random_policy(2), random_policy(3));
-    fake.send_job(2, LEARNER, &p2, 30);
-    fake.send_job(3, LEARNER, &p3, 0);
-    fake.send_job(2, LEARNER, &p2, 30);
-    fake.send_job(9, LEARNER + 1, &p2, 30);
+    fake.send_job(2, LEARNER, &p2, 30, 4);
+    fake.send_job(3, LEARNER, &p3, 0, 4);
+    fake.send_job(2, LEARNER, &p2, 30, 4);
+    fake.send_job(9, LEARNER + 1, &p2, 30, 4);
     fake.pump_until("results of jobs 2 and 3", STARTUP, |f| f.result(2).is_some() && f.result(3).is_some());
     let r2 = fake.result(2).unwrap();
     assert_eq!(r2.params.len(), PARAM_COUNT);
@@ -285,7 +296,7 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
 
     // A long job: heartbeats keep coming and slabs keep flowing in while it trains.
     let p4 = random_policy(4);
-    fake.send_job(4, LEARNER, &p4, 1500);
+    fake.send_job(4, LEARNER, &p4, 1500, 4);
     fake.pump_until("job 4 taken", STARTUP, |f| f.last_beat().jobs_received == 5);
     fake.pump_for(Duration::from_millis(300));
     let during = fake.beats.len();
@@ -318,7 +329,51 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
     assert_eq!(s["run_id"], fake.run.hex());
     assert_eq!((s["slabs"].as_u64(), s["lost_slabs"].as_u64(), s["transitions"].as_u64()), (Some(6), Some(0), Some(6 * EPISODE_STEPS as u64)), "{s}");
     assert_eq!((s["jobs_done"].as_u64(), s["duplicate_jobs"].as_u64(), s["jobs_without_data"].as_u64()), (Some(4), Some(1), Some(1)), "{s}");
-    assert!(stderr(&out).contains("arrived before any slab"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("arrived before any episode"), "{}", stderr(&out));
+}
+
+/// Nothing received is trusted: bad slabs and bad jobs are counted and refused,
+/// logged once per sender, and the learner goes on; a job whose episodes never come
+/// goes on without them after a bounded wait.
+#[test]
+fn refuses_bad_slabs_and_jobs_and_goes_on_without_episodes_that_never_come() {
+    let _serial = serial();
+    let mut fake = FakeEvolver::new();
+    let learner = fake.learner(LEARNER);
+    fake.pump_until("first heartbeat", STARTUP, |f| !f.beats.is_empty());
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    // Jobs 0 and 1: good; 2: claims 501 steps (it used to end every learner); 3: a NaN.
+    fake.publish_slab(&mut rng);
+    fake.publish_slab(&mut rng);
+    fake.publish_slab_with(&mut rng, |s| s.header.steps = EPISODE_STEPS as u32 + 1);
+    fake.publish_slab_with(&mut rng, |s| s.obs[7][3] = f32::NAN);
+    fake.pump_until("2 slabs held", STARTUP, |f| f.beats.last().is_some_and(|(_, b)| b.work_units == 2 * EPISODE_STEPS as u64));
+
+    let mut nan_policy = random_policy(1);
+    nan_policy[17] = f32::NAN;
+    fake.send_job(1, LEARNER, &nan_policy, 10, 2);
+    fake.send_job(2, LEARNER, &random_policy(2), MAX_STEPS + 1, 2);
+    // Job ids 2 and 3 were refused: this job waits for them, then goes on with 0 and 1.
+    let p = random_policy(3);
+    fake.send_job(3, LEARNER, &p, 10, 4);
+    fake.pump_until("result of job 3", STARTUP, |f| f.result(3).is_some());
+    let r = *fake.result(3).unwrap();
+    assert_eq!(r.replay_size, 2 * EPISODE_STEPS as u64);
+    assert!(r.params.iter().all(|v| v.is_finite()) && bits(&r.params) != bits(&p));
+    fake.pump_for(Duration::from_millis(300));
+    assert_eq!(fake.results.len(), 1, "a refused job was answered");
+
+    fake.status.state = RunState::Finished as u32;
+    fake.last_control = Instant::now() - Duration::from_secs(1);
+    let out = finish(learner, &mut fake, STARTUP);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s = summary(&out);
+    assert_eq!((s["bad_slabs"].as_u64(), s["bad_jobs"].as_u64(), s["missing_episodes"].as_u64()), (Some(2), Some(2), Some(2)), "{s}");
+    assert_eq!((s["slabs"].as_u64(), s["jobs_done"].as_u64(), s["transitions"].as_u64()), (Some(2), Some(1), Some(2 * EPISODE_STEPS as u64)), "{s}");
+    let log = stderr(&out);
+    assert_eq!(log.matches("refused a slab from sim 0").count(), 1, "{log}");
+    assert_eq!(log.matches("refused a learn job from evolver 0").count(), 1, "{log}");
+    assert!(log.contains("goes on without 2 episode(s) of job ids below 4"), "{log}");
 }
 
 #[test]
@@ -354,7 +409,8 @@ fn stops_with_an_error_when_the_evolver_falls_silent() {
     let silent_since = Instant::now();
     let out = finish(learner, &mut fake, STARTUP);
     let waited = silent_since.elapsed();
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // A runtime failure: exit 1.
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     assert!(stderr(&out).contains("the evolver has been silent"), "{}", stderr(&out));
     assert!(waited >= Duration::from_millis(PEER_TIMEOUT_MS), "left after {waited:?}");
     assert_eq!(fake.last_beat().leaving, 1, "no leaving heartbeat on the way out");
