@@ -129,6 +129,11 @@ fn a_learner_attached_mid_run_warms_its_replay_from_the_recording() {
     let summary: serde_json::Value = serde_json::from_slice(&learner_out.stdout).unwrap();
     // What the recording had is not taken twice from the live stream.
     assert_eq!(summary["lost_slabs"], 0, "{summary}");
+    // It says how many it could not have seen (published before it subscribed, after
+    // the recording's last chunk), in its log and its summary alike.
+    let unseen = summary["unseen_slabs"].as_u64().unwrap_or_else(|| panic!("{summary}"));
+    let log = std::fs::read_to_string(run.learner_log(3)).unwrap();
+    assert!(log.contains(&format!("{unseen} slab(s) of the run were published before it subscribed")), "{log}");
     let replay = summary["replay"].as_u64().unwrap();
     let episodes = run.metrics().last().unwrap()["episodes"].as_u64().unwrap();
     assert!(replay <= episodes * 500, "replay {replay} holds more than the run's {episodes} episodes: {summary}");
@@ -171,12 +176,12 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
     wait_with_timeout(sim, TIMEOUT);
     let out = wait_with_timeout(learner, TIMEOUT);
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    // The snapshot taken before the generation the run resumed at, or before the one
-    // ahead of it when the stop came ahead of that generation's improvement step.
+    // The state before the generation the run resumed at: saved before that
+    // generation's first job, or when the learner left after the one before it.
     let from = summary["critic_from_generation"].as_u64().unwrap_or_else(|| panic!("no critic restored: {summary}"));
-    assert!(from == resume_at || from + 1 == resume_at, "resumed at {resume_at}, critic from {from}");
+    assert_eq!(from, resume_at, "resumed at {resume_at}, critic from {from}");
     let log = std::fs::read_to_string(run.learner_log(0)).unwrap();
-    assert!(log.contains(&format!("critic it had before generation {from}")), "{log}");
+    assert!(log.contains(&format!("critic and Adam state it had before generation {from}")), "{log}");
     assert_eq!(run.metrics().len(), generations as usize);
     assert!(run.cleanup().status.success());
 }

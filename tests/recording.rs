@@ -307,7 +307,8 @@ fn republished_slabs_feed_a_live_runs_learner_and_leave_its_search_alone() {
     assert_eq!(summary["replayed_slabs"], replayed, "{summary}");
     assert_eq!(summary["slabs"], slabs, "{summary} {rec}");
     assert_eq!(summary["lost_slabs"], 0, "{summary}");
-    assert_eq!(summary["transitions"], slabs * 500, "{summary}");
+    // A re-issued job's second slab is a copy of a job id: it enters the replay once.
+    assert_eq!(summary["transitions"], (slabs - summary["duplicate_slabs"].as_u64().unwrap()) * 500, "{summary}");
     cleanup(live.path());
 
     // Recorded again by the live run's recorder: the replayed slabs are the originals,

@@ -864,14 +864,21 @@ impl Learner {
             );
         }
         self.ingest.enter(&mut self.ddpg, through)?;
-        if !self.told_unseen {
-            self.told_unseen = true;
-            let unseen = self.ingest.unseen();
-            if self.warm.slabs > 0 || unseen > 0 {
-                eprintln!("learner {}: {unseen} slab(s) of the run were published before it subscribed and are not in the recording (unseen_slabs)", self.id);
-            }
-        }
+        self.tell_unseen();
         Ok(true)
+    }
+
+    /// Once, for a learner that came to a run already going (by its first job, when
+    /// every live sim has been heard): the slabs it could not have seen.
+    fn tell_unseen(&mut self) {
+        if self.told_unseen {
+            return;
+        }
+        self.told_unseen = true;
+        let unseen = self.ingest.unseen();
+        if self.warm.slabs > 0 || unseen > 0 {
+            eprintln!("learner {}: {unseen} slab(s) of the run were published before it subscribed and are not in the recording (unseen_slabs)", self.id);
+        }
     }
 
     /// Improves the job's policy and publishes the result. False when a signal
@@ -948,6 +955,7 @@ impl Learner {
         // Slabs already delivered still count in the summary.
         self.ingest.receive(&self.wire.slabs)?;
         self.ingest.enter_all(&mut self.ddpg)?;
+        self.tell_unseen();
         if let (Some(snapshots), Some(g)) = (&mut self.snapshots, self.last_job_generation) {
             if let Err(e) = snapshots.on_leaving(&self.ddpg, g) {
                 eprintln!("learner {}: cannot save its state on leaving: {e:#}", self.id);

@@ -191,3 +191,23 @@ pub fn wait_for_text(path: &Path, needle: &str, timeout: Duration) -> String {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+impl Run {
+    /// The run's recorder, finishing a chunk every 0.2 s (the recording on disk is
+    /// never far behind); output discarded.
+    pub fn recorder(&self) -> Child {
+        Command::new(bin("recorder"))
+            .args(["--chunk-seconds", "0.2", "--run-dir"])
+            .arg(self.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    }
+}
+
+/// The last line of a process's stdout as JSON (a learner's summary).
+pub fn last_json_line(out: &Output) -> serde_json::Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(stdout.lines().last().unwrap_or_default()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
