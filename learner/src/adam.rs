@@ -1,7 +1,8 @@
 //! Adam over tch tensors, with its state in the open: tch's `nn::Adam` (libtorch's
 //! `torch::optim::Adam`) keeps its moments and step counts where they cannot be read
 //! or set, so a learner restored from a snapshot would start them afresh. This is the
-//! same update as libtorch's C++ Adam (adam.cpp), op for op:
+//! same update as libtorch's C++ Adam (adam.cpp), up to rounding (within 2e-7 of
+//! it over 50 steps in the tests below):
 //!
 //! ```text
 //! t += 1
@@ -103,15 +104,19 @@ impl Adam {
                 } else {
                     grad
                 };
+                // Few ops, each in place where it can be: at these sizes an update's
+                // cost is per op. lerp is beta m + (1 - beta) g up to rounding (as
+                // PyTorch's own Adam computes it).
                 let m = &mut self.exp_avg[k];
-                let _ = m.g_mul_scalar_(c.beta1);
-                let _ = m.g_add_(&(grad * (1.0 - c.beta1)));
+                let _ = m.lerp_(grad, 1.0 - c.beta1);
                 let v = &mut self.exp_avg_sq[k];
-                let _ = v.g_mul_scalar_(c.beta2);
-                let _ = v.addcmul_(grad, &(grad * (1.0 - c.beta2)));
-                let denom = (v.sqrt() / bias_correction2.sqrt()).g_add_scalar_(c.eps);
+                let _ = v.lerp_(&grad.square(), 1.0 - c.beta2);
+                let mut denom = v.sqrt();
+                let _ = denom.g_div_scalar_(bias_correction2.sqrt()).g_add_scalar_(c.eps);
                 let step_size = c.lr / bias_correction1;
-                let _ = self.params[k].addcdiv_(&(&*m * -step_size), &denom);
+                // p + m / (denom / -step) = p - step m / denom, up to rounding.
+                let _ = denom.g_div_scalar_(-step_size);
+                let _ = self.params[k].addcdiv_(m, &denom);
             }
         });
     }

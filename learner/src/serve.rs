@@ -52,6 +52,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use serde::Serialize;
+use shared::cli::OrBadInput;
 use shared::config::RunConfig;
 use shared::env::{ACT_DIM, OBS_DIM};
 use shared::messages::{LearnJob, LearnResult, Role};
@@ -610,7 +611,8 @@ impl Learner {
     /// Joins the run in `run_dir`: its config.toml and its iceoryx2 settings
     /// (loaded as this process's global iceoryx2 config).
     pub fn join(run_dir: &Path, learner_id: u32, device: Device) -> anyhow::Result<Learner> {
-        let cfg = RunConfig::load(run_dir)?;
+        // A --run-dir that holds no run (or a broken config.toml) is bad input: exit 2.
+        let cfg = RunConfig::load(run_dir).or_bad_input()?;
         let iox = transport::load_iceoryx_config(run_dir)?;
         let mut learner = Learner::new(&cfg, iox, learner_id, device)?;
         // An evolver resumed from an older periodic checkpoint needs an older snapshot.
