@@ -3,6 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
+use shared::cli::OrBadInput;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -108,7 +109,7 @@ struct InitArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Generations at most.
-    #[arg(long, default_value_t = 1000, value_parser = parse_count_u32)]
+    #[arg(long, default_value_t = 1000, value_parser = shared::cli::count_u32)]
     generations: u32,
     /// Success when the final distance to the goal is below this.
     #[arg(long, default_value_t = shared::env::DEFAULT_SUCCESS_THRESHOLD, value_parser = shared::cli::positive)]
@@ -122,6 +123,12 @@ struct InitArgs {
     /// Override any config field, e.g. --set ga.population=10 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
+    /// Sims the caller will start: refused (before anything is written) above transport.max_sims.
+    #[arg(long, value_parser = shared::cli::count)]
+    sims: Option<usize>,
+    /// Learners the caller will start: refused above transport.max_learners.
+    #[arg(long)]
+    learners: Option<usize>,
 }
 
 
@@ -133,12 +140,6 @@ fn parse_preset(s: &str) -> Result<Preset, String> {
     s.parse().map_err(|e: shared::config::UnknownPreset| e.to_string())
 }
 
-fn parse_count_u32(s: &str) -> Result<u32, String> {
-    match s.parse::<u32>() {
-        Ok(v) if v >= 1 => Ok(v),
-        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
-    }
-}
 
 
 
@@ -146,7 +147,7 @@ fn parse_count_u32(s: &str) -> Result<u32, String> {
 /// same id left in shared memory.
 fn init(args: InitArgs) -> anyhow::Result<()> {
     let run_id = match &args.run_id {
-        Some(hex) => RunId::parse(hex)?,
+        Some(hex) => RunId::parse(hex).map_err(|e| shared::cli::bad_input(format!("--run-id: {e}")))?,
         None => RunId::random(),
     };
     let config = RunConfig::from_preset(
@@ -165,10 +166,16 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     );
     let config = evolver::overrides::apply(&config, &args.overrides)?;
     config.validate()?;
-    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
-    if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
-        anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
+    let room = [("--sims", args.sims, "transport.max_sims", config.transport.max_sims), ("--learners", args.learners, "transport.max_learners", config.transport.max_learners)];
+    for (flag, wanted, key, max) in room {
+        if let Some(n) = wanted.filter(|&n| n > max) {
+            return Err(shared::cli::bad_input(format!("{flag} {n} is more than the run has room for: {key} = {max}")));
+        }
     }
+    if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
+        return Err(shared::cli::bad_input(format!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display())));
+    }
+    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display())).or_bad_input()?;
     config.save(&args.run_dir)?;
     transport::write_iceoryx_config(&args.run_dir, run_id)?;
     let iox = transport::load_iceoryx_config(&args.run_dir)?;

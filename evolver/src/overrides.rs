@@ -1,33 +1,84 @@
 //! `--set section.key=value` on the command line: any field of the run's config,
-//! typed and validated by the same serde structs that read config.toml.
+//! `None` ones included, typed by the same serde structs that read config.toml and
+//! checked against the same ranges ([`shared::config::Section`]) before it is taken.
 
-use anyhow::{bail, Context};
-use serde::de::DeserializeOwned;
-use serde::Serialize;
+use serde_json::Value as Json;
+use shared::cli::bad_input;
+use shared::config::{Field, Num, RunConfig, Section, FLAG_KEYS};
 
-/// Applies `key.path=value` assignments to a config; values are TOML (numbers,
-/// booleans, "strings" or bare words taken as strings).
-pub fn apply<T: Serialize + DeserializeOwned>(config: &T, assignments: &[String]) -> anyhow::Result<T> {
-    let mut tree = toml::Value::try_from(config).context("config to TOML")?;
+/// Applies `key.path=value` assignments in order; values are TOML (numbers,
+/// booleans, "strings", inline tables for a whole enum such as
+/// `ga.mutation={kind="multiplicative",gene_prob=0.9,std=0.1}`, or bare words taken
+/// as strings). Every refusal is one line of bad input. The rules between fields
+/// are the caller's [`RunConfig::validate`], once all assignments are in.
+pub fn apply(config: &RunConfig, assignments: &[String]) -> anyhow::Result<RunConfig> {
+    let mut config = config.clone();
     for assignment in assignments {
-        let (path, raw) = assignment.split_once('=').with_context(|| format!("--set {assignment:?}: expected key.path=value"))?;
-        let value = parse_value(raw.trim());
-        let mut node = &mut tree;
-        let keys: Vec<&str> = path.trim().split('.').collect();
-        for (depth, key) in keys.iter().enumerate() {
-            let table = node.as_table_mut().with_context(|| format!("--set {path}: {} is not a section", keys[..depth].join(".")))?;
-            if !table.contains_key(*key) {
-                let known: Vec<&String> = table.keys().collect();
-                bail!("--set {path}: unknown key {key:?}; known here: {known:?}");
-            }
-            node = table.get_mut(*key).expect("checked above");
-        }
-        if node.is_table() {
-            bail!("--set {path}: is a section, not a value");
-        }
-        *node = value;
+        config = apply_one(&config, assignment)?;
     }
-    tree.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("--set: {}", e.message()))
+    Ok(config)
+}
+
+fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> {
+    let (path, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| bad_input(format!("--set {assignment:?}: expected key.path=value")))?;
+    let (path, raw) = (path.trim(), raw.trim());
+    if let Some((_, flag, why)) = FLAG_KEYS.iter().find(|(key, _, _)| *key == path) {
+        return Err(bad_input(format!("--set {path}: not settable, choose it with {flag} ({why})")));
+    }
+    let mut value = parse_value(raw);
+    check_numbers(path, &mut value, raw, &config.fields())?;
+
+    // JSON, not TOML: serde_json writes a None field as null, so it is a key here.
+    let mut tree = serde_json::to_value(config).map_err(|e| anyhow::anyhow!("config to JSON: {e}"))?;
+    let keys: Vec<&str> = path.split('.').collect();
+    let mut node = &mut tree;
+    for (depth, key) in keys.iter().enumerate() {
+        let Json::Object(table) = node else {
+            return Err(bad_input(format!("--set {path}: {} is not a section", keys[..depth].join("."))));
+        };
+        if !table.contains_key(*key) {
+            let known: Vec<&String> = table.keys().collect();
+            return Err(bad_input(format!("--set {path}: unknown key {key:?}; known here: {known:?}")));
+        }
+        node = table.get_mut(*key).expect("checked above");
+    }
+    if node.is_object() && !value.is_table() {
+        return Err(bad_input(format!("--set {path}: is a section, not a value")));
+    }
+    *node = serde_json::to_value(&value).map_err(|e| bad_input(format!("--set {path}={raw}: {e}")))?;
+    serde_json::from_value(tree).map_err(|e| bad_input(format!("--set {path}={raw}: {e}")))
+}
+
+/// Checks every number in `value` (a leaf, or each leaf of an inline table) against
+/// its field's range. A whole number written as a float (`1e8`) becomes that
+/// integer for an integer field, so the check and the message see 100000000.
+fn check_numbers(key: &str, value: &mut toml::Value, shown: &str, fields: &[Field]) -> anyhow::Result<()> {
+    if let toml::Value::Table(table) = value {
+        for (name, leaf) in table.iter_mut() {
+            let text = leaf.to_string();
+            check_numbers(&format!("{key}.{name}"), leaf, &text, fields)?;
+        }
+        return Ok(());
+    }
+    let Some(field) = fields.iter().find(|f| f.key == key) else { return Ok(()) };
+    let num = match *value {
+        toml::Value::Integer(v) => Num::Whole(v.into()),
+        toml::Value::Float(v) if field.valid.is_whole() && v.fract() == 0.0 && v.abs() < i64::MAX as f64 => {
+            *value = toml::Value::Integer(v as i64);
+            Num::Whole(v as i128)
+        }
+        toml::Value::Float(v) => Num::Real(v),
+        _ => return Err(bad_input(format!("{key} = {shown} is not a number; valid: {}", field.valid))),
+    };
+    if field.valid.admits(num) {
+        return Ok(());
+    }
+    Err(bad_input(match num {
+        Num::Whole(_) => field.refusal(num),
+        Num::Real(_) => field.refusal(shown),
+    }))
 }
 
 fn parse_value(raw: &str) -> toml::Value {
@@ -40,40 +91,84 @@ fn parse_value(raw: &str) -> toml::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use serde::Deserialize;
+    use shared::config::{Algo, Mutation, Preset, RunSection};
+    use shared::env::EnvName;
 
-    #[derive(Serialize, Deserialize, Debug, PartialEq)]
-    struct Inner {
-        n: u32,
-        x: f64,
-        name: String,
-    }
-    #[derive(Serialize, Deserialize, Debug, PartialEq)]
-    struct Outer {
-        inner: Inner,
-        flag: bool,
+    fn config(preset: Preset) -> RunConfig {
+        let run = RunSection {
+            run_id: "0000abcd".into(),
+            env: EnvName::AntMaze,
+            algo: Algo::NsRl,
+            preset: String::new(),
+            seed: 1,
+            generations: 10,
+            success_threshold: 5.0,
+            stop_at_goal: true,
+            checkpoint_every: 10,
+        };
+        RunConfig::from_preset(run, preset)
     }
 
-    fn sample() -> Outer {
-        Outer { inner: Inner { n: 1, x: 0.5, name: "a".into() }, flag: false }
+    fn set(assignments: &[&str]) -> anyhow::Result<RunConfig> {
+        let assignments: Vec<String> = assignments.iter().map(|a| a.to_string()).collect();
+        apply(&config(Preset::Paper), &assignments)
+    }
+
+    fn refusal(assignment: &str) -> String {
+        let err = set(&[assignment]).unwrap_err();
+        assert!(shared::cli::is_bad_input(&err), "{assignment}: not bad input: {err:#}");
+        let line = format!("{err:#}");
+        assert!(!line.contains('\n'), "{line}");
+        line
     }
 
     #[test]
     fn sets_typed_values() {
-        // A whole number where a float is expected is taken as that float.
-        let out = apply(&sample(), &["inner.x=2".into()]).unwrap();
-        assert_eq!(out.inner.x, 2.0);
-        let out = apply(&sample(), &["inner.n=7".into(), "flag=true".into(), "inner.name=paper".into(), "inner.x=2.5".into()]).unwrap();
-        assert_eq!(out, Outer { inner: Inner { n: 7, x: 2.5, name: "paper".into() }, flag: true });
+        let out = set(&["ga.population=20", "ddpg.tau=0.1", "run.stop_at_goal=false", "run.env=ant-fall", "ddpg.gamma=1"]).unwrap();
+        assert_eq!((out.ga.population, out.ddpg.tau, out.run.stop_at_goal, out.run.env), (20, 0.1, false, EnvName::AntFall));
+        assert_eq!(out.ddpg.gamma, 1.0);
+        // A whole number written as a float, for an integer field.
+        assert_eq!(set(&["ga.population=1e2"]).unwrap().ga.population, 100);
+        // A whole enum at once.
+        let out = set(&["ga.mutation={kind=\"multiplicative\",gene_prob=0.5,std=0.2}"]).unwrap();
+        assert_eq!(out.ga.mutation, Mutation::Multiplicative { gene_prob: 0.5, std: 0.2 });
     }
 
     #[test]
-    fn rejects_unknown_keys_and_bad_types() {
-        let e = apply(&sample(), &["inner.m=1".into()]).unwrap_err().to_string();
-        assert!(e.contains("unknown key \"m\""), "{e}");
-        let e = apply(&sample(), &["inner.n=lots".into()]).unwrap_err().to_string();
-        assert!(e.contains("--set"), "{e}");
-        assert!(apply(&sample(), &["inner=3".into()]).unwrap_err().to_string().contains("section"));
-        assert!(apply(&sample(), &["nothing".into()]).unwrap_err().to_string().contains("key.path=value"));
+    fn none_fields_are_settable_with_their_type() {
+        assert_eq!(config(Preset::Paper).ddpg.target_action_clip, None);
+        assert_eq!(set(&["ddpg.target_action_clip=30"]).unwrap().ddpg.target_action_clip, Some(30.0));
+        assert_eq!(refusal("ddpg.target_action_clip=1e39"), "ddpg.target_action_clip = 1e39 is out of range: (0, 1000000]");
+    }
+
+    #[test]
+    fn values_out_of_their_fields_range_or_type_are_refused() {
+        assert_eq!(refusal("ga.population=1e8"), "ga.population = 100000000 is out of range: 2..=10000");
+        assert_eq!(refusal("run.success_threshold=inf"), "run.success_threshold = inf is out of range: (0, 1000]");
+        assert_eq!(refusal("run.generations=0"), "run.generations = 0 is out of range: 1..=1000000");
+        assert!(refusal("ddpg.steps_per_improvement=4294967296").starts_with("ddpg.steps_per_improvement = 4294967296 is out of range"));
+        assert!(refusal("ddpg.steps_per_improvement=0").contains("1..=1000000"));
+        assert_eq!(refusal("ga.mutation.sigma=1e39"), "ga.mutation.sigma = 1e39 is out of range: [0, 10]");
+        assert!(refusal("ga.mutation={kind=\"multiplicative\",gene_prob=2.0,std=0.1}").starts_with("ga.mutation.gene_prob = 2.0 is out of range"));
+        assert!(refusal("novelty.k=1e12").starts_with("novelty.k = 1000000000000 is out of range"));
+        assert!(refusal("ddpg.batch_size=1e11").contains("1..=65536"));
+        assert!(refusal("transport.heartbeat_ms=-5").contains("-5"));
+        assert_eq!(refusal("ga.population=lots"), "ga.population = lots is not a number; valid: 2..=10000");
+        assert!(refusal("run.env=ant-swim").contains("ant-swim"));
+        assert!(refusal("run.stop_at_goal=3").contains("run.stop_at_goal=3"));
+    }
+
+    #[test]
+    fn keys_of_init_flags_point_at_the_flag() {
+        assert!(refusal("run.preset=authors-code").contains("--preset"));
+        assert!(refusal("run.run_id=0000beef").contains("--run-id"));
+    }
+
+    #[test]
+    fn rejects_unknown_keys_and_sections() {
+        assert!(refusal("ga.populatoin=3").contains("unknown key \"populatoin\""));
+        assert!(refusal("ga=3").contains("section"));
+        assert!(refusal("ddpg.reward_bonus.constant=1").contains("ddpg.reward_bonus is not a section"));
+        assert!(refusal("nothing").contains("key.path=value"));
     }
 }

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use learner::bench;
 use learner::serve::Learner;
+use shared::cli::OrBadInput;
 use shared::config::{DdpgConfig, Preset};
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
 
@@ -22,7 +23,7 @@ struct Cli {
     #[arg(long, global = true, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
     /// Torch intra-op threads (1 is fastest for these small networks).
-    #[arg(long, global = true, default_value_t = DEFAULT_THREADS, value_parser = at_least_one)]
+    #[arg(long, global = true, default_value_t = DEFAULT_THREADS, value_parser = shared::cli::count)]
     threads: usize,
     #[command(subcommand)]
     command: Command,
@@ -33,10 +34,10 @@ enum Command {
     /// Updates per second of the learner's path vs a bare tch loop, one JSON line per batch size.
     Bench {
         /// Timed seconds per batch size (both sides together).
-        #[arg(long, default_value_t = 5.0, value_parser = positive_seconds)]
+        #[arg(long, default_value_t = 5.0, value_parser = shared::cli::positive)]
         seconds: f64,
         /// Batch sizes to measure.
-        #[arg(long, value_delimiter = ',', default_values_t = [32, 256], value_parser = at_least_one)]
+        #[arg(long, value_delimiter = ',', default_values_t = [32, 256], value_parser = shared::cli::count)]
         batch: Vec<usize>,
         /// Hyperparameter preset (the batch size is replaced by --batch).
         #[arg(long, default_value_t = Preset::Paper)]
@@ -56,20 +57,6 @@ enum Command {
     },
 }
 
-fn at_least_one(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(v) if v >= 1 => Ok(v),
-        _ => Err(format!("'{s}' is not a whole number >= 1")),
-    }
-}
-
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
-        _ => Err(format!("'{s}' is not a positive number of seconds")),
-    }
-}
-
 fn main() -> ExitCode {
     let cli = match shared::cli::parse_args::<Cli>("learner") {
         Ok(cli) => cli,
@@ -85,7 +72,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let settings = TorchSettings { device: cli.device, threads: cli.threads };
     match cli.command {
         Command::Bench { seconds, batch, preset } => {
-            let device = settings.apply()?;
+            let device = settings.apply().or_bad_input()?;
             let config = DdpgConfig::preset(preset);
             for b in batch {
                 let line = bench::run(&config, b, seconds, device, BENCH_SEED)?;
@@ -113,7 +100,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Serve { run_dir, learner_id } => {
             let id = learner_id.unwrap_or_else(std::process::id);
-            let device = settings.apply()?;
+            // --device and --threads are the user's: a device that is not usable here is bad input.
+            let device = settings.apply().or_bad_input()?;
             let mut learner = Learner::join(&run_dir, id, device)?;
             eprintln!(
                 "learner {id}: joined run {:08x} on {} with {} torch thread(s), replay capacity {} ({:?})",

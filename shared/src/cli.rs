@@ -104,9 +104,19 @@ pub fn positive(s: &str) -> Result<f64, String> {
 
 /// clap value parser: a whole number of at least 1.
 pub fn count(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(v) if v >= 1 => Ok(v),
-        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
+    at_least_one(s, usize::MAX)
+}
+
+/// clap value parser: a whole number of at least 1 that fits a u32 (generations,
+/// counts that go on the wire as u32): 4294967296 is refused, not wrapped.
+pub fn count_u32(s: &str) -> Result<u32, String> {
+    at_least_one(s, u32::MAX)
+}
+
+fn at_least_one<T: std::str::FromStr + PartialOrd + From<u8> + Display>(s: &str, max: T) -> Result<T, String> {
+    match s.parse::<T>() {
+        Ok(v) if v >= T::from(1) => Ok(v),
+        _ => Err(format!("expected a whole number from 1 to {max}, got {s:?}")),
     }
 }
 
@@ -161,5 +171,8 @@ mod tests {
         assert_eq!(positive("2.5"), Ok(2.5));
         assert!(count("0").is_err() && count("x").is_err());
         assert_eq!(count("3"), Ok(3));
+        assert_eq!(count_u32("4294967295"), Ok(u32::MAX));
+        let err = count_u32("4294967296").unwrap_err();
+        assert!(err.contains("1 to 4294967295") && err.contains("4294967296"), "{err}");
     }
 }

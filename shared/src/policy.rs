@@ -11,6 +11,7 @@ use anyhow::{bail, Context};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::cli::OrBadInput;
 use crate::env::{ACTION_BOUND, ACT_DIM, OBS_DIM};
 
 pub const HIDDEN: usize = 64;
@@ -82,16 +83,26 @@ impl Policy {
     }
 
     /// Reads a policy file: raw little-endian f32 (exactly PARAM_COUNT * 4 bytes)
-    /// or safetensors (see [`Policy::parse`]).
+    /// or safetensors (see [`Policy::parse`]). The file is the user's: a missing,
+    /// unreadable or malformed one is bad input.
     pub fn load(path: &Path) -> anyhow::Result<Policy> {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read policy file {}", path.display()))?;
-        Policy::parse(&bytes).with_context(|| format!("bad policy file {}", path.display()))
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read policy file {}", path.display())).or_bad_input()?;
+        Policy::parse(&bytes).with_context(|| format!("bad policy file {}", path.display())).or_bad_input()
     }
 
     /// Parses raw little-endian f32, or safetensors holding either one F32 tensor
     /// `policy` of shape [6664] or the six F32 tensors w1 [30,64], b1 [64], w2 [64,64],
-    /// b2 [64], w3 [64,8], b3 [8].
+    /// b2 [64], w3 [64,8], b3 [8]. Every weight must be finite: one NaN makes every
+    /// action NaN, which MuJoCo would integrate into a NaN state.
     pub fn parse(bytes: &[u8]) -> anyhow::Result<Policy> {
+        let policy = Policy::parse_any(bytes)?;
+        if let Some((i, w)) = policy.params.iter().enumerate().find(|(_, w)| !w.is_finite()) {
+            bail!("weight {i} of {PARAM_COUNT} is {w}; a policy's weights must be finite");
+        }
+        Ok(policy)
+    }
+
+    fn parse_any(bytes: &[u8]) -> anyhow::Result<Policy> {
         if bytes.len() == PARAM_COUNT * 4 {
             let params = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
             return Policy::from_params(params);
@@ -230,5 +241,17 @@ mod tests {
         assert!(err.contains("26656"), "{err}");
         let err = Policy::from_params(vec![0.0; 5]).unwrap_err().to_string();
         assert!(err.contains("6664"), "{err}");
+        let mut weights = vec![0.0f32; PARAM_COUNT];
+        weights[17] = f32::NAN;
+        let bytes: Vec<u8> = weights.iter().flat_map(|w| w.to_le_bytes()).collect();
+        let err = Policy::parse(&bytes).unwrap_err().to_string();
+        assert!(err.contains("weight 17") && err.contains("NaN") && err.contains("finite"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("nan.f32");
+        std::fs::write(&path, &bytes).unwrap();
+        for path in [path, dir.path().join("missing.f32")] {
+            let err = Policy::load(&path).unwrap_err();
+            assert!(crate::cli::is_bad_input(&err) && format!("{err:#}").contains(path.to_str().unwrap()), "{err:#}");
+        }
     }
 }

@@ -107,14 +107,9 @@ impl TransportConfig {
         Duration::from_millis(self.job_deadline_ms)
     }
 
+    /// The ranges and rules of `[transport]` (in `config::transport`, with the other sections').
     pub fn validate(&self) -> anyhow::Result<()> {
-        if self.max_sims == 0 || self.job_credits == 0 || self.slab_buffer == 0 {
-            bail!("transport: max_sims, job_credits and slab_buffer must be at least 1");
-        }
-        if self.peer_timeout_ms <= 2 * self.heartbeat_ms {
-            bail!("transport: peer_timeout_ms ({}) must exceed two heartbeats ({} ms each)", self.peer_timeout_ms, self.heartbeat_ms);
-        }
-        Ok(())
+        crate::config::Section::check(self)
     }
 }
 

@@ -6,9 +6,10 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
+use shared::cli::bad_input;
+use shared::config::RunConfig;
 use shared::policy::Policy;
 use sim_pool::{bench, mjcf, rollout, worker};
-
 
 #[derive(Parser)]
 #[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark.")]
@@ -37,7 +38,8 @@ struct ServeArgs {
     /// The run directory (holds config.toml and iceoryx2.toml).
     #[arg(long, value_name = "DIR")]
     run_dir: PathBuf,
-    /// This sim's id within the run; defaults to the process id.
+    /// This sim's id within the run, below its transport.max_sims (launch/run.sh
+    /// numbers its sims 0..N); defaults to the process id.
     #[arg(long)]
     sim_id: Option<u32>,
 }
@@ -116,6 +118,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
         }
         Command::Serve(args) => {
+            if let Some(id) = args.sim_id {
+                let max_sims = RunConfig::load(&args.run_dir)?.transport.max_sims;
+                if id as usize >= max_sims {
+                    return Err(bad_input(format!("--sim-id {id} is out of range: 0..={} (transport.max_sims = {max_sims})", max_sims - 1)));
+                }
+            }
             let sim_id = args.sim_id.unwrap_or_else(std::process::id);
             let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
             let exit = worker.serve()?;

@@ -3,10 +3,10 @@
 //! (the authors' published TF1 code). Nothing else in the crate hard-codes any of
 //! these numbers.
 
-use anyhow::{bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::preset::Preset;
+use super::valid::{Field, Section, Valid};
 use crate::env::ACTION_BOUND;
 
 /// How the constant b of the reward r = -||s'[0..2] - g|| + b is chosen.
@@ -79,7 +79,6 @@ pub struct DdpgConfig {
     pub reset_actor_optimizer: bool,
 }
 
-
 /// Both presets share these (SPEC.md §5: gamma 0.99 in both; M = 100, the
 /// paper's "100 steps of gradient update").
 const GAMMA: f64 = 0.99;
@@ -146,21 +145,42 @@ impl DdpgConfig {
 
     /// Rejects values the update cannot run with, naming the field.
     pub fn validate(&self) -> anyhow::Result<()> {
-        ensure!((0.0..=1.0).contains(&self.gamma), "gamma must be in [0, 1], got {}", self.gamma);
-        ensure!(self.tau > 0.0 && self.tau <= 1.0, "tau must be in (0, 1], got {}", self.tau);
-        ensure!(self.actor_lr > 0.0 && self.actor_lr.is_finite(), "actor_lr must be > 0, got {}", self.actor_lr);
-        ensure!(self.critic_lr > 0.0 && self.critic_lr.is_finite(), "critic_lr must be > 0, got {}", self.critic_lr);
-        ensure!(self.batch_size > 0, "batch_size must be > 0");
-        ensure!(self.replay_capacity > 0, "replay_capacity must be > 0");
-        if let RewardBonus::Constant(b) = self.reward_bonus {
-            ensure!(b.is_finite(), "reward_bonus must be finite, got {b}");
-        }
-        if let Some(c) = self.target_action_clip {
-            if !(c > 0.0 && c.is_finite()) {
-                bail!("target_action_clip must be > 0, got {c}");
-            }
-        }
-        Ok(())
+        self.check()
+    }
+}
+
+/// The largest batch: every update holds a few batch x 64 f32 activations per
+/// layer and their gradients; 65,536 is tens of MB, 1e11 aborts inside libtorch.
+pub const MAX_BATCH: u64 = 65_536;
+/// The largest M: it goes to the learner as a u32 (`LearnJob::steps`), and a
+/// million updates per policy are hours of one learner per job.
+pub const MAX_STEPS_PER_IMPROVEMENT: u64 = 1_000_000;
+/// The largest replay: about 280 bytes a transition, so 20 M are 5.6 GB per learner.
+pub const MAX_REPLAY: u64 = 20_000_000;
+/// The largest |b| and target clip: f32 fields, kept far from f32's range (a
+/// clip of 1e39 would be inf) and from Q values the critic can fit.
+pub const MAX_REWARD_SCALE: f64 = 1e6;
+
+impl Section for DdpgConfig {
+    fn fields(&self) -> Vec<Field> {
+        let bonus = match self.reward_bonus {
+            RewardBonus::Constant(b) => Some(b),
+            RewardBonus::None | RewardBonus::GoalDistance => None,
+        };
+        vec![
+            Field::new("ddpg.gamma", self.gamma, Valid::PROBABILITY),
+            // tau = 0 would freeze the target networks.
+            Field::new("ddpg.tau", self.tau, Valid::above(0.0, 1.0)),
+            // Adam steps above 1 diverge on any network.
+            Field::new("ddpg.actor_lr", self.actor_lr, Valid::above(0.0, 1.0)),
+            Field::new("ddpg.critic_lr", self.critic_lr, Valid::above(0.0, 1.0)),
+            Field::new("ddpg.batch_size", self.batch_size, Valid::whole(1, MAX_BATCH)),
+            // 0 would make NS-RL's improvement step return its policies unchanged.
+            Field::new("ddpg.steps_per_improvement", self.steps_per_improvement, Valid::whole(1, MAX_STEPS_PER_IMPROVEMENT)),
+            Field::maybe("ddpg.reward_bonus.constant", bonus, Valid::real(-MAX_REWARD_SCALE, MAX_REWARD_SCALE)),
+            Field::maybe("ddpg.target_action_clip", self.target_action_clip, Valid::above(0.0, MAX_REWARD_SCALE)),
+            Field::new("ddpg.replay_capacity", self.replay_capacity, Valid::whole(1, MAX_REPLAY)),
+        ]
     }
 }
 

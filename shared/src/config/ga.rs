@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::preset::Preset;
-
+use super::valid::{Field, Rule, Section, Valid};
 
 /// How a selected child's genes are perturbed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,24 +73,44 @@ impl GaConfig {
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.population >= 1, "ga.population must be at least 1, got {}", self.population);
-        anyhow::ensure!(
-            self.elites <= self.population,
-            "ga.elites ({}) cannot exceed ga.population ({})",
-            self.elites,
-            self.population
-        );
-        let size = self.tournament_size;
-        anyhow::ensure!(size >= 1, "ga.tournament_size must be at least 1, got {size}");
-        check_prob("ga.mutation_prob", self.mutation_prob)?;
-        match self.mutation {
-            Mutation::Multiplicative { gene_prob, std } => {
-                check_prob("ga.mutation.gene_prob", gene_prob)?;
-                check_scale("ga.mutation.std", std)?;
-            }
-            Mutation::Additive { sigma } => check_scale("ga.mutation.sigma", sigma)?,
-        }
-        Ok(())
+        self.check()
+    }
+}
+
+/// The largest population: each individual is 6664 f32 (26 KB) in every process
+/// that holds the population and one EvalJob per generation; 10,000 of them are
+/// 266 MB per copy and hours of simulation per generation.
+pub const MAX_POPULATION: u64 = 10_000;
+/// The largest Gaussian scale: genes start N(0, 0.3^2) and actions saturate at
+/// |x W| of a few units, so a scale of 10 already replaces a policy by noise. Far
+/// below f32's range, in which the GA draws.
+pub const MAX_MUTATION_SCALE: f64 = 10.0;
+
+impl Section for GaConfig {
+    fn fields(&self) -> Vec<Field> {
+        let (sigma, gene_prob, std) = match self.mutation {
+            Mutation::Additive { sigma } => (Some(sigma), None, None),
+            Mutation::Multiplicative { gene_prob, std } => (None, Some(gene_prob), Some(std)),
+        };
+        vec![
+            // A tournament needs two individuals to compare.
+            Field::new("ga.population", self.population, Valid::whole(2, MAX_POPULATION)),
+            // Below the population (a rule): at least one child comes from a tournament.
+            Field::new("ga.elites", self.elites, Valid::whole(0, MAX_POPULATION - 1)),
+            // Drawn with replacement, so it may exceed the population; past that
+            // the most novel individual always wins.
+            Field::new("ga.tournament_size", self.tournament_size, Valid::whole(1, MAX_POPULATION)),
+            Field::new("ga.mutation_prob", self.mutation_prob, Valid::PROBABILITY),
+            Field::maybe("ga.mutation.sigma", sigma, Valid::real(0.0, MAX_MUTATION_SCALE)),
+            Field::maybe("ga.mutation.gene_prob", gene_prob, Valid::PROBABILITY),
+            Field::maybe("ga.mutation.std", std, Valid::real(0.0, MAX_MUTATION_SCALE)),
+        ]
+    }
+
+    fn rules(&self) -> Vec<Rule> {
+        vec![Rule::new(self.elites < self.population, || {
+            format!("ga.elites = {} must be less than ga.population = {}: elites alone make no new generation", self.elites, self.population)
+        })]
     }
 }
 
@@ -114,8 +134,16 @@ impl NoveltyConfig {
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.k >= 1, "novelty.k must be at least 1, got {}", self.k);
-        Ok(())
+        self.check()
+    }
+}
+
+impl Section for NoveltyConfig {
+    fn fields(&self) -> Vec<Field> {
+        // Each novelty query keeps its k nearest in a sorted buffer, and novelty is
+        // their mean: both sources use 15; past 1,000 the mean is over the whole
+        // archive of the first generations and each query is that much slower.
+        vec![Field::new("novelty.k", self.k, Valid::whole(1, 1_000))]
     }
 }
 
@@ -123,16 +151,6 @@ impl Default for NoveltyConfig {
     fn default() -> NoveltyConfig {
         NoveltyConfig::for_preset(Preset::default())
     }
-}
-
-fn check_prob(name: &str, p: f64) -> anyhow::Result<()> {
-    anyhow::ensure!((0.0..=1.0).contains(&p), "{name} must be a probability in [0, 1], got {p}");
-    Ok(())
-}
-
-fn check_scale(name: &str, s: f64) -> anyhow::Result<()> {
-    anyhow::ensure!(s.is_finite() && s >= 0.0, "{name} must be finite and >= 0, got {s}");
-    Ok(())
 }
 
 #[cfg(test)]

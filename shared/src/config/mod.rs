@@ -10,6 +10,8 @@ pub mod ddpg;
 pub mod ga;
 pub mod preset;
 pub mod rl;
+pub mod transport;
+pub mod valid;
 
 use std::path::Path;
 
@@ -20,9 +22,11 @@ pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
 pub use ga::{GaConfig, Mutation, NoveltyConfig};
 pub use preset::{Preset, UnknownPreset};
 pub use rl::{Replacement, RlStepConfig};
+pub use valid::{Field, Num, Rule, Section, Valid};
 
+use crate::cli::{bad_input, OrBadInput};
 use crate::env::{EnvName, EnvSpec};
-use crate::transport::{RunId, TransportConfig};
+use crate::transport::{RunId, TransportConfig, ICEORYX_CONFIG_FILE};
 
 /// File name of the resolved configuration inside a run directory.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -78,13 +82,47 @@ pub struct RunSection {
 
 impl RunSection {
     pub fn run_id(&self) -> anyhow::Result<RunId> {
-        RunId::parse(&self.run_id)
+        RunId::parse(&self.run_id).or_bad_input()
     }
 
     pub fn env_spec(&self) -> EnvSpec {
         self.env.spec().with_success_threshold(self.success_threshold)
     }
 }
+
+/// The most generations a run may ask for: a million are 50 M episodes at the
+/// paper's population, years of simulation (the paper's runs take under 1,000).
+pub const MAX_GENERATIONS: u64 = 1_000_000;
+/// The largest success radius: the widest arena is about 40 units across, so
+/// beyond 1,000 every episode succeeds and the threshold means nothing.
+pub const MAX_SUCCESS_THRESHOLD: f64 = 1_000.0;
+
+impl Section for RunSection {
+    fn fields(&self) -> Vec<Field> {
+        vec![
+            // config.toml is TOML, whose integers are i64.
+            Field::new("run.seed", self.seed, Valid::whole(0, i64::MAX as u64)),
+            Field::new("run.generations", self.generations, Valid::whole(1, MAX_GENERATIONS)),
+            Field::new("run.success_threshold", self.success_threshold, Valid::above(0.0, MAX_SUCCESS_THRESHOLD)),
+            Field::new("run.checkpoint_every", self.checkpoint_every, Valid::whole(1, MAX_GENERATIONS)),
+        ]
+    }
+
+    fn rules(&self) -> Vec<Rule> {
+        vec![
+            Rule::new(RunId::parse(&self.run_id).is_ok(), || format!("run.run_id = {:?} is not 8 hex digits", self.run_id)),
+            Rule::new(self.preset.parse::<Preset>().is_ok(), || {
+                format!("run.preset = {:?}: {}", self.preset, UnknownPreset(self.preset.clone()))
+            }),
+        ]
+    }
+}
+
+/// Keys `--set` may not change: (key, the flag of `evolver init` that sets it, why).
+pub const FLAG_KEYS: [(&str, &str, &str); 2] = [
+    ("run.preset", "--preset", "a preset is expanded into every section; relabelling it would keep the other preset's numbers"),
+    ("run.run_id", "--run-id", "it also names the run's shared memory in iceoryx2.toml, which is written from the flag"),
+];
 
 /// Everything a run is: what config.toml holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -111,17 +149,10 @@ impl RunConfig {
         }
     }
 
+    /// Every range and rule of every section, and the rules between sections;
+    /// the first violation is one line of bad input.
     pub fn validate(&self) -> anyhow::Result<()> {
-        self.run.run_id()?;
-        self.run.preset.parse::<Preset>().map_err(|e| anyhow::anyhow!("run.preset: {e}"))?;
-        anyhow::ensure!(self.run.success_threshold > 0.0, "run.success_threshold must be positive");
-        anyhow::ensure!(self.run.checkpoint_every >= 1, "run.checkpoint_every must be at least 1");
-        self.transport.validate()?;
-        self.ga.validate()?;
-        self.novelty.validate()?;
-        self.rl.validate(self.ga.population)?;
-        self.ddpg.validate()?;
-        Ok(())
+        self.check()
     }
 
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
@@ -130,13 +161,69 @@ impl RunConfig {
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     }
 
+    /// Reads and checks a run directory's config.toml. Everything wrong with it
+    /// (no such file, TOML that does not parse, a value out of range, a run id
+    /// iceoryx2.toml does not share) is the user's: bad input.
     pub fn load(run_dir: &Path) -> anyhow::Result<RunConfig> {
         let path = run_dir.join(CONFIG_FILE);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {} (is {} a run directory?)", path.display(), run_dir.display()))?;
-        let cfg: RunConfig = toml::from_str(&text).with_context(|| format!("bad config {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            bad_input(format!("cannot read {} (is {} a run directory?): {e}", path.display(), run_dir.display()))
+        })?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| {
+            let line = e.span().map_or(String::new(), |s| format!(" line {}", text[..s.start].lines().count().max(1)));
+            let message: Vec<&str> = e.message().lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+            bad_input(format!("bad config {}{line}: {}", path.display(), message.join(": ")))
+        })?;
         cfg.validate().with_context(|| format!("bad config {}", path.display()))?;
+        cfg.check_iceoryx_config(run_dir)?;
         Ok(cfg)
+    }
+
+    /// The run id in config.toml must be the one iceoryx2.toml names the run's shared
+    /// memory by (where the run directory has one): a run id edited by hand would
+    /// have this process look for a run no one else is in.
+    fn check_iceoryx_config(&self, run_dir: &Path) -> anyhow::Result<()> {
+        let path = run_dir.join(ICEORYX_CONFIG_FILE);
+        let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
+        let expected = self.run.run_id()?.prefix();
+        let prefix = toml::from_str::<toml::Table>(&text)
+            .ok()
+            .and_then(|t| t.get("global")?.get("prefix")?.as_str().map(str::to_string));
+        if prefix.as_deref() != Some(expected.as_str()) {
+            return Err(bad_input(format!(
+                "{} is not one run: config.toml has run.run_id = {:?} but {} has prefix {:?} (expected {expected:?}); the run id is fixed by `evolver init`",
+                run_dir.display(),
+                self.run.run_id,
+                path.display(),
+                prefix.unwrap_or_default(),
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl Section for RunConfig {
+    fn fields(&self) -> Vec<Field> {
+        let mut fields = self.run.fields();
+        fields.extend(self.transport.fields());
+        fields.extend(self.ga.fields());
+        fields.extend(self.novelty.fields());
+        fields.extend(self.rl.fields());
+        fields.extend(self.ddpg.fields());
+        fields
+    }
+
+    fn rules(&self) -> Vec<Rule> {
+        let mut rules = self.run.rules();
+        rules.extend(self.transport.rules());
+        rules.extend(self.ga.rules());
+        rules.extend(self.novelty.rules());
+        rules.extend(self.rl.rules());
+        rules.extend(self.ddpg.rules());
+        rules.push(Rule::new(self.rl.k <= self.ga.population, || {
+            format!("rl.k = {} cannot exceed ga.population = {}", self.rl.k, self.ga.population)
+        }));
+        rules
     }
 }
 
@@ -182,5 +269,58 @@ mod tests {
         cfg.save(dir.path()).unwrap();
         let err = format!("{:#}", RunConfig::load(dir.path()).unwrap_err());
         assert!(err.contains("ga.elites"), "{err}");
+    }
+
+    /// Whatever is wrong with a run directory's config is bad input, on one line.
+    fn load_refusal(dir: &Path) -> String {
+        let err = RunConfig::load(dir).unwrap_err();
+        assert!(crate::cli::is_bad_input(&err), "{err:#}");
+        let line = format!("{err:#}");
+        assert!(!line.contains('\n'), "{line}");
+        line
+    }
+
+    #[test]
+    fn hand_edited_files_get_the_same_checks() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(load_refusal(dir.path()).contains("run directory"));
+        let cfg = RunConfig::from_preset(run_section(), Preset::Paper);
+        cfg.save(dir.path()).unwrap();
+        let text = std::fs::read_to_string(dir.path().join(CONFIG_FILE)).unwrap();
+        let edit = |from: &str, to: &str| {
+            assert!(text.contains(from), "{from}");
+            std::fs::write(dir.path().join(CONFIG_FILE), text.replace(from, to)).unwrap();
+            load_refusal(dir.path())
+        };
+        assert!(edit("population = 50", "population = 100000000").ends_with("ga.population = 100000000 is out of range: 2..=10000"));
+        assert!(edit("heartbeat_ms = 200", "heartbeat_ms = 0").contains("transport.heartbeat_ms = 0"));
+        assert!(edit("[ga]", "[ga").contains("line "));
+        assert!(edit("population = 50", "population = 4294967296999999999999").contains("config.toml"));
+
+        // config.toml and iceoryx2.toml must name the same run.
+        std::fs::write(dir.path().join(CONFIG_FILE), &text).unwrap();
+        crate::transport::write_iceoryx_config(dir.path(), RunId(0xabcd)).unwrap();
+        RunConfig::load(dir.path()).unwrap();
+        assert!(edit("run_id = \"0000abcd\"", "run_id = \"0000beef\"").contains("iceoryx2.toml"));
+    }
+
+    #[test]
+    fn ranges_and_rules_cover_every_section() {
+        let cfg = RunConfig::from_preset(run_section(), Preset::AuthorsCode);
+        let keys: Vec<&str> = cfg.fields().iter().map(|f| f.key).collect();
+        for key in ["run.generations", "transport.job_deadline_ms", "ga.mutation.std", "novelty.k", "rl.k", "ddpg.target_action_clip"] {
+            assert!(keys.contains(&key), "{key} not in {keys:?}");
+        }
+        let bad = |f: fn(&mut RunConfig)| {
+            let mut c = cfg.clone();
+            f(&mut c);
+            c.validate().unwrap_err().to_string()
+        };
+        assert_eq!(bad(|c| c.rl.k = 60), "rl.k = 60 cannot exceed ga.population = 50");
+        assert!(bad(|c| c.ga.elites = 50).contains("ga.elites = 50 must be less than ga.population = 50"));
+        assert!(bad(|c| c.run.preset = "authors".into()).contains("unknown preset"));
+        assert!(bad(|c| c.run.run_id = "xyz".into()).contains("run.run_id"));
+        assert!(bad(|c| c.run.seed = u64::MAX).contains("run.seed"));
+        assert!(bad(|c| c.ddpg.target_action_clip = Some(f32::INFINITY)).contains("ddpg.target_action_clip = inf"));
     }
 }

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::preset::Preset;
+use super::valid::{Field, Section, Valid};
 
 /// When an improved policy takes its original's place in the population.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -35,8 +36,16 @@ impl RlStepConfig {
         }
     }
 
-    pub fn validate(&self, population: usize) -> anyhow::Result<()> {
-        anyhow::ensure!(self.k <= population, "rl.k ({}) cannot exceed ga.population ({population})", self.k);
-        Ok(())
+    /// The section's own ranges; `rl.k <= ga.population` is a rule of [`super::RunConfig`].
+    pub fn validate(&self) -> anyhow::Result<()> {
+        self.check()
+    }
+}
+
+impl Section for RlStepConfig {
+    fn fields(&self) -> Vec<Field> {
+        // At least one policy is improved, else NS-RL silently is NS-GA; at most
+        // the whole population (a rule of the run, which knows the population).
+        vec![Field::new("rl.k", self.k, Valid::whole(1, super::ga::MAX_POPULATION))]
     }
 }
