@@ -55,7 +55,7 @@ case "$env_name" in
 esac
 
 algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1
-overrides=()
+overrides=() room=() sims_given=0 learners_given=0
 while [ $# -gt 0 ]; do
   opt=$1
   case "$opt" in
@@ -71,8 +71,8 @@ while [ $# -gt 0 ]; do
       [ -z "$resume" ] || die "$opt cannot change a resumed run (edit nothing: it continues as configured)" ;;&
     --algo) case "$val" in ns-ga|ns-rl) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl" ;; esac ;;
     --preset) case "$val" in paper|authors-code) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code" ;; esac ;;
-    --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val ;;
-    --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val ;;
+    --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val sims_given=1; room+=(--sims "$val") ;;
+    --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1; room+=(--learners "$val") ;;
     --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;
     --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
     --run-dir) run_dir=$val ;;
@@ -102,10 +102,18 @@ else
   # Writes config.toml and the run's iceoryx2 settings; rejects bad --set values
   # before any process starts.
   run_id=$("$bin/evolver" init --run-dir "$run_dir" --env "$env_name" --algo "$algo" --preset "$preset" \
-    --seed "$seed" --generations "$generations" ${overrides[@]+"${overrides[@]}"}) || exit 2
+    --seed "$seed" --generations "$generations" ${overrides[@]+"${overrides[@]}"} ${room[@]+"${room[@]}"}) || exit 2
   resume_flag=
 fi
 run_dir=$(cd "$run_dir" && pwd)
+# The run has room for transport.max_sims sims and max_learners learners: init
+# refuses more, a resumed run is checked here, and the defaults stop there.
+config_count() { sed -n "s/^$1 = \([0-9]*\)\$/\1/p" "$run_dir/config.toml" | head -n 1; }
+max_sims=$(config_count max_sims) max_learners=$(config_count max_learners)
+[ "$sims_given" = 1 ] || [ "$sims" -le "$max_sims" ] || sims=$max_sims
+[ "$learners_given" = 1 ] || [ "$learners" -le "$max_learners" ] || learners=$max_learners
+[ "$sims" -le "$max_sims" ] || die "--sims $sims is more than the run has room for: transport.max_sims = $max_sims"
+[ "$learners" -le "$max_learners" ] || die "--learners $learners is more than the run has room for: transport.max_learners = $max_learners"
 mkdir -p "$run_dir/logs"
 echo "run $run_id lives in $run_dir" >&2
 echo "  $sims sim(s), $learners learner(s), recording $([ "$record" = 1 ] && echo on || echo off); logs in $run_dir/logs/" >&2
