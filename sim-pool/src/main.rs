@@ -105,6 +105,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Mjcf { env } => print!("{}", mjcf::model_xml(&env.env.spec())),
         Command::Rollout(args) => {
+            // Refused before the episode runs; a write that fails later is a runtime failure.
+            let out_dir = args.out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            if !out_dir.is_dir() {
+                return Err(bad_input(format!("--out {}: no directory {}", args.out.display(), out_dir.display())));
+            }
             let controller = match &args.policy {
                 Some(path) => rollout::Controller::Policy(Policy::load(path)?),
                 None => rollout::Controller::Random,
