@@ -55,26 +55,8 @@ done
   || die "$run_dir is not a run directory (it needs config.toml and iceoryx2.toml; launch/run.sh makes them)"
 run_dir=$(cd "$run_dir" && pwd -P)
 
-# Whether an `evolver run` process of this run directory is alive: its --run-dir,
-# resolved against its own working directory, is ours.
-evolver_alive() {
-  local pid args i dir cwd
-  for pid in $(pgrep -x evolver || true); do
-    mapfile -d '' args 2>/dev/null < "/proc/$pid/cmdline" || continue
-    cwd=$(readlink "/proc/$pid/cwd" 2>/dev/null) || continue
-    dir=
-    for ((i = 0; i < ${#args[@]}; i++)); do
-      case "${args[i]}" in
-        --run-dir) dir=${args[i + 1]:-} ;;
-        --run-dir=*) dir=${args[i]#--run-dir=} ;;
-      esac
-    done
-    [ -n "$dir" ] && [[ " ${args[*]} " == *" run "* ]] || continue
-    [[ "$dir" == /* ]] || dir="$cwd/$dir"
-    [ "$(cd "$dir" 2>/dev/null && pwd -P)" = "$run_dir" ] && return 0
-  done
-  return 1
-}
+# shellcheck source=launch/run-procs.sh
+. "$root/launch/run-procs.sh"
 evolver_alive || fail "no evolver is running the run in $run_dir (start runs with launch/run.sh; a finished run takes no learners)"
 
 # Build only when the binaries are missing; a full set-up is minutes.
@@ -96,15 +78,9 @@ pid=$!
 # Until it has joined (libtorch and, with CUDA, the device take a few seconds),
 # a learner that stops at once has failed: show why.
 joined=0
-for ((i = 0; i < 600; i++)); do
-  if tail -c +$((start + 1)) "$log" | grep -q "joined run"; then joined=1; break; fi
-  if ! kill -0 "$pid" 2>/dev/null; then
-    tail -c +$((start + 1)) "$log" | tail -n 20 >&2
-    fail "learner $learner_id did not start (log: $log)"
-  fi
-  sleep 0.1
-done
-if [ "$joined" = 1 ]; then
+wait_joined "$pid" "$log" "$start" 600 || joined=$?
+[ "$joined" != 1 ] || fail "learner $learner_id did not start (log: $log)"
+if [ "$joined" = 0 ]; then
   echo "attach-learner.sh: learner $learner_id (pid $pid) attached to the run in $run_dir; log: $log" >&2
 else
   echo "attach-learner.sh: learner $learner_id (pid $pid) is still starting after 60 s; log: $log" >&2

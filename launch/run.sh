@@ -112,6 +112,9 @@ echo "  $sims sim(s), $learners learner(s), recording $([ "$record" = 1 ] && ech
 
 pids=()
 stopping=0
+# Messages once processes run: a terminal that hung up fails the write, and under
+# `set -e` a failed echo would end run.sh before it stops and cleans up the run.
+say() { printf '%s\n' "$*" >&2 2>/dev/null || true; }
 stop_all() {
   # Everyone else leaves on the evolver's Finished/Aborted; whoever is left after a
   # grace period gets SIGTERM, then SIGKILL.
@@ -128,11 +131,13 @@ stop_all() {
 on_signal() {
   [ "$stopping" = 1 ] && return
   stopping=1
-  echo "run.sh: stopping run $run_id" >&2
+  say "run.sh: stopping run $run_id"
   kill -TERM "${pids[@]}" 2>/dev/null || true
   [ -n "${evolver_pid:-}" ] && kill -TERM "$evolver_pid" 2>/dev/null || true
 }
-trap on_signal INT TERM
+# A hang-up (the SSH session or terminal went away) stops the run like Ctrl-C:
+# the evolver checkpoints, everyone leaves, shared memory is cleaned.
+trap on_signal INT TERM HUP
 
 for ((i = 0; i < sims; i++)); do
   "$bin/sim-pool" serve --run-dir "$run_dir" --sim-id "$i" >"$run_dir/logs/sim-$i.log" 2>&1 &
@@ -150,7 +155,13 @@ if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
 fi
 
 # The evolver shows the progress: one line per generation, and who attaches or leaves.
-"$bin/evolver" run --run-dir "$run_dir" $resume_flag 2> >(tee -a "$run_dir/logs/evolver.log" >&2) >"$run_dir/result.json" &
+# Its stderr goes through a tee that lives as long as the evolver writes: it ignores
+# INT/TERM/HUP (the evolver ends on them, then closes the pipe) and keeps writing
+# the log when the terminal is gone, so that the evolver never writes to a dead pipe
+# (eprintln! panics on a failed write, before the final checkpoint).
+"$bin/evolver" run --run-dir "$run_dir" $resume_flag \
+  2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$run_dir/logs/evolver.log" >&2 2>/dev/null) \
+  >"$run_dir/result.json" &
 evolver_pid=$!
 status=0
 wait "$evolver_pid" || status=$?
@@ -158,10 +169,10 @@ wait "$evolver_pid" || status=$?
 while kill -0 "$evolver_pid" 2>/dev/null; do wait "$evolver_pid" || status=$?; done
 stop_all
 if [ "$status" = 0 ]; then
-  echo "run $run_id done: $(cat "$run_dir/result.json")" >&2
-  [ "$record" = 1 ] && echo "  figures: launch/replay.sh $run_dir --report" >&2
-  echo "  beside the paper's Table 1: launch/results.sh $run_dir" >&2
+  say "run $run_id done: $(cat "$run_dir/result.json")"
+  [ "$record" = 1 ] && say "  figures: launch/replay.sh $run_dir --report"
+  say "  beside the paper's Table 1: launch/results.sh $run_dir"
 else
-  echo "run $run_id ended with status $status; what it computed is in $run_dir" >&2
+  say "run $run_id ended with status $status; what it computed is in $run_dir"
 fi
 exit "$status"

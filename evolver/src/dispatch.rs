@@ -35,6 +35,8 @@ pub struct Dispatcher {
     /// Per worker, the jobs it holds and has not reported.
     outstanding: BTreeMap<WorkerId, BTreeSet<JobIndex>>,
     pub stats: DispatchStats,
+    started: Instant,
+    last_report: Instant,
 }
 
 impl Dispatcher {
@@ -48,7 +50,39 @@ impl Dispatcher {
             remaining: jobs,
             outstanding: BTreeMap::new(),
             stats: DispatchStats::default(),
+            started: Instant::now(),
+            last_report: Instant::now(),
         }
+    }
+
+    /// Jobs in the batch.
+    pub fn jobs(&self) -> usize {
+        self.done.len()
+    }
+
+    /// Jobs waiting in line for a worker with a free credit.
+    pub fn unsent(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Each worker and how many unfinished jobs it holds.
+    pub fn held(&self) -> impl Iterator<Item = (WorkerId, usize)> + '_ {
+        self.outstanding.iter().map(|(&w, held)| (w, held.len()))
+    }
+
+    /// The evolver did not run for `by` (stopped, suspended): the jobs in flight
+    /// had no chance to be heard of meanwhile, so their deadlines move on by as much.
+    pub fn postpone(&mut self, by: Duration) {
+        self.in_flight.values_mut().for_each(|f| f.since += by);
+    }
+
+    /// How long the batch has gone on, once every `every`: when it is time to say so.
+    pub fn report_due(&mut self, now: Instant, every: Duration) -> Option<Duration> {
+        if now.saturating_duration_since(self.last_report) < every {
+            return None;
+        }
+        self.last_report = now;
+        Some(now.saturating_duration_since(self.started))
     }
 
     pub fn is_done(&self) -> bool {
@@ -207,6 +241,44 @@ mod tests {
         assert!(d.is_done());
         assert_eq!(d.stats.reissued, 1);
         assert_eq!(d.stats.duplicates, 1);
+    }
+
+    #[test]
+    fn a_restarted_worker_gets_its_unfinished_jobs_again_first() {
+        let mut d = Dispatcher::new(5, 2, Duration::from_secs(10));
+        d.add_worker(0);
+        let now = Instant::now();
+        assert_eq!(d.assign(now), vec![(0, 0), (0, 1)]);
+        assert!(d.complete(0, 0));
+        // The same id, a new process: the old one leaves, the new one joins.
+        d.remove_worker(0);
+        d.add_worker(0);
+        assert_eq!(d.assign(now), vec![(0, 1), (0, 2)]);
+        assert_eq!(d.stats.reissued, 1);
+    }
+
+    #[test]
+    fn a_pause_moves_deadlines_on() {
+        let mut d = Dispatcher::new(1, 1, Duration::from_secs(10));
+        d.add_worker(1);
+        let t0 = Instant::now();
+        d.assign(t0);
+        d.postpone(Duration::from_secs(15));
+        d.expire(t0 + Duration::from_secs(20));
+        assert_eq!(d.stats.reissued, 0, "the 15 s pause does not count against the 10 s deadline");
+        d.expire(t0 + Duration::from_secs(26));
+        assert_eq!(d.stats.reissued, 1);
+    }
+
+    #[test]
+    fn waits_are_reported_once_per_interval() {
+        let mut d = Dispatcher::new(3, 1, Duration::from_secs(100));
+        let every = Duration::from_secs(30);
+        let t0 = d.started;
+        assert_eq!(d.report_due(t0 + Duration::from_secs(29), every), None);
+        assert_eq!(d.report_due(t0 + Duration::from_secs(31), every), Some(Duration::from_secs(31)));
+        assert_eq!(d.report_due(t0 + Duration::from_secs(40), every), None);
+        assert_eq!(d.report_due(t0 + Duration::from_secs(62), every), Some(Duration::from_secs(62)));
     }
 
     #[test]

@@ -76,6 +76,7 @@ impl LearnerPool {
         let mut alone_since: Option<Instant> = None;
         while !dispatch.is_done() {
             hub.pump()?.apply(Role::Learner, &mut dispatch);
+            hub.report_wait(generation, "improvements", Role::Learner, &mut dispatch);
             self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
             if dispatch.is_done() {
                 break;

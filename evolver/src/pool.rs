@@ -133,6 +133,7 @@ impl SimPool {
                 break;
             }
             hub.pump()?.apply(Role::Sim, &mut dispatch);
+            hub.report_wait(generation, "evaluations", Role::Sim, &mut dispatch);
             self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
             if dispatch.is_done() {
                 break;

@@ -77,6 +77,7 @@ impl FakeEvolver {
         let mut cfg = RunConfig::from_preset(section, Preset::Paper);
         cfg.transport.heartbeat_ms = HEARTBEAT_MS;
         cfg.transport.peer_timeout_ms = PEER_TIMEOUT_MS;
+        cfg.transport.evolver_grace_ms = PEER_TIMEOUT_MS;
         cfg.save(dir.path()).unwrap();
         transport::write_iceoryx_config(dir.path(), run).unwrap();
         // The learner loads the file; this process builds the same settings in memory.

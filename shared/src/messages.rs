@@ -95,9 +95,12 @@ impl Role {
 /// Worker -> evolver, every heartbeat interval and after each finished job.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("nsrl.Heartbeat.v1")]
+#[type_name("nsrl.Heartbeat.v2")]
 pub struct Heartbeat {
     pub run_id: u64,
+    /// Random per process start: a worker restarted under a used (role, id) is a new
+    /// member to the evolver (the old one left; its unfinished jobs go back in line).
+    pub incarnation: u64,
     /// Per-sender sequence number.
     pub sequence: u64,
     /// Jobs finished so far.

@@ -73,6 +73,20 @@ pub struct TransportConfig {
     pub peer_timeout_ms: u64,
     /// A job with no result after this long is issued again (to any sim).
     pub job_deadline_ms: u64,
+    /// How long workers wait for an evolver that is alive but silent (stopped,
+    /// suspended, paused) before they leave; they keep heartbeating meanwhile. An
+    /// evolver process that has died is left at once, after `peer_timeout_ms`.
+    /// Defaulted so that run directories written before this key still load.
+    #[serde(default = "default_evolver_grace_ms")]
+    pub evolver_grace_ms: u64,
+}
+
+/// Two minutes: a short suspend, a debugger stop, a machine swapping hard. A dead
+/// evolver is noticed at once whatever the grace.
+pub const DEFAULT_EVOLVER_GRACE_MS: u64 = 120_000;
+
+fn default_evolver_grace_ms() -> u64 {
+    DEFAULT_EVOLVER_GRACE_MS
 }
 
 impl Default for TransportConfig {
@@ -86,6 +100,7 @@ impl Default for TransportConfig {
             heartbeat_ms: 200,
             peer_timeout_ms: 3000,
             job_deadline_ms: 20_000,
+            evolver_grace_ms: DEFAULT_EVOLVER_GRACE_MS,
         }
     }
 }
@@ -107,12 +122,26 @@ impl TransportConfig {
         Duration::from_millis(self.job_deadline_ms)
     }
 
+    pub fn evolver_grace(&self) -> Duration {
+        Duration::from_millis(self.evolver_grace_ms)
+    }
+
     pub fn validate(&self) -> anyhow::Result<()> {
         if self.max_sims == 0 || self.job_credits == 0 || self.slab_buffer == 0 {
             bail!("transport: max_sims, job_credits and slab_buffer must be at least 1");
         }
         if self.peer_timeout_ms <= 2 * self.heartbeat_ms {
             bail!("transport: peer_timeout_ms ({}) must exceed two heartbeats ({} ms each)", self.peer_timeout_ms, self.heartbeat_ms);
+        }
+        // Below the peer timeout the grace would never apply: workers would leave a
+        // paused evolver as soon as they would leave a dead one.
+        if self.evolver_grace_ms < self.peer_timeout_ms {
+            bail!(
+                "transport: evolver_grace_ms ({}) must be at least peer_timeout_ms ({}, itself over two {} ms heartbeats)",
+                self.evolver_grace_ms,
+                self.peer_timeout_ms,
+                self.heartbeat_ms
+            );
         }
         Ok(())
     }
@@ -158,15 +187,114 @@ pub fn iceoryx_config(run: RunId) -> anyhow::Result<Config> {
 }
 
 /// A node of this process, named for its role, that leaves signal handling to iceoryx2
-/// (SIGINT/SIGTERM make `node.wait` fail, so loops end cleanly).
+/// (SIGINT/SIGTERM make `node.wait` fail, so loops end cleanly), with SIGHUP made a
+/// termination request too (see [`install_termination_signals`]). Loops ask
+/// [`termination_requested`].
 pub fn create_node(config: &Config, name: &str) -> anyhow::Result<Node<ipc::Service>> {
     let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("bad node name {name:?}: {e:?}"))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("cannot create iceoryx2 node {name:?}: {e:?}"))
+        .map_err(|e| anyhow::anyhow!("cannot create iceoryx2 node {name:?}: {e:?}"))?;
+    install_termination_signals(&node);
+    Ok(node)
+}
+
+/// Whether SIGINT, SIGTERM or SIGHUP has asked this process to stop. Unlike
+/// `node.wait` alone, it is not lost when another signal (a SIGCONT after a
+/// hang-up or a stop) follows: iceoryx2 remembers only the last signal.
+pub fn termination_requested(node: &Node<ipc::Service>) -> bool {
+    node.wait(Duration::ZERO).is_err() || signals::TERMINATION.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Puts our handler in front of iceoryx2's for SIGINT and SIGTERM (it records the
+/// request, then calls iceoryx2's), and makes SIGHUP a termination request that
+/// also points stdout/stderr away from a terminal that hung up. Once per process.
+fn install_termination_signals(node: &Node<ipc::Service>) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // iceoryx2 installs its handlers on its first look at signals; make that
+        // happen now, so ours go in front, and keep a request it already saw.
+        if node.wait(Duration::ZERO).is_err() {
+            signals::TERMINATION.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+        signals::install();
+    });
+}
+
+/// Signal handlers: only async-signal-safe work (atomics, open, dup2, close, calling
+/// iceoryx2's handler, itself an atomic store).
+mod signals {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+    pub static TERMINATION: AtomicBool = AtomicBool::new(false);
+    /// iceoryx2's handlers of SIGINT and SIGTERM, which ours call.
+    static PREVIOUS_INT: AtomicUsize = AtomicUsize::new(libc::SIG_DFL);
+    static PREVIOUS_TERM: AtomicUsize = AtomicUsize::new(libc::SIG_DFL);
+    /// Whether stdout and stderr were a terminal when the handlers went in.
+    static STDOUT_TTY: AtomicBool = AtomicBool::new(false);
+    static STDERR_TTY: AtomicBool = AtomicBool::new(false);
+
+    pub fn install() {
+        // SAFETY: isatty and sigaction on valid arguments; the handler below only
+        // does async-signal-safe work.
+        unsafe {
+            STDOUT_TTY.store(libc::isatty(libc::STDOUT_FILENO) == 1, Ordering::Relaxed);
+            STDERR_TTY.store(libc::isatty(libc::STDERR_FILENO) == 1, Ordering::Relaxed);
+            for (signal, previous) in [(libc::SIGINT, &PREVIOUS_INT), (libc::SIGTERM, &PREVIOUS_TERM)] {
+                if let Some(old) = set_handler(signal) {
+                    previous.store(old, Ordering::Relaxed);
+                }
+            }
+            // A process started under nohup (SIGHUP ignored) was asked to outlive
+            // its terminal: leave it so.
+            let mut current: libc::sigaction = std::mem::zeroed();
+            if libc::sigaction(libc::SIGHUP, std::ptr::null(), &mut current) == 0 && current.sa_sigaction != libc::SIG_IGN {
+                set_handler(libc::SIGHUP);
+            }
+        }
+    }
+
+    /// Installs [`on_signal`] for `signal`; returns the handler it replaced.
+    unsafe fn set_handler(signal: libc::c_int) -> Option<libc::sighandler_t> {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        libc::sigemptyset(&mut action.sa_mask);
+        let mut old: libc::sigaction = std::mem::zeroed();
+        (libc::sigaction(signal, &action, &mut old) == 0).then_some(old.sa_sigaction)
+    }
+
+    extern "C" fn on_signal(signal: libc::c_int) {
+        TERMINATION.store(true, Ordering::Relaxed);
+        if signal == libc::SIGHUP {
+            // The terminal is gone: writes to it fail with EIO, and eprintln!/println!
+            // panic on a failed write, which would lose the final checkpoint.
+            for (fd, was_tty) in [(libc::STDOUT_FILENO, &STDOUT_TTY), (libc::STDERR_FILENO, &STDERR_TTY)] {
+                if was_tty.load(Ordering::Relaxed) {
+                    // SAFETY: open, dup2 and close are async-signal-safe.
+                    unsafe {
+                        let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY);
+                        if null >= 0 {
+                            libc::dup2(null, fd);
+                            libc::close(null);
+                        }
+                    }
+                }
+            }
+        }
+        // iceoryx2 sees a hang-up as SIGTERM, so that `node.wait` fails for it too.
+        let (previous, as_signal) = match signal {
+            libc::SIGINT => (PREVIOUS_INT.load(Ordering::Relaxed), libc::SIGINT),
+            _ => (PREVIOUS_TERM.load(Ordering::Relaxed), libc::SIGTERM),
+        };
+        if previous != libc::SIG_DFL && previous != libc::SIG_IGN {
+            // SAFETY: a handler installed without SA_SIGINFO takes the signal number only.
+            let handler: extern "C" fn(libc::c_int) = unsafe { std::mem::transmute(previous) };
+            handler(as_signal);
+        }
+    }
 }
 
 /// Removes what dead processes of this run left behind; returns how many dead nodes were cleaned.
@@ -288,5 +416,17 @@ mod tests {
         TransportConfig::default().validate().unwrap();
         let bad = TransportConfig { peer_timeout_ms: 100, ..TransportConfig::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("peer_timeout_ms"));
+        let short_grace = TransportConfig { evolver_grace_ms: 2999, ..TransportConfig::default() };
+        assert!(short_grace.validate().unwrap_err().to_string().contains("evolver_grace_ms (2999)"));
+        TransportConfig { evolver_grace_ms: 3000, ..TransportConfig::default() }.validate().unwrap();
+    }
+
+    #[test]
+    fn transport_config_without_the_grace_key_loads_with_the_default() {
+        let mut table = toml::Value::try_from(TransportConfig::default()).unwrap();
+        table.as_table_mut().unwrap().remove("evolver_grace_ms");
+        let loaded: TransportConfig = table.try_into().unwrap();
+        assert_eq!(loaded.evolver_grace_ms, DEFAULT_EVOLVER_GRACE_MS);
+        assert!(loaded.evolver_grace() >= Duration::from_secs(60));
     }
 }

@@ -1,15 +1,25 @@
 //! What every worker process (sim, learner, recorder) does to belong to a run: say
 //! it is alive (heartbeats), listen to the evolver's run control, notice signals,
 //! and leave cleanly, telling the evolver so that it re-issues unfinished work at once.
+//!
+//! An evolver silent for the peer timeout is either dead (its process is gone: leave
+//! at once) or stopped (SIGSTOP, a suspend, a long pause: wait for it up to
+//! `transport.evolver_grace_ms`, heartbeating all along, so that it finds everyone
+//! still attached when it wakes).
 
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::prelude::ipc;
+use iceoryx2::prelude::{ipc, CallbackProgression, Node};
 
 use crate::messages::{Heartbeat, Role, RunControl, RunState};
 use crate::services::{send, wake, Endpoint, Pub, Sub, Wake};
+use crate::transport;
+
+/// The node name of a run's evolver (`evolver run`, `evolver feed`).
+pub const EVOLVER_NODE: &str = "evolver";
 
 /// How long a worker waits for the evolver's first word before it gives up.
 pub const STARTUP_GRACE: Duration = Duration::from_secs(60);
@@ -37,6 +47,10 @@ pub struct WorkerLink {
     started: Instant,
     /// iceoryx2 reports a termination request once; remembered here.
     signalled: bool,
+    /// While the evolver is silent past the peer timeout: when we last looked
+    /// whether its process is alive, and whether we said we are waiting for it.
+    last_liveness_check: Option<Instant>,
+    said_waiting: bool,
 }
 
 impl WorkerLink {
@@ -49,11 +63,13 @@ impl WorkerLink {
             wake_evolver: ep.notifier(Wake::Evolver)?,
             ep,
             run_id,
-            beat: Heartbeat { run_id, role: role as u32, worker_id, pid: std::process::id(), ..Heartbeat::default() },
+            beat: Heartbeat { run_id, incarnation: new_incarnation(), role: role as u32, worker_id, pid: std::process::id(), ..Heartbeat::default() },
             last_beat: None,
             last_control: None,
             started: Instant::now(),
             signalled: false,
+            last_liveness_check: None,
+            said_waiting: false,
         })
     }
 
@@ -62,14 +78,15 @@ impl WorkerLink {
     }
 
     pub fn signalled(&mut self) -> bool {
-        if !self.signalled && self.ep.node.wait(Duration::ZERO).is_err() {
+        if !self.signalled && transport::termination_requested(&self.ep.node) {
             self.signalled = true;
         }
         self.signalled
     }
 
     /// The loop's first question each pass: a signal or the end of the run says
-    /// leave; an evolver silent for the peer timeout is an error.
+    /// leave; an evolver whose process is gone (silent for the peer timeout), or that
+    /// stayed silent for the whole grace, is an error.
     pub fn should_leave(&mut self) -> anyhow::Result<Option<Exit>> {
         if self.signalled() {
             return Ok(Some(Exit::Signal));
@@ -78,6 +95,10 @@ impl WorkerLink {
         while let Some(sample) = self.control.receive().map_err(|e| anyhow::anyhow!("receive control: {e:?}"))? {
             let c = *sample.payload();
             if c.run_id == self.run_id {
+                if let (true, Some(t)) = (self.said_waiting, self.last_control) {
+                    eprintln!("{}: the evolver is back after {:.1} s of silence", self.name(), t.elapsed().as_secs_f64());
+                }
+                self.said_waiting = false;
                 self.last_control = Some(Instant::now());
                 latest = RunState::from_u32(c.state).or(latest);
             }
@@ -85,12 +106,42 @@ impl WorkerLink {
         if latest.is_some_and(|s| s != RunState::Running) {
             return Ok(Some(Exit::RunOver));
         }
-        let timeout = self.ep.cfg.peer_timeout();
-        match self.last_control {
-            Some(t) if t.elapsed() > timeout => bail!("the evolver has been silent for {:.1} s: leaving", t.elapsed().as_secs_f64()),
-            None if self.started.elapsed() > STARTUP_GRACE => bail!("no evolver appeared within {} s", STARTUP_GRACE.as_secs()),
-            _ => Ok(None),
+        let Some(heard) = self.last_control else {
+            if self.started.elapsed() > STARTUP_GRACE {
+                bail!("no evolver appeared within {} s", STARTUP_GRACE.as_secs());
+            }
+            return Ok(None);
+        };
+        let silent = heard.elapsed();
+        let cfg = &self.ep.cfg;
+        if silent <= cfg.peer_timeout() {
+            return Ok(None);
         }
+        if silent > cfg.evolver_grace() {
+            bail!("the evolver has been silent for {:.1} s (transport.evolver_grace_ms = {}): leaving", silent.as_secs_f64(), cfg.evolver_grace_ms);
+        }
+        // Listing the run's nodes reads a few files per node: once a heartbeat is plenty.
+        if self.last_liveness_check.is_none_or(|t| t.elapsed() >= cfg.heartbeat()) {
+            self.last_liveness_check = Some(Instant::now());
+            if !evolver_alive(&self.ep.node)? {
+                bail!("the evolver has been silent for {:.1} s and its process is gone: leaving", silent.as_secs_f64());
+            }
+            if !self.said_waiting {
+                self.said_waiting = true;
+                eprintln!(
+                    "{}: the evolver has been silent for {:.1} s but its process is alive (stopped?); waiting up to {} s for it",
+                    self.name(),
+                    silent.as_secs_f64(),
+                    cfg.evolver_grace().as_secs()
+                );
+            }
+        }
+        Ok(None)
+    }
+
+    fn name(&self) -> String {
+        let role = Role::from_u32(self.beat.role).map_or("worker", Role::as_str);
+        format!("{role} {}", self.beat.worker_id)
     }
 
     /// Sends the heartbeat now and wakes the evolver to read it.
@@ -118,5 +169,40 @@ impl WorkerLink {
     pub fn leave(&mut self) -> anyhow::Result<()> {
         self.beat.leaving = 1;
         self.heartbeat().context("send leaving heartbeat")
+    }
+}
+
+/// A process identity for the heartbeat: random, never 0 (the value of a heartbeat
+/// that does not set it).
+fn new_incarnation() -> u64 {
+    rand::random::<u64>().max(1)
+}
+
+/// Whether a live process holds the run's evolver node.
+fn evolver_alive(node: &Node<ipc::Service>) -> anyhow::Result<bool> {
+    let mut alive = false;
+    Node::<ipc::Service>::list(node.config(), |state| {
+        if let NodeState::Alive(view) = &state {
+            if view.details().as_ref().is_some_and(|d| d.name().as_str() == EVOLVER_NODE) {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("cannot list the run's iceoryx2 nodes: {e:?}"))?;
+    Ok(alive)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn incarnations_differ_per_process_start_and_are_never_zero() {
+        let a: Vec<u64> = (0..64).map(|_| new_incarnation()).collect();
+        assert!(a.iter().all(|&i| i != 0));
+        let distinct: std::collections::BTreeSet<u64> = a.iter().copied().collect();
+        assert_eq!(distinct.len(), a.len());
     }
 }
