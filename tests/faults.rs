@@ -126,7 +126,7 @@ fn a_dead_evolver_is_left_at_once_however_long_the_grace() {
 /// Whether process `pid` runs (exists and is no zombie: an orphan that ended may
 /// wait a while for its reaper).
 fn running(pid: i32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| stat.rsplit(') ').next().is_some_and(|rest| !rest.starts_with('Z')))
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')))
 }
 
 fn launch(script: &str) -> Command {
