@@ -2,8 +2,8 @@
 # Attach one more learner process to a run that is going on on this machine.
 # The learner joins through the run's shared memory, announces itself in its
 # heartbeats, and the evolver starts giving it improvement jobs. It leaves when the
-# run ends. Its replay starts empty: it learns from the episodes published after it
-# attached (warming it from RUN_DIR/recording.mcap is not part of this build yet).
+# run ends. It first warms its replay from the run's recording (as far as it is
+# written), then takes the episodes published after it attached.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -50,13 +50,9 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-[ -d "$run_dir" ] || die "$run_dir does not exist"
-[ -f "$run_dir/config.toml" ] && [ -f "$run_dir/iceoryx2.toml" ] \
-  || die "$run_dir is not a run directory (it needs config.toml and iceoryx2.toml; launch/run.sh makes them)"
-run_dir=$(cd "$run_dir" && pwd -P)
-
 # shellcheck source=launch/run-procs.sh
 . "$root/launch/run-procs.sh"
+resolve_run_dir
 evolver_alive || fail "no evolver is running the run in $run_dir (start runs with launch/run.sh; a finished run takes no learners)"
 
 # Build only when the binaries are missing; a full set-up is minutes.

@@ -45,13 +45,9 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-[ -d "$run_dir" ] || die "$run_dir does not exist"
-[ -f "$run_dir/config.toml" ] && [ -f "$run_dir/iceoryx2.toml" ] \
-  || die "$run_dir is not a run directory (it needs config.toml and iceoryx2.toml; launch/run.sh makes them)"
-run_dir=$(cd "$run_dir" && pwd -P)
-
 # shellcheck source=launch/run-procs.sh
 . "$root/launch/run-procs.sh"
+resolve_run_dir
 evolver_alive || fail "no evolver is running the run in $run_dir (start runs with launch/run.sh; a finished run takes no sims)"
 
 # The run has room for transport.max_sims sims (the services are sized for them).

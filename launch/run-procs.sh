@@ -1,5 +1,14 @@
 # Sourced by the attach scripts: the processes of one run directory on this machine.
-# Needs $run_dir set to the run directory, resolved (pwd -P).
+# The scripts define die (bad input, exit 2) before they source it.
+
+# Checks that $run_dir is a started run's directory and resolves it (pwd -P): the
+# functions below compare it with other processes' --run-dir.
+resolve_run_dir() {
+  [ -d "$run_dir" ] || die "$run_dir does not exist"
+  [ -f "$run_dir/config.toml" ] && [ -f "$run_dir/iceoryx2.toml" ] \
+    || die "$run_dir is not a run directory (it needs config.toml and iceoryx2.toml; launch/run.sh makes them)"
+  run_dir=$(cd "$run_dir" && pwd -P)
+}
 
 # The process ids of live NAME processes (e.g. evolver, sim-pool) started with
 # SUBCOMMAND (e.g. run, serve) on this run directory: their --run-dir, resolved

@@ -10,6 +10,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use iceoryx2::config::Config;
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::{ipc, CallbackProgression, Node};
@@ -180,18 +181,23 @@ fn new_incarnation() -> u64 {
 
 /// Whether a live process holds the run's evolver node.
 fn evolver_alive(node: &Node<ipc::Service>) -> anyhow::Result<bool> {
-    let mut alive = false;
-    Node::<ipc::Service>::list(node.config(), |state| {
+    Ok(live_node_named(node.config(), EVOLVER_NODE)?.is_some())
+}
+
+/// The process id of a live node of the run named `name`, if there is one.
+pub fn live_node_named(config: &Config, name: &str) -> anyhow::Result<Option<u32>> {
+    let mut found = None;
+    Node::<ipc::Service>::list(config, |state| {
         if let NodeState::Alive(view) = &state {
-            if view.details().as_ref().is_some_and(|d| d.name().as_str() == EVOLVER_NODE) {
-                alive = true;
+            if let Some(details) = view.details().as_ref().filter(|d| d.name().as_str() == name) {
+                found = Some(details.process_id().value() as u32);
                 return CallbackProgression::Stop;
             }
         }
         CallbackProgression::Continue
     })
     .map_err(|e| anyhow::anyhow!("cannot list the run's iceoryx2 nodes: {e:?}"))?;
-    Ok(alive)
+    Ok(found)
 }
 
 #[cfg(test)]
