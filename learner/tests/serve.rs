@@ -80,6 +80,7 @@ impl FakeEvolver {
         cfg.transport.heartbeat_ms = HEARTBEAT_MS;
         cfg.transport.peer_timeout_ms = PEER_TIMEOUT_MS;
         cfg.ddpg.steps_per_improvement = MAX_STEPS as usize;
+        cfg.transport.evolver_grace_ms = PEER_TIMEOUT_MS;
         cfg.save(dir.path()).unwrap();
         transport::write_iceoryx_config(dir.path(), run).unwrap();
         // The learner loads the file; this process builds the same settings in memory.

@@ -39,16 +39,27 @@ impl Section for TransportConfig {
             // Above two heartbeats (a rule), so one late heartbeat kills nobody.
             Field::new("transport.peer_timeout_ms", self.peer_timeout_ms, Valid::whole(2 * MIN_HEARTBEAT_MS + 1, MAX_TIMEOUT_MS)),
             Field::new("transport.job_deadline_ms", self.job_deadline_ms, Valid::whole(MIN_JOB_DEADLINE_MS, MAX_TIMEOUT_MS)),
+            Field::new("transport.evolver_grace_ms", self.evolver_grace_ms, Valid::whole(2 * MIN_HEARTBEAT_MS + 1, MAX_TIMEOUT_MS)),
         ]
     }
 
     fn rules(&self) -> Vec<Rule> {
-        vec![Rule::new(self.peer_timeout_ms > 2 * self.heartbeat_ms, || {
-            format!(
-                "transport.peer_timeout_ms = {} must exceed two heartbeats (transport.heartbeat_ms = {})",
-                self.peer_timeout_ms, self.heartbeat_ms
-            )
-        })]
+        vec![
+            Rule::new(self.peer_timeout_ms > 2 * self.heartbeat_ms, || {
+                format!(
+                    "transport.peer_timeout_ms = {} must exceed two heartbeats (transport.heartbeat_ms = {})",
+                    self.peer_timeout_ms, self.heartbeat_ms
+                )
+            }),
+            // Below the peer timeout the grace would never apply: workers would leave a
+            // paused evolver as soon as they would leave a dead one.
+            Rule::new(self.evolver_grace_ms >= self.peer_timeout_ms, || {
+                format!(
+                    "transport.evolver_grace_ms = {} must be at least transport.peer_timeout_ms = {}",
+                    self.evolver_grace_ms, self.peer_timeout_ms
+                )
+            }),
+        ]
     }
 }
 
