@@ -92,6 +92,12 @@ fi
 # Tests that already built the binaries skip the set-up.
 [ "${NSRL_SKIP_SETUP:-0}" = 1 ] || "$root/launch/setup.sh"
 
+# A live run's evolver holds RUN_DIR/evolver.lock (flock): refuse before starting sims
+# that would join it (the evolver refuses too; this keeps the live run's logs whole).
+if [ -n "$resume" ] && command -v flock >/dev/null && ! flock -n "$run_dir/evolver.lock" true; then
+  die "$run_dir is in use by evolver pid $(cat "$run_dir/evolver.lock" 2>/dev/null); stop it before resuming"
+fi
+
 # Shared memory left by crashed runs of this machine (no live process) goes first.
 "$bin/evolver" cleanup --stale || true
 

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use evolver::bench::{self, BenchSettings, Layout};
 use shared::config::{Preset, RunConfig};
 use evolver::hub::{Hub, Interrupted};
-use evolver::checkpoint::{self, Checkpoint};
+use evolver::checkpoint::Checkpoint;
 use evolver::learners::LearnerPool;
 use evolver::ns_rl::{Search, State};
 use evolver::pool::SimPool;
@@ -165,7 +165,7 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     );
     let config = evolver::overrides::apply(&config, &args.overrides)?;
     config.validate()?;
-    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("cannot create {}", args.run_dir.display()))?;
+    evolver::run_dir::create_run_dir(&args.run_dir)?;
     if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
         anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
     }
@@ -184,9 +184,11 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
 fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
     let config = RunConfig::load(run_dir)?;
     let run_id = config.run.run_id()?;
+    // Held until the process ends: one evolver per run directory.
+    let _owner = evolver::run_dir::RunLock::acquire(run_dir)?;
     // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
-    let checkpoint = if resume { Some(Checkpoint::load(run_dir)?) } else { None };
-    if !resume && run_dir.join(checkpoint::CHECKPOINT_FILE).exists() {
+    let checkpoint = if resume { Some(Checkpoint::load_to_resume(run_dir)?) } else { None };
+    if !resume && Checkpoint::exists(run_dir) {
         anyhow::bail!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display());
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
@@ -200,7 +202,30 @@ fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
             learners.set_next_job_id(c.next_learn_job);
             (State::from_checkpoint(&config, c)?, RunLog::open_resumed(run_dir, c.metrics_lines, c.archive_rows)?)
         }
-        None => (State::fresh(&config)?, RunLog::open(run_dir)?),
+        None => {
+            let state = State::fresh(&config)?;
+            // A checkpoint from the start: a run killed before its first periodic one
+            // (SIGKILL, a crash, a reboot) can be resumed, not stuck between "no
+            // checkpoint to resume from" and "has already run".
+            let at_start = Checkpoint::new(
+                state.generation,
+                &state.population,
+                state.archive.entries(),
+                &state.rng,
+                state.next_policy_id,
+                sims.next_job_id(),
+                learners.next_job_id(),
+                sims.totals.episodes,
+                sims.totals.env_steps,
+                state.best_goal_distance,
+                state.reached,
+                state.wall_s_before,
+                state.archive.len(),
+            );
+            let log = RunLog::open(run_dir)?;
+            at_start.save(run_dir)?;
+            (state, log)
+        }
     };
     eprintln!(
         "run {} in {}: {} {} on {}, preset {}, seed {}{}",

@@ -2,10 +2,14 @@
 //! (prefix and root path), nodes, and cleanup of what dead processes left behind.
 //!
 //! Each run has an id; its iceoryx2 files are named `nsrl_<id>_...` under a short
-//! root path `/tmp/nsrl/<id>/`, so runs side by side never see each other. The
-//! configuration is a file in the run directory that every process of the run loads
-//! as iceoryx2's global config (dead-node cleanup reads the global config).
+//! root path `<user root>/<id>/`, so runs side by side never see each other. The user
+//! root is this user's own (`$XDG_RUNTIME_DIR/nsrl`, else `/tmp/nsrl-<uid>`), mode
+//! 0700: on a shared machine no other user can take its name first, plant links in it
+//! or see into it. The configuration is a file in the run directory that every process
+//! of the run loads as iceoryx2's global config (dead-node cleanup reads the global config).
 
+use std::fs::DirBuilder;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -17,10 +21,92 @@ use serde::{Deserialize, Serialize};
 
 /// iceoryx2 configuration file inside a run directory.
 pub const ICEORYX_CONFIG_FILE: &str = "iceoryx2.toml";
-/// Parent of every run's iceoryx2 root path; short, for the unix socket path limit.
-pub const ROOT_PARENT: &str = "/tmp/nsrl";
+/// Name of the per-user directory holding every run's iceoryx2 root path.
+const USER_ROOT_NAME: &str = "nsrl";
+/// Where the user root goes when `$XDG_RUNTIME_DIR` is unset or unfit.
+const FALLBACK_USER_ROOT_PARENT: &str = "/tmp";
+/// The longest user root taken under `$XDG_RUNTIME_DIR`: iceoryx2 puts unix sockets
+/// under a run's root and their paths must fit in 108 bytes with its own file names.
+const MAX_USER_ROOT_LEN: usize = 32;
+/// Permission bits of group and others: a private directory has none of them.
+const GROUP_AND_OTHER_BITS: u32 = 0o077;
 /// Prefix of every nsrl file in /dev/shm.
 pub const SHM_PREFIX: &str = "nsrl_";
+
+/// This process's effective user id: who owns what it creates.
+pub fn effective_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// The directory of this user's runs' iceoryx2 root paths (pure: creates nothing):
+/// `$XDG_RUNTIME_DIR/nsrl` when that is set, absolute, a private directory of this
+/// user and short enough, else `/tmp/nsrl-<uid>`.
+pub fn user_root() -> PathBuf {
+    if let Some(runtime) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+        let candidate = runtime.join(USER_ROOT_NAME);
+        let fits = runtime.is_absolute() && candidate.as_os_str().len() <= MAX_USER_ROOT_LEN;
+        // The runtime directory is the user's own by definition: follow a link to it.
+        let private = std::fs::metadata(&runtime).is_ok_and(|m| m.is_dir() && m.uid() == effective_uid() && m.mode() & GROUP_AND_OTHER_BITS == 0);
+        if fits && private {
+            return candidate;
+        }
+    }
+    PathBuf::from(format!("{FALLBACK_USER_ROOT_PARENT}/{USER_ROOT_NAME}-{}", effective_uid()))
+}
+
+/// Checks that `dir` is a directory of this user that nobody else can enter, and is
+/// not a symlink (which could point anywhere, another user's directory included).
+pub fn check_private_dir(dir: &Path) -> anyhow::Result<()> {
+    let meta = std::fs::symlink_metadata(dir).with_context(|| format!("cannot inspect {}", dir.display()))?;
+    let hint = "remove it or set XDG_RUNTIME_DIR to a private directory";
+    if meta.file_type().is_symlink() {
+        bail!("{} is a symlink, not this user's own directory; {hint}", dir.display());
+    }
+    if !meta.is_dir() {
+        bail!("{} is not a directory; {hint}", dir.display());
+    }
+    let me = effective_uid();
+    if meta.uid() != me {
+        bail!("{} belongs to uid {}, not to this user (uid {me}); {hint}", dir.display(), meta.uid());
+    }
+    let mode = meta.mode() & 0o7777;
+    if mode & GROUP_AND_OTHER_BITS != 0 {
+        bail!("{} has mode {mode:o}: other users can enter it; chmod 700 it or {hint}", dir.display());
+    }
+    Ok(())
+}
+
+/// Creates `dir` with mode 0700 when missing (its parent must exist), then checks it
+/// with [`check_private_dir`]: an existing one is taken only if it is private.
+pub fn ensure_private_dir(dir: &Path) -> anyhow::Result<()> {
+    match DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(e).with_context(|| format!("cannot create iceoryx2 user root {}", dir.display())),
+    }
+    check_private_dir(dir).context("unsafe iceoryx2 user root")
+}
+
+/// A root path without its trailing slash: a trailing slash makes the kernel follow
+/// a symlink at that name, and removal must see the link itself.
+fn without_trailing_slash(path: &Path) -> PathBuf {
+    let text = path.to_string_lossy();
+    let trimmed = text.trim_end_matches('/');
+    PathBuf::from(if trimmed.is_empty() { "/" } else { trimmed })
+}
+
+/// The root path a loaded config names.
+fn config_root(config: &Config) -> PathBuf {
+    PathBuf::from(String::from_utf8_lossy(config.global.root_path().as_bytes()).into_owned())
+}
+
+/// Ensures the user root that holds `config`'s root path is private (created if missing).
+fn ensure_user_root_of(config: &Config) -> anyhow::Result<()> {
+    let root = without_trailing_slash(&config_root(config));
+    let parent = root.parent().with_context(|| format!("iceoryx2 root path {} has no parent", root.display()))?;
+    ensure_private_dir(parent)
+}
 
 /// A run's identity: 32 random bits, written as 8 hex digits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -47,9 +133,9 @@ impl RunId {
         format!("{SHM_PREFIX}{}_", self.hex())
     }
 
-    /// This run's iceoryx2 root path.
+    /// This run's iceoryx2 root path, in this user's root.
     pub fn root_path(self) -> PathBuf {
-        PathBuf::from(format!("{ROOT_PARENT}/{}/", self.hex()))
+        PathBuf::from(format!("{}/{}/", user_root().display(), self.hex()))
     }
 }
 
@@ -118,8 +204,10 @@ impl TransportConfig {
     }
 }
 
-/// Writes the run's iceoryx2 configuration into `run_dir`.
+/// Writes the run's iceoryx2 configuration into `run_dir`, its root path in this
+/// user's root (made private first, refused if it cannot be).
 pub fn write_iceoryx_config(run_dir: &Path, run: RunId) -> anyhow::Result<PathBuf> {
+    ensure_private_dir(&user_root())?;
     let path = run_dir.join(ICEORYX_CONFIG_FILE);
     let text = format!(
         "# iceoryx2 settings of nsrl run {hex}: every process of the run loads this file.\n[global]\nroot-path = \"{root}\"\nprefix = \"{prefix}\"\n",
@@ -127,12 +215,13 @@ pub fn write_iceoryx_config(run_dir: &Path, run: RunId) -> anyhow::Result<PathBu
         root = run.root_path().display(),
         prefix = run.prefix(),
     );
-    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    crate::atomic_file::write(&path, text.as_bytes())?;
     Ok(path)
 }
 
 /// Loads the run's iceoryx2 configuration as this process's global config. Call once,
-/// before any node exists.
+/// before any node exists. The user root holding the run's root path must be private
+/// (it is made so when missing, e.g. after a reboot emptied the runtime directory).
 pub fn load_iceoryx_config(run_dir: &Path) -> anyhow::Result<&'static Config> {
     let path = run_dir.join(ICEORYX_CONFIG_FILE);
     if !path.exists() {
@@ -140,6 +229,7 @@ pub fn load_iceoryx_config(run_dir: &Path) -> anyhow::Result<&'static Config> {
     }
     let file = FilePath::new(path.to_string_lossy().as_bytes()).map_err(|e| anyhow::anyhow!("bad config path {}: {e:?}", path.display()))?;
     let config = Config::setup_global_config_from_file(&file).map_err(|e| anyhow::anyhow!("cannot load {}: {e:?}", path.display()))?;
+    ensure_user_root_of(config)?;
     Ok(config)
 }
 
@@ -154,6 +244,8 @@ pub fn iceoryx_config(run: RunId) -> anyhow::Result<Config> {
         .map_err(|e| anyhow::anyhow!("bad iceoryx2 root path {}: {e:?}", root.display()))?;
     config.global.set_root_path(&root);
     config.global.prefix = FileName::new(run.prefix().as_bytes()).map_err(|e| anyhow::anyhow!("bad iceoryx2 prefix {}: {e:?}", run.prefix()))?;
+    // Before iceoryx2 makes the root path's parents with modes of its own choosing.
+    ensure_user_root_of(&config)?;
     Ok(config)
 }
 
@@ -186,13 +278,16 @@ pub fn cleanup_dead_nodes(config: &Config) -> anyhow::Result<u64> {
     Ok(cleaned)
 }
 
-/// Files of this run still in /dev/shm (empty once every process has ended cleanly).
+/// Files of this run, and of this user, still in /dev/shm (empty once every process
+/// has ended cleanly). /dev/shm is everyone's: another user's files are never ours to remove.
 pub fn leftover_shm_files(run: RunId) -> Vec<PathBuf> {
     let prefix = run.prefix();
+    let me = effective_uid();
     std::fs::read_dir("/dev/shm")
         .map(|dir| {
             dir.filter_map(Result::ok)
                 .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .filter(|e| std::fs::symlink_metadata(e.path()).is_ok_and(|m| m.uid() == me))
                 .map(|e| e.path())
                 .collect()
         })
@@ -225,23 +320,57 @@ pub fn remove_run_leftovers(config: &Config, run: RunId) -> anyhow::Result<usize
     for f in &files {
         std::fs::remove_file(f).with_context(|| format!("cannot remove {}", f.display()))?;
     }
-    let root = run.root_path();
-    if root.exists() {
-        std::fs::remove_dir_all(&root).with_context(|| format!("cannot remove {}", root.display()))?;
-    }
+    remove_root_path(&config_root(config))?;
     Ok(files.len())
 }
 
-/// Runs of this machine that left something behind (a root path under ROOT_PARENT
-/// or files in /dev/shm) and have no live process: a crashed run's debris.
+/// Removes a run's root path without ever following a symlink: a link at its name is
+/// removed itself, never its target, and std's `remove_dir_all` never descends
+/// through a link inside the tree.
+fn remove_root_path(root: &Path) -> anyhow::Result<()> {
+    let root = without_trailing_slash(root);
+    match std::fs::symlink_metadata(&root) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("cannot inspect {}", root.display())),
+        Ok(meta) if meta.is_dir() => std::fs::remove_dir_all(&root).with_context(|| format!("cannot remove {}", root.display())),
+        Ok(_) => std::fs::remove_file(&root).with_context(|| format!("cannot remove {}", root.display())),
+    }
+}
+
+/// The run ids that have a root path in the user root `root`. Anything there that is
+/// a symlink was planted (nsrl makes directories only): it is removed itself, its
+/// target untouched.
+fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<RunId>> {
+    let mut ids = std::collections::BTreeSet::new();
+    let dir = match std::fs::read_dir(root) {
+        Ok(dir) => dir,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(ids),
+        Err(e) => return Err(e).with_context(|| format!("cannot list {}", root.display())),
+    };
+    for entry in dir {
+        let entry = entry.with_context(|| format!("cannot list {}", root.display()))?;
+        let path = entry.path();
+        let meta = std::fs::symlink_metadata(&path).with_context(|| format!("cannot inspect {}", path.display()))?;
+        if meta.file_type().is_symlink() {
+            eprintln!("warning: removing the symlink {} planted in the iceoryx2 user root (its target is left alone)", path.display());
+            std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+        } else if meta.is_dir() {
+            ids.extend(RunId::parse(&entry.file_name().to_string_lossy()).ok());
+        }
+    }
+    Ok(ids)
+}
+
+/// This user's runs that left something behind (a root path in the user root or
+/// files in /dev/shm) and have no live process: a crashed run's debris.
 /// Removes it and returns the ids cleaned.
 pub fn sweep_stale_runs() -> anyhow::Result<Vec<RunId>> {
-    let mut ids = std::collections::BTreeSet::new();
-    if let Ok(dir) = std::fs::read_dir(ROOT_PARENT) {
-        ids.extend(dir.filter_map(Result::ok).filter_map(|e| RunId::parse(&e.file_name().to_string_lossy()).ok()));
-    }
+    let root = user_root();
+    ensure_private_dir(&root)?;
+    let mut ids = runs_in_user_root(&root)?;
+    let me = effective_uid();
     if let Ok(dir) = std::fs::read_dir("/dev/shm") {
-        ids.extend(dir.filter_map(Result::ok).filter_map(|e| {
+        ids.extend(dir.filter_map(Result::ok).filter(|e| std::fs::symlink_metadata(e.path()).is_ok_and(|m| m.uid() == me)).filter_map(|e| {
             let name = e.file_name().to_string_lossy().into_owned();
             name.strip_prefix(SHM_PREFIX).and_then(|rest| rest.get(..8)).and_then(|hex| RunId::parse(hex).ok())
         }));
@@ -268,7 +397,91 @@ mod tests {
         assert_eq!(RunId::parse("deadbeef").unwrap(), run);
         assert!(RunId::parse("xyz").is_err());
         assert_eq!(run.prefix(), "nsrl_deadbeef_");
-        assert!(run.root_path().as_os_str().len() < 32);
+        // The user root, the id and the slashes.
+        assert!(run.root_path().as_os_str().len() <= MAX_USER_ROOT_LEN.max("/tmp/nsrl-4294967295".len()) + 10);
+        assert!(run.root_path().starts_with(user_root()));
+    }
+
+    use std::os::unix::fs::PermissionsExt;
+
+    /// A uid that is not this process's (tests run as root here; nobody is 65534).
+    fn another_uid() -> u32 {
+        if effective_uid() == 65534 { 65533 } else { 65534 }
+    }
+
+    #[test]
+    fn a_missing_user_root_is_made_private() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("nsrl");
+        ensure_private_dir(&root).unwrap();
+        let meta = std::fs::symlink_metadata(&root).unwrap();
+        assert!(meta.is_dir());
+        assert_eq!(meta.mode() & 0o777, 0o700);
+        assert_eq!(meta.uid(), effective_uid());
+        // Taken again as it is.
+        ensure_private_dir(&root).unwrap();
+        // Its parent must exist: nothing is made above the user root.
+        assert!(ensure_private_dir(&dir.path().join("missing/nsrl")).is_err());
+    }
+
+    #[test]
+    fn a_user_root_open_to_others_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("nsrl");
+        std::fs::create_dir(&root).unwrap();
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let err = format!("{:#}", ensure_private_dir(&root).unwrap_err());
+        assert!(err.contains("mode 777") && !err.contains('\n'), "{err}");
+        // Group access alone is too much as well.
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o750)).unwrap();
+        assert!(ensure_private_dir(&root).is_err());
+    }
+
+    #[test]
+    fn a_user_root_of_another_user_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("nsrl");
+        std::fs::create_dir(&root).unwrap();
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700)).unwrap();
+        std::os::unix::fs::chown(&root, Some(another_uid()), None).unwrap();
+        let err = format!("{:#}", ensure_private_dir(&root).unwrap_err());
+        assert!(err.contains(&format!("belongs to uid {}", another_uid())), "{err}");
+    }
+
+    #[test]
+    fn a_user_root_that_is_a_symlink_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("mine");
+        DirBuilder::new().mode(0o700).create(&target).unwrap();
+        let root = dir.path().join("nsrl");
+        std::os::unix::fs::symlink(&target, &root).unwrap();
+        // Even a link to a private directory of this user: the link's owner could be anyone.
+        let err = format!("{:#}", ensure_private_dir(&root).unwrap_err());
+        assert!(err.contains("symlink"), "{err}");
+    }
+
+    #[test]
+    fn a_symlink_planted_in_the_user_root_is_removed_never_followed() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("nsrl");
+        ensure_private_dir(&root).unwrap();
+        let victim = dir.path().join("victim");
+        std::fs::create_dir(&victim).unwrap();
+        std::fs::write(victim.join("precious"), b"keep me").unwrap();
+        let planted = root.join("deadbeef");
+        std::os::unix::fs::symlink(&victim, &planted).unwrap();
+        std::fs::create_dir(root.join("0badcafe")).unwrap();
+        let ids = runs_in_user_root(&root).unwrap();
+        assert_eq!(ids.into_iter().collect::<Vec<_>>(), vec![RunId(0x0bad_cafe)], "a link is no run");
+        assert!(std::fs::symlink_metadata(&planted).is_err(), "the link itself is gone");
+        assert_eq!(std::fs::read(victim.join("precious")).unwrap(), b"keep me");
+        // Removing a run's root path (named with its trailing slash) takes a link, not its target.
+        std::os::unix::fs::symlink(&victim, &planted).unwrap();
+        remove_root_path(Path::new(&format!("{}/", planted.display()))).unwrap();
+        assert!(std::fs::symlink_metadata(&planted).is_err());
+        assert_eq!(std::fs::read(victim.join("precious")).unwrap(), b"keep me");
+        remove_root_path(&root.join("0badcafe/")).unwrap();
+        assert!(!root.join("0badcafe").exists());
     }
 
     #[test]
@@ -280,6 +493,8 @@ mod tests {
         let from_file = Config::from_file(&file).unwrap();
         assert_eq!(iceoryx_config(run).unwrap(), from_file);
         assert_eq!(from_file.global.prefix.as_bytes(), run.prefix().as_bytes());
+        assert_eq!(config_root(&from_file), run.root_path());
+        check_private_dir(&user_root()).unwrap();
         assert_ne!(iceoryx_config(RunId(1)).unwrap(), from_file);
     }
 
