@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
-use shared::cli::OrBadInput;
+
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
