@@ -57,7 +57,11 @@ fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> 
 fn check_numbers(key: &str, value: &mut toml::Value, shown: &str, fields: &[Field]) -> anyhow::Result<()> {
     if let toml::Value::Table(table) = value {
         for (name, leaf) in table.iter_mut() {
-            let text = leaf.to_string();
+            // Debug keeps a float short (1e39); TOML's Display writes every digit.
+            let text = match &*leaf {
+                toml::Value::Float(v) => format!("{v:?}"),
+                other => other.to_string(),
+            };
             check_numbers(&format!("{key}.{name}"), leaf, &text, fields)?;
         }
         return Ok(());
@@ -132,6 +136,9 @@ mod tests {
         // A whole enum at once.
         let out = set(&["ga.mutation={kind=\"multiplicative\",gene_prob=0.5,std=0.2}"]).unwrap();
         assert_eq!(out.ga.mutation, Mutation::Multiplicative { gene_prob: 0.5, std: 0.2 });
+        let out = set(&["ddpg.reward_bonus={constant=2.5}"]).unwrap();
+        assert_eq!(out.ddpg.reward_bonus, shared::config::RewardBonus::Constant(2.5));
+        assert!(refusal("ddpg.reward_bonus={constant=1e39}").starts_with("ddpg.reward_bonus.constant = 1e39 is out of range"));
     }
 
     #[test]

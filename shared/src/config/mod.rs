@@ -202,24 +202,19 @@ impl RunConfig {
     }
 }
 
+impl RunConfig {
+    fn sections(&self) -> [&dyn Section; 6] {
+        [&self.run, &self.transport, &self.ga, &self.novelty, &self.rl, &self.ddpg]
+    }
+}
+
 impl Section for RunConfig {
     fn fields(&self) -> Vec<Field> {
-        let mut fields = self.run.fields();
-        fields.extend(self.transport.fields());
-        fields.extend(self.ga.fields());
-        fields.extend(self.novelty.fields());
-        fields.extend(self.rl.fields());
-        fields.extend(self.ddpg.fields());
-        fields
+        self.sections().iter().flat_map(|s| s.fields()).collect()
     }
 
     fn rules(&self) -> Vec<Rule> {
-        let mut rules = self.run.rules();
-        rules.extend(self.transport.rules());
-        rules.extend(self.ga.rules());
-        rules.extend(self.novelty.rules());
-        rules.extend(self.rl.rules());
-        rules.extend(self.ddpg.rules());
+        let mut rules: Vec<Rule> = self.sections().iter().flat_map(|s| s.rules()).collect();
         rules.push(Rule::new(self.rl.k <= self.ga.population, || {
             format!("rl.k = {} cannot exceed ga.population = {}", self.rl.k, self.ga.population)
         }));
