@@ -89,6 +89,7 @@ const ROWS: &[Row] = &[
     row("edited config: evolver", "evolver run --run-dir {dir}/run", 2, "config.toml: ga.population = 100000000 is out of range").after(huge_population),
     row("edited config: sim", "sim-pool serve --sim-id 0 --run-dir {dir}/run", 2, "ga.population = 100000000 is out of range").after(huge_population),
     row("edited config: learner", "learner serve --device cpu --run-dir {dir}/run", 2, "ga.population = 100000000 is out of range").after(huge_population),
+    row("edited config: recorder", "recorder --run-dir {dir}/run", 2, "ga.population = 100000000 is out of range").after(huge_population),
     row("config that does not parse", "evolver run --run-dir {dir}/run", 2, "config.toml line ").after(unparsable_config),
     row("run id edited by hand", "sim-pool serve --run-dir {dir}/run", 2, "iceoryx2.toml has prefix").after(edited_run_id),
     // Run directories that are not one.
