@@ -78,6 +78,9 @@ pub const CONFIG_ATTACHMENT: &str = "config.toml";
 /// The largest message a writer takes: a population of 1,258 members (26,664 bytes
 /// each, 25 times the paper's 50); a slab is 76,208 bytes.
 pub const MAX_MESSAGE_BYTES: usize = 32 << 20;
+/// The most members a recorded population has: what fits in [`MAX_MESSAGE_BYTES`].
+pub const MAX_POPULATION_MEMBERS: usize =
+    (MAX_MESSAGE_BYTES - std::mem::size_of::<PopulationRecordHeader>()) / std::mem::size_of::<PopulationRow>();
 /// The largest [`WriterOptions::chunk_bytes`]: a writer's chunk holds at most this
 /// many message bytes plus one message.
 pub const MAX_CHUNK_TARGET_BYTES: u64 = 32 << 20;
@@ -631,7 +634,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         Ok(generation)
     }
 
-    /// Records a generation's population.
+    /// Records a generation's population (at most [`MAX_POPULATION_MEMBERS`]).
     pub fn write_population(&mut self, run_id: u64, generation: u32, rows: &[PopulationRow], log_time: u64) -> Result<()> {
         let count = u32::try_from(rows.len()).map_err(|_| RecordingError::Invalid(format!("a population of {} members", rows.len())))?;
         let header = PopulationRecordHeader { run_id, generation, count };
@@ -1913,8 +1916,8 @@ mod tests {
         let too_big = WriterOptions { chunk_bytes: MAX_CHUNK_TARGET_BYTES + 1, ..WriterOptions::default() };
         assert!(RecordingWriter::new(Cursor::new(Vec::new()), &info(), too_big).is_err());
         let mut w = RecordingWriter::new(Cursor::new(Vec::new()), &info(), WriterOptions::default()).unwrap();
-        let members = MAX_MESSAGE_BYTES / std::mem::size_of::<PopulationRow>() + 1;
-        assert!(w.write_population(1, 0, &population(0, members), 0).unwrap_err().to_string().contains("at most"));
+        assert!(w.write_population(1, 0, &population(0, MAX_POPULATION_MEMBERS + 1), 0).unwrap_err().to_string().contains("at most"));
+        w.write_population(1, 0, &population(0, MAX_POPULATION_MEMBERS), 0).unwrap();
     }
 
     #[test]

@@ -38,6 +38,7 @@ use shared::messages::{PopulationMember, Role};
 use shared::policy::Policy;
 use shared::recording::{
     self, next_recording_path, now_ns, Compression, PopulationRow, RecordingWriter, RunInfo, WriteStats, WriterOptions, MAX_CHUNK_TARGET_BYTES,
+    MAX_POPULATION_MEMBERS,
 };
 use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::sequence::SequenceGaps;
@@ -255,6 +256,8 @@ struct Recorder {
     link: WorkerLink,
     slabs: Sub<TrajectorySlab>,
     population: Sub<PopulationMember>,
+    /// Whether this run's populations fit in a recording's message.
+    record_populations: bool,
     wake_me: Listener<ipc::Service>,
     writer: RecordingWriter<BufWriter<File>>,
     path: PathBuf,
@@ -308,6 +311,13 @@ impl Recorder {
         let later_recording = recording::run_recordings(run_dir)?.iter().any(|p| *p != path);
         let resumed_at = if later_recording && run_dir.join(CHECKPOINT_FILE).exists() { Some(Checkpoint::load(run_dir)?.generation) } else { None };
         let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
+        let record_populations = cfg.ga.population <= MAX_POPULATION_MEMBERS;
+        if !record_populations {
+            eprintln!(
+                "recorder: ga.population = {} is more than a recording's population holds ({MAX_POPULATION_MEMBERS}): populations are not recorded",
+                cfg.ga.population
+            );
+        }
         eprintln!(
             "recorder: recording run {} to {} ({}, chunks of {} KiB or {} s)",
             cfg.run.run_id,
@@ -321,6 +331,7 @@ impl Recorder {
             link: WorkerLink::new(ep, run_id, Role::Recorder, 0)?,
             slabs,
             population,
+            record_populations,
             wake_me,
             writer,
             path,
@@ -379,6 +390,9 @@ impl Recorder {
             self.transitions += slab.header.steps as u64;
         }
         while let Some(sample) = self.population.receive().map_err(|e| anyhow::anyhow!("receive population: {e:?}"))? {
+            if !self.record_populations {
+                continue;
+            }
             match self.populations.add(sample.payload()) {
                 Ok(Some((run_id, generation, rows))) => {
                     drop(sample);
