@@ -125,6 +125,24 @@ start_run() { # RUN_DIR ALGO
   start_evolver "$1" "$2"
 }
 
+# After the evolver's death its workers leave (they see its process gone); the run
+# is resumed as `run.sh --resume` would: the same sims, the learner, a recorder and
+# the evolver from its last checkpoint.
+resume_run() { # RUN_DIR ALGO
+  local id pid
+  for pid in "${sim_pid[@]}" $learner_pid $recorder_pid; do
+    kill -TERM "$pid" 2>/dev/null || true
+    wait "$pid" 2>/dev/null || true
+  done
+  local ids=("${!sim_pid[@]}")
+  sim_pid=()
+  for id in "${ids[@]}"; do start_sim "$1" "$id"; done
+  [ "$2" = ns-rl ] && start_learner "$1"
+  "$bin/recorder" --run-dir "$1" >>"$1/logs/recorder.log" 2>&1 &
+  recorder_pid=$!; all_pids+=($!)
+  start_evolver "$1" "$2" --resume
+}
+
 generations_done() { [ -f "$1/metrics.jsonl" ] && wc -l <"$1/metrics.jsonl" || echo 0; }
 
 # A sim id in 0..max_sims that no live sim of the run holds, other than AVOID.
@@ -187,8 +205,8 @@ soak_pair() { # ALGO
     if [ "$kill_done" = 0 ] && [ $SECONDS -ge $kill_at ]; then
       kill -KILL "$evolver_pid" 2>/dev/null || true
       wait "$evolver_pid" 2>/dev/null || true
-      say "$algo: kill -9 the evolver at generation $(generations_done "$run"), resuming it"
-      start_evolver "$run" "$algo" --resume
+      say "$algo: kill -9 the evolver at generation $(generations_done "$run"), resuming the run"
+      resume_run "$run" "$algo"
       kill_done=1; evolver_kills=$((evolver_kills + 1)); faults=$((faults + 1))
     fi
     sleep 0.5
