@@ -5,11 +5,13 @@
 //!
 //! The loop, one pass per wake-up (a slab, a job, a control heartbeat) or per
 //! heartbeat interval:
-//! 1. a signal (SIGINT/SIGTERM) or a RunControl state other than Running: send a
-//!    `leaving` heartbeat and stop; the evolver silent too long: stop with an error;
+//! 1. a signal (SIGINT/SIGTERM) or a RunControl state other than Running: save the
+//!    learner state (see `snapshot`), send a `leaving` heartbeat and stop; the
+//!    evolver silent too long: stop with an error;
 //! 2. take every slab that has arrived (its episode copied out of shared memory:
 //!    the slab service drops a slow subscriber's oldest samples);
-//! 3. queue the jobs addressed to this learner, dropping job ids already seen;
+//! 3. queue the jobs addressed to this learner that pass their check, dropping job
+//!    ids already seen;
 //! 4. heartbeat when due;
 //! 5. run the oldest queued job, or sleep until woken.
 //!
