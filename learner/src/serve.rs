@@ -86,7 +86,7 @@ pub const MISSING_EPISODE_WAIT: Duration = Duration::from_secs(2);
 /// a run that sends it no job, e.g. NS-GA) the lowest job ids enter the replay
 /// early. A normal run holds about one generation; a warm-up, the episodes since
 /// the checkpoint the run resumes from.
-const MAX_PENDING_EPISODES: usize = 4096;
+const MAX_PENDING_EPISODES: usize = 2048;
 /// A job's `replay_through_job` may lie at most this far beyond the newest job id
 /// seen (its own slabs may still be on the way); further is a broken sender.
 const MAX_REPLAY_LEAD: u64 = MAX_PENDING_EPISODES as u64;
