@@ -88,7 +88,8 @@ pub const MISSING_EPISODE_WAIT: Duration = Duration::from_secs(2);
 /// the checkpoint the run resumes from.
 const MAX_PENDING_EPISODES: usize = 2048;
 /// A job's `replay_through_job` may lie at most this far beyond the newest job id
-/// seen (its own slabs may still be on the way); further is a broken sender.
+/// seen (its own slabs may still be on the way, or be lost); further is a broken
+/// sender, whose bound would make every later episode look like a copy.
 const MAX_REPLAY_LEAD: u64 = MAX_PENDING_EPISODES as u64;
 
 /// The learner's critic-initialisation seed: reproducible per (run seed, learner
@@ -329,9 +330,11 @@ impl SlabIngest {
     }
 
     /// Whether a job's `replay_through_job` is believable: not far beyond every
-    /// episode seen.
+    /// episode seen. Before any episode there is nothing to judge it by (a learner
+    /// attached to a run without a recording, between two generations' slabs).
     pub fn check_through(&self, through: u64) -> Result<(), Invalid> {
-        let reach = self.newest_job.map_or(0, |n| n + 1).saturating_add(MAX_REPLAY_LEAD);
+        let Some(newest) = self.newest_job else { return Ok(()) };
+        let reach = (newest + 1).saturating_add(MAX_REPLAY_LEAD);
         if through > reach {
             return Err(Invalid(format!("asks for the replay through job {through}; the run's episodes seen reach job {:?}", self.newest_job)));
         }
@@ -1163,7 +1166,7 @@ mod tests {
         let newest = MAX_PENDING_EPISODES as u64 + 2;
         assert!(ingest.check_through(newest + 1 + MAX_REPLAY_LEAD).is_ok());
         assert!(ingest.check_through(newest + 2 + MAX_REPLAY_LEAD).unwrap_err().0.contains("replay through job"));
-        assert!(SlabIngest::new(1, 0).check_through(MAX_REPLAY_LEAD).is_ok());
+        assert!(SlabIngest::new(1, 0).check_through(1 << 40).is_ok(), "nothing seen, nothing to judge by");
     }
 
     /// A learner whose replay holds four seeded episodes, pushed in one order.
