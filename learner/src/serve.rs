@@ -5,11 +5,13 @@
 //!
 //! The loop, one pass per wake-up (a slab, a job, a control heartbeat) or per
 //! heartbeat interval:
-//! 1. a signal (SIGINT/SIGTERM) or a RunControl state other than Running: send a
-//!    `leaving` heartbeat and stop; the evolver silent too long: stop with an error;
+//! 1. a signal (SIGINT/SIGTERM) or a RunControl state other than Running: save the
+//!    learner state (see `snapshot`), send a `leaving` heartbeat and stop; the
+//!    evolver silent too long: stop with an error;
 //! 2. take every slab that has arrived (its episode copied out of shared memory:
 //!    the slab service drops a slow subscriber's oldest samples);
-//! 3. queue the jobs addressed to this learner, dropping job ids already seen;
+//! 3. queue the jobs addressed to this learner that pass their check, dropping job
+//!    ids already seen;
 //! 4. heartbeat when due;
 //! 5. run the oldest queued job, or sleep until woken.
 //!
@@ -84,9 +86,10 @@ pub const MISSING_EPISODE_WAIT: Duration = Duration::from_secs(2);
 /// a run that sends it no job, e.g. NS-GA) the lowest job ids enter the replay
 /// early. A normal run holds about one generation; a warm-up, the episodes since
 /// the checkpoint the run resumes from.
-const MAX_PENDING_EPISODES: usize = 4096;
+const MAX_PENDING_EPISODES: usize = 2048;
 /// A job's `replay_through_job` may lie at most this far beyond the newest job id
-/// seen (its own slabs may still be on the way); further is a broken sender.
+/// seen (its own slabs may still be on the way, or be lost); further is a broken
+/// sender, whose bound would make every later episode look like a copy.
 const MAX_REPLAY_LEAD: u64 = MAX_PENDING_EPISODES as u64;
 
 /// The learner's critic-initialisation seed: reproducible per (run seed, learner
@@ -327,9 +330,11 @@ impl SlabIngest {
     }
 
     /// Whether a job's `replay_through_job` is believable: not far beyond every
-    /// episode seen.
+    /// episode seen. Before any episode there is nothing to judge it by (a learner
+    /// attached to a run without a recording, between two generations' slabs).
     pub fn check_through(&self, through: u64) -> Result<(), Invalid> {
-        let reach = self.newest_job.map_or(0, |n| n + 1).saturating_add(MAX_REPLAY_LEAD);
+        let Some(newest) = self.newest_job else { return Ok(()) };
+        let reach = (newest + 1).saturating_add(MAX_REPLAY_LEAD);
         if through > reach {
             return Err(Invalid(format!("asks for the replay through job {through}; the run's episodes seen reach job {:?}", self.newest_job)));
         }
@@ -1161,7 +1166,7 @@ mod tests {
         let newest = MAX_PENDING_EPISODES as u64 + 2;
         assert!(ingest.check_through(newest + 1 + MAX_REPLAY_LEAD).is_ok());
         assert!(ingest.check_through(newest + 2 + MAX_REPLAY_LEAD).unwrap_err().0.contains("replay through job"));
-        assert!(SlabIngest::new(1, 0).check_through(MAX_REPLAY_LEAD).is_ok());
+        assert!(SlabIngest::new(1, 0).check_through(1 << 40).is_ok(), "nothing seen, nothing to judge by");
     }
 
     /// A learner whose replay holds four seeded episodes, pushed in one order.
