@@ -24,7 +24,7 @@ fn run_sh(args: &[&str], run_dir: &Path) -> Child {
 
 /// A tiny NS-GA run of `generations` on one sim, not recorded.
 fn tiny_run_args(generations: &str) -> Vec<&str> {
-    vec!["ant-maze", "--algo", "ns-ga", "--sims", "1", "--generations", generations, "--set", "ga.population=8", "--set", "ga.elites=2", "--no-record"]
+    vec!["ant-maze", "--algo", "ns-ga", "--sims", "1", "--generations", generations, "--set", "ga.population=8", "--set", "ga.elites=2", "--set", "rl.k=3", "--no-record"]
 }
 
 fn metrics_lines(run_dir: &Path) -> Vec<serde_json::Value> {

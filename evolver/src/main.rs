@@ -189,7 +189,7 @@ fn run_search(run_dir: &std::path::Path, resume: bool) -> anyhow::Result<()> {
     // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
     let checkpoint = if resume { Some(Checkpoint::load_to_resume(run_dir)?) } else { None };
     if !resume && Checkpoint::exists(run_dir) {
-        anyhow::bail!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display());
+        return Err(shared::cli::bad_input(format!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display())));
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
     let node = transport::create_node(iox, "evolver")?;

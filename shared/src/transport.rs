@@ -361,20 +361,15 @@ fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<R
     Ok(ids)
 }
 
-/// This user's runs that left something behind (a root path in the user root or
-/// files in /dev/shm) and have no live process: a crashed run's debris.
-/// Removes it and returns the ids cleaned.
+/// This user's runs that left their root path in the user root (with their files in
+/// /dev/shm) and have no live process: a crashed run's debris. Removes it and returns
+/// the ids cleaned. Only runs rooted here: whether a run is alive is known only from
+/// its root, and a run rooted elsewhere (another `$XDG_RUNTIME_DIR`, another user)
+/// would look dead from here while it runs.
 pub fn sweep_stale_runs() -> anyhow::Result<Vec<RunId>> {
     let root = user_root();
     ensure_private_dir(&root)?;
-    let mut ids = runs_in_user_root(&root)?;
-    let me = effective_uid();
-    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
-        ids.extend(dir.filter_map(Result::ok).filter(|e| std::fs::symlink_metadata(e.path()).is_ok_and(|m| m.uid() == me)).filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            name.strip_prefix(SHM_PREFIX).and_then(|rest| rest.get(..8)).and_then(|hex| RunId::parse(hex).ok())
-        }));
-    }
+    let ids = runs_in_user_root(&root)?;
     let mut cleaned = Vec::new();
     for run in ids {
         let config = iceoryx_config(run)?;
