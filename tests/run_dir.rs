@@ -74,6 +74,11 @@ fn a_second_evolver_on_a_live_run_is_refused() {
     let sim = run.sim(0);
     let evolver = run.evolver();
     run.wait_generations(1, TIMEOUT);
+    // run.sh refuses before it starts sims that would join the live run.
+    let again = wait_with_timeout(run_sh(&["--resume", run.path().to_str().unwrap(), "--sims", "1", "--no-record"], run.path()), TIMEOUT);
+    assert_eq!(again.status.code(), Some(2), "{}", stderr(&again));
+    assert!(stderr(&again).contains(&format!("pid {}", evolver.id())), "{}", stderr(&again));
+    assert!(!run.path().join("logs").exists(), "run.sh started processes for a live run");
     for flags in [&["--resume"][..], &[]] {
         let second = Command::new(bin("evolver")).arg("run").args(flags).arg("--run-dir").arg(run.path()).output().unwrap();
         assert_eq!(second.status.code(), Some(2), "{}", stderr(&second));
