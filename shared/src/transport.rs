@@ -43,7 +43,12 @@ pub fn effective_uid() -> u32 {
 /// `$XDG_RUNTIME_DIR/nsrl` when that is set, absolute, a private directory of this
 /// user and short enough, else `/tmp/nsrl-<uid>`.
 pub fn user_root() -> PathBuf {
-    if let Some(runtime) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+    user_root_under(std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from))
+}
+
+/// [`user_root`] for a given runtime directory.
+fn user_root_under(runtime: Option<PathBuf>) -> PathBuf {
+    if let Some(runtime) = runtime {
         let candidate = runtime.join(USER_ROOT_NAME);
         let fits = runtime.is_absolute() && candidate.as_os_str().len() <= MAX_USER_ROOT_LEN;
         // The runtime directory is the user's own by definition: follow a link to it.
@@ -402,6 +407,23 @@ mod tests {
     /// A uid that is not this process's (tests run as root here; nobody is 65534).
     fn another_uid() -> u32 {
         if effective_uid() == 65534 { 65533 } else { 65534 }
+    }
+
+    #[test]
+    fn the_user_root_is_under_a_fit_runtime_dir_else_in_tmp() {
+        let fallback = PathBuf::from(format!("/tmp/nsrl-{}", effective_uid()));
+        assert_eq!(user_root_under(None), fallback);
+        let runtime = tempfile::tempdir().unwrap();
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o700)).unwrap();
+        assert_eq!(user_root_under(Some(runtime.path().to_path_buf())), runtime.path().join("nsrl"));
+        // Open to others, relative, or too long for iceoryx2's socket paths: not used.
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+        assert_eq!(user_root_under(Some(runtime.path().to_path_buf())), fallback);
+        assert_eq!(user_root_under(Some(PathBuf::from("run/user"))), fallback);
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o700)).unwrap();
+        let long = runtime.path().join("a".repeat(MAX_USER_ROOT_LEN));
+        DirBuilder::new().mode(0o700).create(&long).unwrap();
+        assert_eq!(user_root_under(Some(long)), fallback);
     }
 
     #[test]
