@@ -167,10 +167,11 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     config.validate()?;
     evolver::run_dir::create_run_dir(&args.run_dir)?;
     if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
-        anyhow::bail!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display());
+        return Err(shared::cli::bad_input(format!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display())));
     }
-    config.save(&args.run_dir)?;
+    // iceoryx2.toml first: it refuses an unsafe user root before config.toml marks the directory as taken.
     transport::write_iceoryx_config(&args.run_dir, run_id)?;
+    config.save(&args.run_dir)?;
     let iox = transport::load_iceoryx_config(&args.run_dir)?;
     let cleaned = transport::cleanup_dead_nodes(iox)?;
     if cleaned > 0 {
