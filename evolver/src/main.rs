@@ -234,8 +234,9 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
         return Err(shared::cli::bad_input(format!("{} already holds a run (config.toml exists); pick a new --run-dir", args.run_dir.display())));
     }
     evolver::run_dir::create_run_dir(&args.run_dir)?;
-    config.save(&args.run_dir)?;
+    // iceoryx2.toml first: it refuses an unsafe user root before config.toml marks the directory as taken.
     transport::write_iceoryx_config(&args.run_dir, run_id)?;
+    config.save(&args.run_dir)?;
     let iox = transport::load_iceoryx_config(&args.run_dir)?;
     let cleaned = transport::cleanup_dead_nodes(iox)?;
     if cleaned > 0 {
@@ -254,7 +255,7 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
     // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
     let checkpoint = if resume { Some(Checkpoint::load_to_resume(run_dir)?) } else { None };
     if !resume && Checkpoint::exists(run_dir) {
-        anyhow::bail!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display());
+        return Err(shared::cli::bad_input(format!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display())));
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
     let node = transport::create_node(iox, "evolver")?;

@@ -43,7 +43,12 @@ pub fn effective_uid() -> u32 {
 /// `$XDG_RUNTIME_DIR/nsrl` when that is set, absolute, a private directory of this
 /// user and short enough, else `/tmp/nsrl-<uid>`.
 pub fn user_root() -> PathBuf {
-    if let Some(runtime) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+    user_root_under(std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from))
+}
+
+/// [`user_root`] for a given runtime directory.
+fn user_root_under(runtime: Option<PathBuf>) -> PathBuf {
+    if let Some(runtime) = runtime {
         let candidate = runtime.join(USER_ROOT_NAME);
         let fits = runtime.is_absolute() && candidate.as_os_str().len() <= MAX_USER_ROOT_LEN;
         // The runtime directory is the user's own by definition: follow a link to it.
@@ -474,20 +479,15 @@ fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<R
     Ok(ids)
 }
 
-/// This user's runs that left something behind (a root path in the user root or
-/// files in /dev/shm) and have no live process: a crashed run's debris.
-/// Removes it and returns the ids cleaned.
+/// This user's runs that left their root path in the user root (with their files in
+/// /dev/shm) and have no live process: a crashed run's debris. Removes it and returns
+/// the ids cleaned. Only runs rooted here: whether a run is alive is known only from
+/// its root, and a run rooted elsewhere (another `$XDG_RUNTIME_DIR`, another user)
+/// would look dead from here while it runs.
 pub fn sweep_stale_runs() -> anyhow::Result<Vec<RunId>> {
     let root = user_root();
     ensure_private_dir(&root)?;
-    let mut ids = runs_in_user_root(&root)?;
-    let me = effective_uid();
-    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
-        ids.extend(dir.filter_map(Result::ok).filter(|e| std::fs::symlink_metadata(e.path()).is_ok_and(|m| m.uid() == me)).filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            name.strip_prefix(SHM_PREFIX).and_then(|rest| rest.get(..8)).and_then(|hex| RunId::parse(hex).ok())
-        }));
-    }
+    let ids = runs_in_user_root(&root)?;
     let mut cleaned = Vec::new();
     for run in ids {
         let config = iceoryx_config(run)?;
@@ -520,6 +520,23 @@ mod tests {
     /// A uid that is not this process's (tests run as root here; nobody is 65534).
     fn another_uid() -> u32 {
         if effective_uid() == 65534 { 65533 } else { 65534 }
+    }
+
+    #[test]
+    fn the_user_root_is_under_a_fit_runtime_dir_else_in_tmp() {
+        let fallback = PathBuf::from(format!("/tmp/nsrl-{}", effective_uid()));
+        assert_eq!(user_root_under(None), fallback);
+        let runtime = tempfile::tempdir().unwrap();
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o700)).unwrap();
+        assert_eq!(user_root_under(Some(runtime.path().to_path_buf())), runtime.path().join("nsrl"));
+        // Open to others, relative, or too long for iceoryx2's socket paths: not used.
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+        assert_eq!(user_root_under(Some(runtime.path().to_path_buf())), fallback);
+        assert_eq!(user_root_under(Some(PathBuf::from("run/user"))), fallback);
+        std::fs::set_permissions(runtime.path(), std::fs::Permissions::from_mode(0o700)).unwrap();
+        let long = runtime.path().join("a".repeat(MAX_USER_ROOT_LEN));
+        DirBuilder::new().mode(0o700).create(&long).unwrap();
+        assert_eq!(user_root_under(Some(long)), fallback);
     }
 
     #[test]
