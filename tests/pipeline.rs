@@ -2,6 +2,7 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
@@ -175,7 +176,9 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     assert!(out.status.success(), "{}", stderr(&out));
     let id = run_id("done");
     assert_eq!(shm_of(&id), 0);
-    assert!(!std::path::Path::new(&format!("/tmp/nsrl/{id}")).exists());
+    let root = iceoryx_root(&dirs.path().join("done"));
+    assert!(root.parent().is_some_and(Path::exists), "the user root stays, {} goes", root.display());
+    assert!(!root.exists(), "{} is left", root.display());
 
     let child = launch("stopped", "1000");
     let metrics = dirs.path().join("stopped/metrics.jsonl");
@@ -217,7 +220,7 @@ fn stale_shared_memory_of_a_crashed_run_is_swept() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stderr(&out).contains(&crashed.id), "{}", stderr(&out));
     assert!(crashed.shm_files().is_empty(), "{:?}", crashed.shm_files());
-    assert!(!std::path::Path::new(&format!("/tmp/nsrl/{}", crashed.id)).exists());
+    assert!(!iceoryx_root(crashed.path()).exists());
     // The live run is untouched and goes on.
     assert!(!live.shm_files().is_empty());
     let n = live.metrics().len();

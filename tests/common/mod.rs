@@ -211,3 +211,11 @@ pub fn last_json_line(out: &Output) -> serde_json::Value {
     let stdout = String::from_utf8_lossy(&out.stdout);
     serde_json::from_str(stdout.lines().last().unwrap_or_default()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
 }
+
+/// The iceoryx2 root path a run directory's iceoryx2.toml names.
+pub fn iceoryx_root(run_dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(run_dir.join("iceoryx2.toml")).unwrap();
+    let root = text.lines().find_map(|l| l.strip_prefix("root-path = ")).expect("root-path in iceoryx2.toml").trim_matches('"');
+    assert!(!root.is_empty());
+    PathBuf::from(root)
+}
