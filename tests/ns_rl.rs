@@ -160,14 +160,15 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
     wait_with_timeout(sim, TIMEOUT);
     let first = wait_with_timeout(learner, TIMEOUT);
     let first: serde_json::Value = serde_json::from_slice(&first.stdout).unwrap();
-    assert_eq!(first["critic_from_generation"], serde_json::Value::Null, "a fresh run has nothing to continue from: {first}");
+    assert_eq!(first["state_from_job"], serde_json::Value::Null, "a fresh run has nothing to continue from: {first}");
     let checkpoint: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.path().join("checkpoint.json")).unwrap()).unwrap();
     let resume_at = checkpoint["generation"].as_u64().unwrap();
     assert!(resume_at >= 2 && resume_at < generations as u64, "{resume_at}");
+    let first_job = checkpoint["next_learn_job"].as_u64().unwrap();
 
-    // The learner left snapshots of its critic, one per generation it worked in.
+    // The learner left snapshots of its state, one before each learn job it did.
     let snapshots: Vec<String> = std::fs::read_dir(run.path().join("learners")).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
-    assert!(snapshots.iter().any(|n| n == "learner-0.before-gen-1.safetensors"), "{snapshots:?}");
+    assert!(snapshots.iter().any(|n| *n == format!("learner-0.before-job-{first_job}.safetensors")), "{snapshots:?}");
 
     let sim = run.sim(0);
     let learner = run.learner(0);
@@ -176,12 +177,11 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
     wait_with_timeout(sim, TIMEOUT);
     let out = wait_with_timeout(learner, TIMEOUT);
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    // The state before the generation the run resumed at: saved before that
-    // generation's first job, or when the learner left after the one before it.
-    let from = summary["critic_from_generation"].as_u64().unwrap_or_else(|| panic!("no critic restored: {summary}"));
-    assert_eq!(from, resume_at, "resumed at {resume_at}, critic from {from}");
+    // The state before the first learn job of the generation the run resumed at.
+    let from = summary["state_from_job"].as_u64().unwrap_or_else(|| panic!("no state restored: {summary}"));
+    assert_eq!(from, first_job, "resumed at generation {resume_at} (learn job {first_job}), state from before job {from}");
     let log = std::fs::read_to_string(run.learner_log(0)).unwrap();
-    assert!(log.contains(&format!("critic and Adam state it had before generation {from}")), "{log}");
+    assert!(log.contains(&format!("critic and Adam state it had before learn job {from}")), "{log}");
     assert_eq!(run.metrics().len(), generations as usize);
     assert!(run.cleanup().status.success());
 }

@@ -66,18 +66,19 @@ fn a_resumed_ns_rl_run_with_one_learner_equals_the_uninterrupted_one() {
     let first = one_session(&stopped, false, Some(2));
     // The warm-up needs the whole recording: the recorder has left once it ends.
     wait_with_timeout(recorder, TIMEOUT);
-    assert_eq!(first["critic_from_generation"], serde_json::Value::Null, "{first}");
+    assert_eq!(first["state_from_job"], serde_json::Value::Null, "{first}");
     let checkpoint: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(stopped.path().join("checkpoint.json")).unwrap()).unwrap();
     let resume_at = checkpoint["generation"].as_u64().unwrap();
     assert!((2..GENERATIONS as u64).contains(&resume_at), "resumed at {resume_at}");
+    let first_job = checkpoint["next_learn_job"].as_u64().unwrap();
 
     let second = one_session(&stopped, true, None);
-    assert_eq!(second["critic_from_generation"].as_u64(), Some(resume_at), "{second}");
+    assert_eq!(second["state_from_job"].as_u64(), Some(first_job), "{second}");
     // The re-run generation's episodes came twice (recorded and live): taken once.
     assert_eq!((second["bad_slabs"].as_u64(), second["missing_episodes"].as_u64(), second["lost_slabs"].as_u64()), (Some(0), Some(0), Some(0)), "{second}");
     let log = std::fs::read_to_string(stopped.learner_log(0)).unwrap();
     assert!(log.contains("warmed the replay from 1 recording(s)"), "{log}");
-    assert!(log.contains(&format!("critic and Adam state it had before generation {resume_at}")), "{log}");
+    assert!(log.contains(&format!("critic and Adam state it had before learn job {first_job}")), "{log}");
 
     let got = outcome(&stopped);
     assert_eq!(got.1, expected.1, "metrics differ");

@@ -559,8 +559,9 @@ pub struct Summary {
     pub already_recorded: u64,
     /// Of `slabs`, those `replay --republish` published into the run.
     pub replayed_slabs: u64,
-    /// The generation of the snapshot it continued from (a resumed run).
-    pub critic_from_generation: Option<u32>,
+    /// The learn job before which the snapshot it last continued from was taken
+    /// (a restarted learner or a resumed run).
+    pub state_from_job: Option<u64>,
 }
 
 /// The learner's ports; heartbeats, run control and signals go through the link.
@@ -603,10 +604,8 @@ pub struct Learner {
     jobs_without_data: u64,
     /// Snapshots in the run directory (none for a learner made by `new`).
     snapshots: Option<Snapshots>,
-    /// The generation of the snapshot this learner continued from.
-    restored_from: Option<u32>,
-    /// The generation of the last job it finished.
-    last_job_generation: Option<u32>,
+    /// The learn job before which the snapshot it last continued from was taken.
+    restored_from: Option<u64>,
     /// What the warm-up read; said once, with the unseen slabs, at the first job.
     warm: WarmUp,
     told_unseen: bool,
@@ -621,7 +620,10 @@ impl Learner {
         let iox = transport::load_iceoryx_config(run_dir)?;
         let mut learner = Learner::new(&cfg, iox, learner_id, device)?;
         // An evolver resumed from an older periodic checkpoint needs an older snapshot.
-        learner.snapshots = Some(Snapshots::new(run_dir, learner_id, cfg.run.checkpoint_every as usize + 1));
+        // Back to the oldest checkpoint a resume can start from: a generation's k jobs
+        // for each generation since, and the state before them.
+        let keep = (cfg.run.checkpoint_every as usize + 1) * cfg.rl.k + 1;
+        learner.snapshots = Some(Snapshots::new(run_dir, learner_id, keep));
         // Before the first heartbeat: the evolver sends no job until we are warm.
         let warm = learner.warm_up(run_dir)?;
         if warm.slabs > 0 {
@@ -707,7 +709,6 @@ impl Learner {
             jobs_without_data: 0,
             snapshots: None,
             restored_from: None,
-            last_job_generation: None,
             warm: WarmUp::default(),
             told_unseen: false,
         })
@@ -765,7 +766,7 @@ impl Learner {
             jobs_without_data: self.jobs_without_data,
             already_recorded: self.ingest.already_recorded(),
             replayed_slabs: self.ingest.replayed(),
-            critic_from_generation: self.restored_from,
+            state_from_job: self.restored_from,
         }
     }
 
@@ -893,9 +894,9 @@ impl Learner {
     fn run_job(&mut self, job: &LearnJob) -> anyhow::Result<bool> {
         let start = Instant::now();
         if let Some(snapshots) = &mut self.snapshots {
-            if let Some(g) = snapshots.before_job(&mut self.ddpg, job.generation)? {
-                eprintln!("learner {}: continues with the critic and Adam state it had before generation {g}", self.id);
-                self.restored_from = Some(g);
+            if let Some(j) = snapshots.before_job(&mut self.ddpg, job.job_id)? {
+                eprintln!("learner {}: continues with the critic and Adam state it had before learn job {j} (job {} of generation {} in hand)", self.id, job.job_id, job.generation);
+                self.restored_from = Some(j);
             }
         }
         if !self.replay_for(job)? {
@@ -934,6 +935,11 @@ impl Learner {
                 JobOutcome::Abandoned => return Ok(false),
             }
         };
+        // Saved before the result goes out: the evolver moves on only with a job whose
+        // after-state a successor can find.
+        if let Some(snapshots) = &mut self.snapshots {
+            snapshots.after_job(&self.ddpg, job.job_id)?;
+        }
         let (run_id, learner_id) = (self.run_id, self.id);
         send_in_place(&self.wire.results, |r: &mut LearnResult| {
             r.run_id = run_id;
@@ -951,23 +957,16 @@ impl Learner {
                 None => r.params = job.params,
             }
         })?;
-        self.last_job_generation = Some(job.generation);
         self.wire.link.wake_evolver();
         Ok(true)
     }
 
-    /// Tells the evolver not to send us more work; queued jobs get re-issued. The
-    /// state after the last job done is saved for a resumed run.
+    /// Tells the evolver not to send us more work; queued jobs get re-issued.
     fn leave(&mut self) -> anyhow::Result<()> {
         // Slabs already delivered still count in the summary.
         self.ingest.receive(&self.wire.slabs)?;
         self.ingest.enter_all(&mut self.ddpg)?;
         self.tell_unseen();
-        if let (Some(snapshots), Some(g)) = (&mut self.snapshots, self.last_job_generation) {
-            if let Err(e) = snapshots.on_leaving(&self.ddpg, g) {
-                eprintln!("learner {}: cannot save its state on leaving: {e:#}", self.id);
-            }
-        }
         self.wire.link.beat.leaving = 1;
         self.heartbeat().context("send leaving heartbeat")
     }
@@ -1230,7 +1229,7 @@ mod tests {
         let job = learn_job(5, 3 * UPDATES_PER_CHUNK as u32);
         let mut first = job_ready_ddpg(Preset::AuthorsCode, 1);
         improved(train_job(&mut first, &learn_job(4, 12), 1, |_| Ok(true)).unwrap());
-        Snapshots::new(dir.path(), 0, 3).before_job(&mut first, 6).unwrap();
+        Snapshots::new(dir.path(), 0, 3).before_job(&mut first, 5).unwrap();
         // What it would have answered, from a twin.
         let mut twin = job_ready_ddpg(Preset::AuthorsCode, 9);
         twin.restore(&first.state().unwrap()).unwrap();
@@ -1242,7 +1241,7 @@ mod tests {
         drop(first);
         // A second learner, same id, other critic init: restores at its first job.
         let mut second = job_ready_ddpg(Preset::AuthorsCode, 2);
-        assert_eq!(Snapshots::new(dir.path(), 0, 3).before_job(&mut second, 6).unwrap(), Some(6));
+        assert_eq!(Snapshots::new(dir.path(), 0, 3).before_job(&mut second, 5).unwrap(), Some(5));
         let got = improved(train_job(&mut second, &job, 1, |_| Ok(true)).unwrap());
         assert!(got.iter().zip(&expected).all(|(x, y)| x.to_bits() == y.to_bits()), "the re-issued job's result differs");
     }

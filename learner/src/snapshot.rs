@@ -10,16 +10,15 @@
 //! `critic_adam.exp_avg_sq` (F32, flat in parameter order), `critic_adam.steps`
 //! (I64, one per tensor) and the same three `actor_adam.*` when present.
 //!
-//! A learner saves one before it trains on the first job of each generation:
-//! `RUN_DIR/learners/learner-<id>.before-gen-<G>.safetensors` holds what it had
-//! learned from generations 0..G; and one when it leaves between jobs (labelled
-//! for the generation after its last job: with one learner, the state after a
-//! whole generation, which a run resumed at the next generation needs). The
-//! evolver resumes at a generation boundary G; at its first job (of generation G)
-//! the learner loads the newest snapshot taken before G or at it. A few are kept,
-//! so that an evolver resumed from an older periodic checkpoint (after a kill -9)
-//! still finds one. Files are written atomically; one that cannot be read is passed
-//! over for the next older one.
+//! A learner saves one when it finishes each learn job, before its result goes out:
+//! `RUN_DIR/learners/learner-<id>.before-job-<J>.safetensors` holds its state before
+//! learn job J (after every job below J that it did), and one before its first job.
+//! Whenever the job in hand is not the one right after the job it finished (a
+//! learner restarted after kill -9, a run resumed from its checkpoint, a job
+//! re-issued after another learner died), it loads the newest snapshot taken at or
+//! before that job. A snapshot is 0.1 MB; enough are kept to reach back to the
+//! oldest checkpoint a resume can start from. Files are written atomically; one that
+//! cannot be read is passed over for the next older one.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -113,78 +112,80 @@ pub struct Snapshots {
     learner_id: u32,
     /// Snapshots kept per learner.
     keep: usize,
-    /// The generation of the last snapshot saved; None until the first job.
-    last_saved: Option<u32>,
+    /// The learn job whose "before" state the learner holds now; None until it
+    /// knows (a learner that just started).
+    holds_before: Option<u64>,
 }
 
 impl Snapshots {
     pub fn new(run_dir: &Path, learner_id: u32, keep: usize) -> Snapshots {
-        Snapshots { dir: run_dir.join(SNAPSHOT_DIR), learner_id, keep: keep.max(1), last_saved: None }
+        Snapshots { dir: run_dir.join(SNAPSHOT_DIR), learner_id, keep: keep.max(2), holds_before: None }
     }
 
     fn prefix(&self) -> String {
-        format!("learner-{}.before-gen-", self.learner_id)
+        format!("learner-{}.before-job-", self.learner_id)
     }
 
-    fn path(&self, generation: u32) -> PathBuf {
-        self.dir.join(format!("{}{generation}.safetensors", self.prefix()))
+    fn path(&self, job_id: u64) -> PathBuf {
+        self.dir.join(format!("{}{job_id}.safetensors", self.prefix()))
     }
 
-    /// This learner's snapshots, by generation, oldest first.
-    pub fn list(&self) -> Vec<(u32, PathBuf)> {
+    /// This learner's snapshots, by the learn job they come before, oldest first.
+    pub fn list(&self) -> Vec<(u64, PathBuf)> {
         let prefix = self.prefix();
-        let mut found: Vec<(u32, PathBuf)> = std::fs::read_dir(&self.dir)
+        let mut found: Vec<(u64, PathBuf)> = std::fs::read_dir(&self.dir)
             .into_iter()
             .flatten()
             .flatten()
             .filter_map(|e| {
                 let name = e.file_name().into_string().ok()?;
-                let generation = name.strip_prefix(&prefix)?.strip_suffix(".safetensors")?.parse().ok()?;
-                Some((generation, e.path()))
+                let job_id = name.strip_prefix(&prefix)?.strip_suffix(".safetensors")?.parse().ok()?;
+                Some((job_id, e.path()))
             })
             .collect();
         found.sort();
         found
     }
 
-    /// Call before training on a job of `generation`. The first call continues
-    /// from the newest readable snapshot taken at or before `generation`, if there
-    /// is one (returns its generation; an unreadable one is reported and passed
-    /// over); the first job of each newer generation saves one.
-    pub fn before_job(&mut self, ddpg: &mut Ddpg, generation: u32) -> anyhow::Result<Option<u32>> {
+    /// Call before training on learn job `job_id`. Unless the learner holds the state
+    /// it had right before this job (it finished the job before it), it continues
+    /// from the newest readable snapshot taken at or before this job, if there is
+    /// one (returns the job it was taken before; an unreadable one is reported and
+    /// passed over). A learner restarted after kill -9, or one whose run was
+    /// resumed, so goes on exactly where its predecessor was before the job; with
+    /// several learners, "before" counts only the jobs this learner did.
+    pub fn before_job(&mut self, ddpg: &mut Ddpg, job_id: u64) -> anyhow::Result<Option<u64>> {
         let mut restored = None;
-        // Only the first job looks (it is also the first to save).
-        if self.last_saved.is_none() {
-            for (g, path) in self.list().into_iter().rev().filter(|(g, _)| *g <= generation) {
+        if self.holds_before != Some(job_id) {
+            for (j, path) in self.list().into_iter().rev().filter(|(j, _)| *j <= job_id) {
                 match load(ddpg, &path) {
                     Ok(()) => {
-                        restored = Some(g);
+                        restored = Some(j);
                         break;
                     }
                     Err(e) => eprintln!("learner {}: passing over a snapshot it cannot load: {e:#}", self.learner_id),
                 }
             }
         }
-        if self.last_saved.is_none_or(|g| generation > g) {
-            self.save(ddpg, generation)?;
+        self.holds_before = Some(job_id);
+        if !self.path(job_id).exists() {
+            self.save(ddpg, job_id)?;
         }
         Ok(restored)
     }
 
-    /// Call when leaving between jobs, the last one done of `last_generation`: saves
-    /// the state as the one before `last_generation + 1` (unless one is saved already).
-    pub fn on_leaving(&mut self, ddpg: &Ddpg, last_generation: u32) -> anyhow::Result<()> {
-        let next = last_generation.saturating_add(1);
-        if self.last_saved.is_none_or(|g| next > g) {
-            self.save(ddpg, next)?;
-        }
+    /// Call once learn job `job_id` is done, before its result goes out: the state
+    /// now is the one before the next job, and is saved as such, so that whatever
+    /// happens to this process next, a successor can go on from it.
+    pub fn after_job(&mut self, ddpg: &Ddpg, job_id: u64) -> anyhow::Result<()> {
+        self.save(ddpg, job_id + 1)?;
+        self.holds_before = Some(job_id + 1);
         Ok(())
     }
 
-    fn save(&mut self, ddpg: &Ddpg, generation: u32) -> anyhow::Result<()> {
+    fn save(&mut self, ddpg: &Ddpg, before_job: u64) -> anyhow::Result<()> {
         std::fs::create_dir_all(&self.dir).with_context(|| format!("cannot create {}", self.dir.display()))?;
-        save(ddpg, &self.path(generation))?;
-        self.last_saved = Some(generation);
+        save(ddpg, &self.path(before_job))?;
         let all = self.list();
         for (_, old) in all.iter().take(all.len().saturating_sub(self.keep)) {
             let _ = std::fs::remove_file(old);
@@ -204,36 +205,45 @@ mod tests {
     }
 
     #[test]
-    fn continues_from_the_newest_snapshot_not_after_its_generation_and_keeps_a_few() {
+    fn a_learner_that_lost_its_place_continues_from_the_newest_snapshot_at_or_before_its_job() {
         let dir = tempfile::tempdir().unwrap();
-        let mut first = learner(1);
+        let mut first = trained(Preset::Paper, 1);
         let mut snaps = Snapshots::new(dir.path(), 7, 3);
-        // A fresh run: nothing to continue from; one snapshot per generation.
+        let policy = vec![0.01f32; shared::policy::PARAM_COUNT];
+        // A fresh run: nothing to continue from; the state before its first job is kept.
         assert_eq!(snaps.before_job(&mut first, 0).unwrap(), None);
-        for generation in [0, 1, 1, 2, 3, 4] {
-            snaps.before_job(&mut first, generation).unwrap();
+        let mut states = vec![first.state().unwrap()];
+        for job in 0..4 {
+            assert_eq!(snaps.before_job(&mut first, job).unwrap(), None, "job {job} follows the one it finished");
+            // As a learn job does: sampling seeded by the job.
+            first.reseed_sampling(job);
+            first.improve(&policy, [1.0, job as f32], 3).unwrap();
+            snaps.after_job(&first, job).unwrap();
+            states.push(first.state().unwrap());
         }
-        let kept: Vec<u32> = snaps.list().into_iter().map(|(g, _)| g).collect();
+        let kept: Vec<u64> = snaps.list().into_iter().map(|(j, _)| j).collect();
         assert_eq!(kept, [2, 3, 4]);
         // Another learner id has none of these.
         assert!(Snapshots::new(dir.path(), 8, 3).list().is_empty());
 
-        // Resumed at generation 3 (the evolver's checkpoint): snapshot 3, not 4.
-        let mut again = learner(2);
-        let mut resumed = Snapshots::new(dir.path(), 7, 3);
-        assert_eq!(resumed.before_job(&mut again, 3).unwrap(), Some(3));
-        assert_eq!(again.state().unwrap(), first.state().unwrap());
-        // Only the first job looks.
-        assert_eq!(resumed.before_job(&mut again, 4).unwrap(), None);
+        // Restarted (or resumed) at job 3: the state the first had before it.
+        let mut again = trained(Preset::Paper, 2);
+        let mut restarted = Snapshots::new(dir.path(), 7, 3);
+        assert_eq!(restarted.before_job(&mut again, 3).unwrap(), Some(3));
+        assert_eq!(again.state().unwrap(), states[3]);
+        // Its next job after finishing 3 needs nothing loaded.
+        again.reseed_sampling(3);
+        again.improve(&policy, [1.0, 3.0], 3).unwrap();
+        restarted.after_job(&again, 3).unwrap();
+        assert_eq!(restarted.before_job(&mut again, 4).unwrap(), None);
+        assert_eq!(again.state().unwrap(), states[4]);
+        // A job further on (another learner did 4..6): the newest at or before it.
+        assert_eq!(restarted.before_job(&mut again, 6).unwrap(), Some(4));
         // A damaged snapshot is passed over for the next older one.
-        let snapshot_4 = dir.path().join(SNAPSHOT_DIR).join("learner-7.before-gen-4.safetensors");
-        std::fs::write(&snapshot_4, b"not safetensors").unwrap();
-        assert_eq!(Snapshots::new(dir.path(), 7, 3).before_job(&mut learner(4), 4).unwrap(), Some(3));
-        // Resumed before every snapshot kept: a fresh critic.
-        let mut early = learner(3);
-        assert_eq!(Snapshots::new(dir.path(), 7, 3).before_job(&mut early, 1).unwrap(), None);
-        // Written atomically: no temp file is left beside them.
-        assert!(!dir.path().join(SNAPSHOT_DIR).read_dir().unwrap().any(|e| e.unwrap().path().extension().is_some_and(|x| x == "tmp")));
+        std::fs::write(dir.path().join(SNAPSHOT_DIR).join("learner-7.before-job-4.safetensors"), b"not safetensors").unwrap();
+        let mut third = trained(Preset::Paper, 3);
+        assert_eq!(Snapshots::new(dir.path(), 7, 3).before_job(&mut third, 4).unwrap(), Some(3));
+        assert_eq!(third.state().unwrap(), states[3]);
     }
 
     /// A learner with a replay of seeded random episodes, trained a little.
@@ -297,27 +307,5 @@ mod tests {
         let meta = Some(HashMap::from([(FORMAT_KEY.to_string(), FORMAT.to_string())]));
         let err = format!("{:#}", from_bytes(&safetensors::serialize(views, &meta).unwrap()).unwrap_err());
         assert!(err.contains("critic_adam is incomplete"), "{err}");
-    }
-
-    #[test]
-    fn leaving_saves_the_state_for_the_next_generation_once() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut ddpg = trained(Preset::Paper, 1);
-        let mut snaps = Snapshots::new(dir.path(), 2, 5);
-        snaps.before_job(&mut ddpg, 4).unwrap();
-        ddpg.improve(&vec![0.0; shared::policy::PARAM_COUNT], [1.0, 1.0], 3).unwrap();
-        snaps.on_leaving(&ddpg, 4).unwrap();
-        let kept: Vec<u32> = snaps.list().into_iter().map(|(g, _)| g).collect();
-        assert_eq!(kept, [4, 5]);
-        // A run resumed at generation 5 continues with the state after generation 4's jobs.
-        let mut resumed = trained(Preset::Paper, 3);
-        assert_eq!(Snapshots::new(dir.path(), 2, 5).before_job(&mut resumed, 5).unwrap(), Some(5));
-        assert_eq!(resumed.state().unwrap(), ddpg.state().unwrap());
-        // Leaving again after generation 4 (nothing new done) overwrites nothing newer.
-        let before = std::fs::read(dir.path().join(SNAPSHOT_DIR).join("learner-2.before-gen-5.safetensors")).unwrap();
-        let mut later = Snapshots::new(dir.path(), 2, 5);
-        later.before_job(&mut resumed, 5).unwrap();
-        later.on_leaving(&resumed, 4).unwrap();
-        assert_eq!(std::fs::read(dir.path().join(SNAPSHOT_DIR).join("learner-2.before-gen-5.safetensors")).unwrap(), before);
     }
 }
