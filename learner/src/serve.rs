@@ -82,6 +82,12 @@ pub const UPDATES_PER_CHUNK: usize = 10;
 /// is normally in our queue already; one that is not was lost (or published before
 /// this learner subscribed and never recorded).
 pub const MISSING_EPISODE_WAIT: Duration = Duration::from_secs(2);
+/// Episodes still missing after that were published before this learner subscribed
+/// (a learner restarted mid-run) or lost on the way: the recorder has them, and ends
+/// its open chunk within `max_chunk_age`, so the newest recording is read again for
+/// them for up to three chunk ages, every [`CATCH_UP_EVERY`].
+pub const CATCH_UP_WAIT: Duration = Duration::from_secs(15);
+pub const CATCH_UP_EVERY: Duration = Duration::from_millis(2500);
 /// Received episodes held back at most (~76 KB each): past this many (a learner in
 /// a run that sends it no job, e.g. NS-GA) the lowest job ids enter the replay
 /// early. A normal run holds about one generation; a warm-up, the episodes since
@@ -346,6 +352,11 @@ impl SlabIngest {
         self.missing_below(through) == 0
     }
 
+    /// Whether the replay still waits for the episode of `job_id` (below `through`).
+    pub fn wants(&self, job_id: u64, through: u64) -> bool {
+        job_id >= self.next_job && job_id < through && !self.pending.contains_key(&job_id)
+    }
+
     /// Job ids below `through`, not yet in the replay, not held.
     pub fn missing_below(&self, through: u64) -> u64 {
         let wanted = through.saturating_sub(self.next_job);
@@ -604,6 +615,8 @@ pub struct Learner {
     jobs_without_data: u64,
     /// Snapshots in the run directory (none for a learner made by `new`).
     snapshots: Option<Snapshots>,
+    /// The run directory, whose recordings hold what live slabs did not bring.
+    run_dir: Option<std::path::PathBuf>,
     /// The learn job before which the snapshot it last continued from was taken.
     restored_from: Option<u64>,
     /// What the warm-up read; said once, with the unseen slabs, at the first job.
@@ -624,6 +637,7 @@ impl Learner {
         // for each generation since, and the state before them.
         let keep = (cfg.run.checkpoint_every as usize + 1) * cfg.rl.k + 1;
         learner.snapshots = Some(Snapshots::new(run_dir, learner_id, keep));
+        learner.run_dir = Some(run_dir.to_path_buf());
         // Before the first heartbeat: the evolver sends no job until we are warm.
         let warm = learner.warm_up(run_dir)?;
         if warm.slabs > 0 {
@@ -708,6 +722,7 @@ impl Learner {
             diverged_jobs: 0,
             jobs_without_data: 0,
             snapshots: None,
+            run_dir: None,
             restored_from: None,
             warm: WarmUp::default(),
             told_unseen: false,
@@ -852,8 +867,14 @@ impl Learner {
             }
             let now = Instant::now();
             if now >= deadline {
+                if self.catch_up(job, through)? {
+                    break;
+                }
+                if self.wire.link.signalled() {
+                    return Ok(false);
+                }
                 eprintln!(
-                    "learner {}: job {} goes on without {} episode(s) of job ids below {through} that did not arrive within {MISSING_EPISODE_WAIT:?} (counted in missing_episodes)",
+                    "learner {}: job {} goes on without {} episode(s) of job ids below {through} that neither arrived within {MISSING_EPISODE_WAIT:?} nor reached the recording within {CATCH_UP_WAIT:?} (counted in missing_episodes)",
                     self.id,
                     job.job_id,
                     self.ingest.missing_below(through)
@@ -874,6 +895,46 @@ impl Learner {
         self.ingest.enter(&mut self.ddpg, through)?;
         self.tell_unseen();
         Ok(true)
+    }
+
+    /// Reads the episodes a job still waits for from the run's newest recording, again
+    /// every [`CATCH_UP_EVERY`] for up to [`CATCH_UP_WAIT`] (the recorder writes them
+    /// within a chunk age), taking live slabs and heartbeating meanwhile. True once
+    /// none is missing.
+    fn catch_up(&mut self, job: &LearnJob, through: u64) -> anyhow::Result<bool> {
+        let Some(newest) = self.run_dir.as_deref().map(recording::run_recordings).transpose()?.and_then(|paths| paths.last().cloned()) else {
+            return Ok(false);
+        };
+        let missing = self.ingest.missing_below(through);
+        eprintln!("learner {}: job {} waits for {missing} episode(s) below job {through} that live slabs did not bring; reading them from {}", self.id, job.job_id, newest.display());
+        let until = Instant::now() + CATCH_UP_WAIT;
+        loop {
+            if let Ok(recording) = Recording::open(&newest) {
+                for entry in recording.slabs() {
+                    let Ok(recorded) = entry else { break };
+                    let h = &recorded.slab.header;
+                    // Replayed slabs follow their own rule; the rest only where missing.
+                    if JobKind::from_u32(h.job_kind) == Some(JobKind::Replayed) || !self.ingest.wants(h.job_id, through) {
+                        continue;
+                    }
+                    self.ingest.offer(&recorded.slab, Source::Recorded { newest: false });
+                }
+            }
+            self.ingest.receive(&self.wire.slabs)?;
+            if self.ingest.ready(through) {
+                eprintln!("learner {}: job {} found the {missing} episode(s) it waited for", self.id, job.job_id);
+                return Ok(true);
+            }
+            if self.wire.link.signalled() || Instant::now() >= until {
+                return Ok(false);
+            }
+            let pause = Instant::now() + CATCH_UP_EVERY;
+            while Instant::now() < pause {
+                self.heartbeat_if_due()?;
+                wait_for_wake(&self.wire.wake_me, self.wire.link.ep.cfg.heartbeat());
+                self.ingest.receive(&self.wire.slabs)?;
+            }
+        }
     }
 
     /// Once, for a learner that came to a run already going (by its first job, when
