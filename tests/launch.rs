@@ -52,3 +52,33 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
         assert!(summary.contains("\"slabs\":180,") && summary.contains("\"lost_slabs\":0"), "{summary}");
     }
 }
+
+/// `launch/chaos.sh`, short: NS-GA and NS-RL runs under sim kills (half restarted
+/// under the same id), a learner kill, an evolver SIGSTOP past the peer timeout and an
+/// evolver kill -9 with a resume, each equal to its undisturbed twin at the end.
+#[test]
+fn a_short_chaos_soak_leaves_each_run_equal_to_its_undisturbed_twin() {
+    let _serial = serial();
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = Command::new(repo_root().join("launch/chaos.sh"))
+        .args(["--minutes", "1.2", "--fault-every", "5", "--generations", "60", "--out"])
+        .arg(out_dir.path().join("soak"))
+        .args(["--set", "ga.population=8", "--set", "ga.elites=2", "--set", "rl.k=3"])
+        .args(["--set", "ddpg.steps_per_improvement=20", "--set", "ddpg.batch_size=32", "--set", "transport.heartbeat_ms=100"])
+        .env("NSRL_SKIP_SETUP", "1")
+        .output()
+        .unwrap();
+    let log = stderr(&out);
+    let verdict: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or("{}")).unwrap();
+    assert!(out.status.success(), "{verdict}\n{log}");
+    assert_eq!(verdict["verdict"], "pass", "{log}");
+    // Every kind of fault was injected in each pair.
+    assert!(verdict["sim_kills"].as_u64().unwrap() >= 4, "{verdict}");
+    for kind in ["learner_kills", "evolver_stops"] {
+        assert!(verdict[kind].as_u64().unwrap() >= 1, "{kind}: {verdict}");
+    }
+    assert_eq!(verdict["evolver_kills"], 2, "{verdict}");
+    for run in verdict["runs"].as_array().unwrap() {
+        assert_eq!((run["equal"].as_bool(), run["leftovers"].as_u64(), run["generations"].as_u64()), (Some(true), Some(0), Some(60)), "{run}");
+    }
+}

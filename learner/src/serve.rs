@@ -50,7 +50,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use iceoryx2::config::Config;
-use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use serde::Serialize;
@@ -692,7 +691,7 @@ impl Learner {
         let name = format!("learner-{learner_id}");
         // Two learners with one id would be one peer to the evolver, which then
         // sends one's jobs to whichever reads first: refuse before joining.
-        if let Some(pid) = live_node_named(iox, &name)? {
+        if let Some(pid) = shared::worker_link::live_node_named(iox, &name)? {
             // The user's --learner-id: bad input (exit 2), not a runtime failure.
             return Err(shared::cli::bad_input(format!("learner id {learner_id} is taken in run {} (process {pid}); pick another --learner-id", run.hex())));
         }
@@ -1031,24 +1030,6 @@ impl Learner {
         self.wire.link.beat.leaving = 1;
         self.heartbeat().context("send leaving heartbeat")
     }
-}
-
-/// The process id of a live node of this run named `name`, if there is one.
-fn live_node_named(iox: &Config, name: &str) -> anyhow::Result<Option<u32>> {
-    let mut found = None;
-    Node::<ipc::Service>::list(iox, |state| {
-        if let NodeState::Alive(view) = &state {
-            if let Some(details) = view.details() {
-                if details.name().as_str() == name {
-                    found = Some(details.process_id().value() as u32);
-                    return CallbackProgression::Stop;
-                }
-            }
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow::anyhow!("cannot list iceoryx2 nodes: {e:?}"))?;
-    Ok(found)
 }
 
 #[cfg(test)]

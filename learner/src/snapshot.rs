@@ -200,10 +200,6 @@ mod tests {
     use shared::config::{DdpgConfig, Preset};
     use tch::Device;
 
-    fn learner(seed: u64) -> Ddpg {
-        Ddpg::new(DdpgConfig::preset(Preset::Paper), Device::Cpu, seed).unwrap()
-    }
-
     #[test]
     fn a_learner_that_lost_its_place_continues_from_the_newest_snapshot_at_or_before_its_job() {
         let dir = tempfile::tempdir().unwrap();

@@ -244,7 +244,7 @@ pub fn write_iceoryx_config(run_dir: &Path, run: RunId) -> anyhow::Result<PathBu
 pub fn load_iceoryx_config(run_dir: &Path) -> anyhow::Result<&'static Config> {
     let path = run_dir.join(ICEORYX_CONFIG_FILE);
     if !path.exists() {
-        bail!("{} does not exist: is {} a run directory of a started run?", path.display(), run_dir.display());
+        return Err(crate::cli::bad_input(format!("{} does not exist: is {} a run directory of a started run?", path.display(), run_dir.display())));
     }
     let file = FilePath::new(path.to_string_lossy().as_bytes()).map_err(|e| anyhow::anyhow!("bad config path {}: {e:?}", path.display()))?;
     let config = Config::setup_global_config_from_file(&file).map_err(|e| anyhow::anyhow!("cannot load {}: {e:?}", path.display()))?;

@@ -209,7 +209,8 @@ mod tests {
     #[test]
     fn slab_headers_out_of_range_or_not_finite_are_refused() {
         assert_eq!(slab_header(&good_header()), Ok(()));
-        let cases: [(fn(&mut SlabHeader), &str); 8] = [
+        type Spoil = fn(&mut SlabHeader);
+        let cases: [(Spoil, &str); 8] = [
             (|h| h.steps = 501, "501 steps"),
             (|h| h.job_kind = 0, "job kind"),
             (|h| h.env = 9, "env code"),

@@ -480,7 +480,7 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
             return Err(e);
         }
     };
-    let peer_timeout_ms = recorder.link.ep.cfg.peer_timeout_ms;
+    let grace_ms = recorder.link.ep.cfg.evolver_grace_ms;
     let report = recorder.close(exit)?;
     eprintln!(
         "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}; refused {} bad slabs and {} bad population members",
@@ -500,7 +500,9 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
     );
     println!("{}", serde_json::to_string(&report)?);
     if exit == Exit::EvolverSilent {
-        bail!("the evolver went silent (no run control for {peer_timeout_ms} ms); the recording is closed");
+        bail!(
+            "the evolver died or stayed silent past the grace (transport.evolver_grace_ms = {grace_ms}); the recording is closed"
+        );
     }
     Ok(())
 }
