@@ -20,8 +20,9 @@ options:
   --minutes M        length of the soak: half for the NS-GA pair, half for the
                      NS-RL pair (default 30)
   --fault-every S    seconds between two sim kills (default 20)
-  --generations G    generations of each run (default: enough to outlast its
-                     half of the soak at the default population, 2 per minute)
+  --generations G    generations of each run (default: one per 6 s of its share
+                     of the soak, which outlasts it at the default population on
+                     2 cores; faults stop when the window or the run ends)
   --env ENV          ant-maze (default), ant-push or ant-fall
   --seed S           seed of every run (default 1)
   --sims N           sims per run (default 2)
@@ -70,7 +71,8 @@ read -r -a pairs <<<"${algos//,/ }"
 # Each pair gets its share of the soak.
 window=$(awk -v m="$minutes" -v n="${#pairs[@]}" 'BEGIN { printf "%d", m * 60 / n }')
 [ "$window" -ge 4 ] || die "--minutes $minutes leaves under 4 s per pair"
-[ -n "$generations" ] || generations=$(( window / 30 + 10 ))
+# A generation of the default population takes 6-9 s here with the twin beside it.
+[ -n "$generations" ] || generations=$(( window / 6 + 10 ))
 
 [ "${NSRL_SKIP_SETUP:-0}" = 1 ] || "$root/launch/setup.sh"
 if [ -z "$out" ]; then out=$(mktemp -d "${TMPDIR:-/tmp}/nsrl-chaos.XXXXXX"); fi

@@ -115,7 +115,53 @@ const ROWS: &[Row] = &[
         .after(resumable)
         .creates_nothing_at("{dir}/run/logs"),
     row("run.sh: resume nothing", "run.sh --resume {dir}/none", 2, "is not a run directory"),
+    // Files another tool or a crash left (item 3, 8): a clear line, never an abort.
+    row("not an MCAP file", "replay --check {dir}/bad.mcap", 2, "not an MCAP file").after(garbage_mcap),
+    row("a record claiming 2^62 bytes", "replay --check {dir}/big.mcap", 0, "the last 73 bytes (an unfinished chunk or index) are lost").after(oversized_mcap),
+    // Run directories on a shared machine (item 7).
+    row("run dir writable by others", "evolver init --env ant-maze --run-dir {dir}/open", 2, "is writable by other users (mode 777)").after(open_dir),
+    row("run dir of another user", "evolver init --env ant-maze --run-dir {dir}/theirs", 2, "belongs to uid 65534, not to this user").after(others_dir),
+    // Runs that cannot start as asked.
+    row("no iceoryx2.toml", "sim-pool serve --run-dir {dir}/run", 2, "iceoryx2.toml does not exist").after(without_iceoryx_config),
+    row("a second start of a run", "evolver run --run-dir {dir}/run", 2, "has already run (checkpoint.json exists); continue it with --resume").after(resumable),
+    row("a corrupt checkpoint", "evolver run --resume --run-dir {dir}/run", 2, "checkpoint.json is corrupt").after(resumable),
+    // A runtime failure is exit 1, not 2 (item 8).
+    row("a full disk", "sim-pool rollout --env ant-maze --seed 1 --random --out /dev/full", 1, "No space left on device"),
 ];
+
+fn garbage_mcap(dir: &Path) {
+    std::fs::write(dir.join("bad.mcap"), b"garbage, not a recording").unwrap();
+}
+
+/// The MCAP magic, an empty header record, then a chunk record whose length field
+/// claims 2^62 bytes (a reader that believed it would allocate that much), unclosed.
+fn oversized_mcap(dir: &Path) {
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.push(0x01);
+    bytes.extend(8u64.to_le_bytes());
+    bytes.extend([0u8; 8]);
+    bytes.push(0x06);
+    bytes.extend((1u64 << 62).to_le_bytes());
+    bytes.extend([0u8; 64]);
+    std::fs::write(dir.join("big.mcap"), bytes).unwrap();
+}
+
+fn open_dir(dir: &Path) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::create_dir(dir.join("open")).unwrap();
+    std::fs::set_permissions(dir.join("open"), std::fs::Permissions::from_mode(0o777)).unwrap();
+}
+
+/// A directory of uid 65534 (the tests run as root, as CI does).
+fn others_dir(dir: &Path) {
+    std::fs::create_dir(dir.join("theirs")).unwrap();
+    std::os::unix::fs::chown(dir.join("theirs"), Some(65534), None).unwrap();
+}
+
+fn without_iceoryx_config(dir: &Path) {
+    initialised(dir);
+    std::fs::remove_file(dir.join("run/iceoryx2.toml")).unwrap();
+}
 
 fn nothing(_: &Path) {}
 
