@@ -380,10 +380,14 @@ impl SlabIngest {
     }
 
     /// Everything held enters the replay (a learner leaving, so its summary counts
-    /// all it took).
+    /// all it took). The gaps between are jobs no job of ours waited for (still in
+    /// flight when the run stopped): not missing.
     pub fn enter_all(&mut self, ddpg: &mut Ddpg) -> anyhow::Result<()> {
         let through = self.pending.keys().next_back().map_or(self.next_job, |last| last + 1);
-        self.enter(ddpg, through)
+        let missing = self.missing;
+        self.enter(ddpg, through)?;
+        self.missing = missing;
+        Ok(())
     }
 
     /// Past [`MAX_PENDING_EPISODES`] held, the lowest job ids enter now (call
