@@ -55,8 +55,9 @@ wheel_of() {
   echo "$whl"
 }
 
-# install SPEC...: make .deps/site hold exactly these packages. pip --target replaces
-# whole top-level folders (the nvidia/ namespace is shared), so all go in one pip call.
+# install_all PACKAGE==VERSION...: make .deps/site hold exactly these packages.
+# pip --target replaces whole top-level folders (the nvidia/ namespace is shared),
+# so all go in one pip call.
 install_all() {
   local spec name version files=()
   for spec in "$@"; do files+=("$(wheel_of "$spec")"); done

@@ -1,4 +1,4 @@
-//! The GA of SPEC.md §4: elitism, binary tournaments on novelty, mutation, no crossover.
+//! The GA of docs/reference.md#ga: elitism, binary tournaments on novelty, mutation, no crossover.
 //!
 //! A generation loop reads:
 //!

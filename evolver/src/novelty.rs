@@ -1,4 +1,4 @@
-//! The novelty archive (SPEC.md §3).
+//! The novelty archive (docs/reference.md#novelty).
 //!
 //! A behaviour characteristic (BC) is the torso's final (x, y) after the 500-step
 //! episode, kept as `[f64; 2]`: MuJoCo computes positions in f64, and distance sums

@@ -1,5 +1,6 @@
-//! The generation loop of NS-RL, mirroring the paper's Algorithm 1 (SPEC.md §4-5).
-//! NS-GA is the same loop without the improvement step (lines 13-31).
+//! The generation loop of NS-RL, mirroring the paper's Algorithm 1
+//! (docs/reference.md#ga, #rl-step). NS-GA is the same loop without the
+//! improvement step (lines 13-31).
 //!
 //! Where the other baselines go: [`Search::run`] owns what every method shares (the
 //! generation count, stopping at the goal, checkpoints, interrupts) and

@@ -30,7 +30,7 @@ const fn paper(env: EnvName, method: &'static str, episodes: f64, generations: f
     PaperResult { env, method, episodes, generations, wall_s }
 }
 
-/// Table 1 of the paper and its wall-clock times to goal (SPEC.md §7).
+/// Table 1 of the paper and its wall-clock times to goal (docs/reference.md#table-1).
 pub const TABLE_1: [PaperResult; 12] = [
     paper(EnvName::AntMaze, "NS-GA", 33_290.0, 665.8, 20_573.0),
     paper(EnvName::AntMaze, "NS-LC", 36_190.0, 723.8, 23_632.0),

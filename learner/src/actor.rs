@@ -1,4 +1,4 @@
-//! The policy MLP of SPEC.md §2 in tch, in exactly `shared::policy`'s flat layout:
+//! The policy MLP of docs/reference.md#policy in tch, in exactly `shared::policy`'s flat layout:
 //! W1[30x64] row-major with one row per input (y = x W + b), b1[64], W2[64x64],
 //! b2[64], W3[64x8], b3[8]; ReLU, ReLU, then ACTION_BOUND * tanh. A policy moves
 //! between the plain-Rust evaluator and this actor as 6664 floats, unchanged.

@@ -1,4 +1,4 @@
-//! The goal-conditioned critic of SPEC.md §5 (a UVFA): Q(s[30], a[8], g[2]) ->
+//! The goal-conditioned critic of docs/reference.md#ddpg (a UVFA): Q(s[30], a[8], g[2]) ->
 //! 64 -> 64 (ReLU) -> 1. Initialised as the authors' code does (TF slim's
 //! defaults): Xavier-uniform weights, zero biases. The weights are drawn from the
 //! caller's seeded RNG, not torch's global generator, so two critics made from

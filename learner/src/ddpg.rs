@@ -1,5 +1,5 @@
-//! The NS-RL improvement step (SPEC.md §5, Algorithm 1 lines 14-24): goal-conditioned
-//! DDPG over the replay buffer.
+//! The NS-RL improvement step (docs/reference.md#rl-step, Algorithm 1 lines 14-24):
+//! goal-conditioned DDPG over the replay buffer.
 //!
 //! One critic, one target critic and their Adam state live for the whole run
 //! (a UVFA: the goal is an input, so one critic serves every generation's goal).

@@ -1,4 +1,4 @@
-//! The learner: NS-RL's goal-conditioned DDPG (SPEC.md §5) in tch.
+//! The learner: NS-RL's goal-conditioned DDPG (docs/reference.md#ddpg) in tch.
 //!
 //! - [`actor`]: the policy MLP in `shared::policy`'s flat layout, as tch tensors.
 //! - [`critic`]: the UVFA critic Q(s, a, g).

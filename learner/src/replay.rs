@@ -3,7 +3,7 @@
 //! tensors. Two RNGs: the reservoir's (KeepAll once full), consumed only by pushes,
 //! so the same episodes pushed in the same order give the same buffer; and the
 //! sampler's, which a learn job seeds afresh ([`ReplayBuffer::reseed_sampling`]). Rewards are not stored: they depend on the goal, which changes every
-//! generation, so the update computes them from s' (SPEC.md §5).
+//! generation, so the update computes them from s' (docs/reference.md#ddpg).
 
 use anyhow::ensure;
 use rand::{Rng, SeedableRng};

@@ -1,4 +1,4 @@
-//! `learner serve`: one learner process of a run (SPEC.md §5). It keeps the run's
+//! `learner serve`: one learner process of a run (docs/reference.md#rl-step). It keeps the run's
 //! replay buffer, fed straight from the trajectory slabs in shared memory, and
 //! answers the evolver's improvement jobs: copy the policy into the actor, run M
 //! DDPG updates towards the job's goal, publish the improved policy.

@@ -1,4 +1,4 @@
-//! The policy MLP of SPEC.md §2, evaluated in plain Rust.
+//! The policy MLP of docs/reference.md#policy, evaluated in plain Rust.
 //!
 //! 30 -> 64 -> 64 -> 8, ReLU, ReLU, then ACTION_BOUND * tanh. Parameters are one
 //! flat vector in the order W1[30x64], b1[64], W2[64x64], b2[64], W3[64x8], b3[8],

@@ -1,5 +1,5 @@
 //! One Ant environment on MuJoCo: seeded reset, 5 physics steps per action, the
-//! 30-float observation of SPEC.md §1.
+//! 30-float observation of docs/reference.md#observation.
 
 use std::sync::Arc;
 
@@ -176,8 +176,9 @@ mod tests {
         [view.pos[0], view.pos[1], view.pos[2]]
     }
 
-    /// (x, y) of the cell centres of SPEC.md's layouts, typed in by hand: every cell that
-    /// must hold a wall box, row by row (cell size 8, start cell at the origin).
+    /// (x, y) of the cell centres of the layouts in docs/reference.md#mazes, typed in
+    /// by hand: every cell that must hold a wall box, row by row (cell size 8, start
+    /// cell at the origin).
     fn spec_wall_centres(name: EnvName) -> Vec<[f64; 2]> {
         let grid: &[(f64, &[f64])] = match name {
             // 11111 / 1r001 / 11101 / 10001 / 11111, start at row 1 col 1.

@@ -1,4 +1,4 @@
-//! EnvSpec -> MJCF. The ant body is HIRO's (SPEC.md §1); the maze around it comes
+//! EnvSpec -> MJCF. The ant body is HIRO's (docs/reference.md#ant-body); the maze around it comes
 //! from the spec's layout: walls, platforms, movable blocks, chasm.
 
 use std::fmt::Write;

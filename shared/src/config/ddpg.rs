@@ -1,4 +1,4 @@
-//! Every DDPG hyperparameter of the NS-RL improvement step (SPEC.md §5), with the
+//! Every DDPG hyperparameter of the NS-RL improvement step (docs/reference.md#ddpg), with the
 //! two named presets: `paper` (the paper's text, the default) and `authors-code`
 //! (the authors' published TF1 code). Nothing else in the crate hard-codes any of
 //! these numbers.
@@ -21,7 +21,7 @@ pub enum RewardBonus {
     /// A fixed b.
     Constant(f32),
     /// b = ||g - start||: the paper calls b "the distance to the target BC" and
-    /// every environment starts the ant at the origin (SPEC.md §1 centres the
+    /// every environment starts the ant at the origin (docs/reference.md#mazes centres the
     /// maze on the start cell), so b = ||g||. With it, r > 0 exactly when s' is
     /// closer to the goal than the start is.
     GoalDistance,
@@ -79,7 +79,7 @@ pub struct DdpgConfig {
     pub reset_actor_optimizer: bool,
 }
 
-/// Both presets share these (SPEC.md §5: gamma 0.99 in both; M = 100, the
+/// Both presets share these (docs/reference.md#presets: gamma 0.99 in both; M = 100, the
 /// paper's "100 steps of gradient update").
 const GAMMA: f64 = 0.99;
 const STEPS_PER_IMPROVEMENT: usize = 100;

@@ -1,4 +1,4 @@
-//! Typed settings of the novelty archive and the GA (SPEC.md §3, §4).
+//! Typed settings of the novelty archive and the GA (docs/reference.md#novelty, #ga).
 //!
 //! Where the paper and the authors' code disagree there is one [`Preset`] each;
 //! `paper` is the default. Every number the evolver's operators use is a field
@@ -21,7 +21,7 @@ pub enum Mutation {
     Additive { sigma: f64 },
 }
 
-/// The GA of SPEC.md §4 (no crossover).
+/// The GA of docs/reference.md#ga (no crossover).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GaConfig {
@@ -45,7 +45,7 @@ pub struct GaConfig {
 /// unmutated, re-measured under new reset noise, which elitism alone does not give.
 pub const PAPER_MUTATION_PROB: f64 = 0.9;
 
-/// SPEC.md §4: a reasonable start for genes initialised N(0, 0.3^2).
+/// Ours (docs/reference.md#open): a reasonable start for genes initialised N(0, 0.3^2).
 pub const PAPER_MUTATION_SIGMA: f64 = 0.05;
 
 impl GaConfig {
@@ -120,7 +120,7 @@ impl Default for GaConfig {
     }
 }
 
-/// Novelty = mean distance to the `k` nearest archive BCs (SPEC.md §3).
+/// Novelty = mean distance to the `k` nearest archive BCs (docs/reference.md#novelty).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NoveltyConfig {

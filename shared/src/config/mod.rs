@@ -2,8 +2,8 @@
 //! expanded) as `RUN_DIR/config.toml`, which every process of the run reads.
 //!
 //! - [`preset`]: `paper` (default) and `authors-code`.
-//! - [`ga`]: the GA and novelty settings (SPEC.md §3-4).
-//! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (SPEC.md §5).
+//! - [`ga`]: the GA and novelty settings (docs/reference.md#novelty, #ga).
+//! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (docs/reference.md#rl-step).
 //! - [`RunSection`] and [`crate::transport::TransportConfig`]: the run and its plumbing.
 
 pub mod ddpg;

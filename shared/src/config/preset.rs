@@ -1,4 +1,4 @@
-//! The named presets: where the paper and its authors' code disagree (SPEC.md),
+//! The named presets: where the paper and its authors' code disagree (docs/reference.md#presets),
 //! each source is one preset; `paper` is the default.
 
 use std::fmt;

@@ -1,4 +1,4 @@
-//! NS-RL's improvement step (Algorithm 1, lines 13-31; SPEC.md §5), beside the DDPG
+//! NS-RL's improvement step (Algorithm 1, lines 13-31; docs/reference.md#rl-step), beside the DDPG
 //! that does the training.
 
 use serde::{Deserialize, Serialize};

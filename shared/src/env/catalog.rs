@@ -1,4 +1,4 @@
-//! The three environments of the paper, as data (SPEC.md §1).
+//! The three environments of the paper, as data (docs/reference.md#envs).
 
 use std::fmt;
 use std::str::FromStr;
@@ -109,7 +109,8 @@ mod tests {
     use super::*;
     use crate::env::{Cell, CellBox};
 
-    // Facts below are typed in from SPEC.md §1, independently of the layout strings above.
+    // Facts below are typed in from docs/reference.md#mazes, independently of the
+    // layout strings above.
 
     fn centers(boxes: &[CellBox]) -> Vec<[f64; 3]> {
         let mut c: Vec<[f64; 3]> = boxes.iter().map(|b| b.geom.center).collect();

@@ -1,4 +1,4 @@
-//! The Ant environments of HIRO (SPEC.md §1) as data. `sim-pool` turns an
+//! The Ant environments of HIRO (docs/reference.md#envs) as data. `sim-pool` turns an
 //! [`EnvSpec`] into MJCF; the evolver and learner use the same spec for goals,
 //! success and the maze picture.
 
