@@ -106,6 +106,10 @@ start_learner() { # RUN_DIR
   "$bin/learner" serve --run-dir "$1" --learner-id 0 --device cpu >>"$1/logs/learner-0.log" 2>&1 &
   learner_pid=$!; all_pids+=($!)
 }
+start_recorder() { # RUN_DIR
+  "$bin/recorder" --run-dir "$1" >>"$1/logs/recorder.log" 2>&1 &
+  recorder_pid=$!; all_pids+=($!)
+}
 start_evolver() { # RUN_DIR ALGO [--resume]
   local expect=(--expect-recorder --expect-learners "$([ "$2" = ns-rl ] && echo 1 || echo 0)")
   "$bin/evolver" run --run-dir "$1" ${3:+"$3"} "${expect[@]}" >>"$1/result.json" 2>>"$1/logs/evolver.log" &
@@ -122,8 +126,7 @@ start_run() { # RUN_DIR ALGO
   for ((i = 0; i < sims; i++)); do start_sim "$1" "$i"; done
   learner_pid=
   [ "$2" = ns-rl ] && start_learner "$1"
-  "$bin/recorder" --run-dir "$1" >>"$1/logs/recorder.log" 2>&1 &
-  recorder_pid=$!; all_pids+=($!)
+  start_recorder "$1"
   start_evolver "$1" "$2"
 }
 
@@ -140,8 +143,7 @@ resume_run() { # RUN_DIR ALGO
   sim_pid=()
   for id in "${ids[@]}"; do start_sim "$1" "$id"; done
   [ "$2" = ns-rl ] && start_learner "$1"
-  "$bin/recorder" --run-dir "$1" >>"$1/logs/recorder.log" 2>&1 &
-  recorder_pid=$!; all_pids+=($!)
+  start_recorder "$1"
   start_evolver "$1" "$2" --resume
 }
 

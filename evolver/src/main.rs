@@ -84,9 +84,6 @@ struct Expected {
     join_timeout_s: f64,
 }
 
-/// How often the evolver says whom it still waits for.
-const WAITING_REPORT_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
-
 /// Waits until the expected learners and recorder have joined (sent a heartbeat:
 /// their subscribers exist by then, so they see every slab from here on).
 fn wait_for_expected(hub: &mut Hub, expected: Expected, run_dir: &std::path::Path) -> anyhow::Result<()> {
@@ -116,7 +113,7 @@ fn wait_for_expected(hub: &mut Hub, expected: Expected, run_dir: &std::path::Pat
                 run_dir.join("logs").display()
             );
         }
-        if last_report.elapsed() >= WAITING_REPORT_EVERY {
+        if last_report.elapsed() >= evolver::hub::WAIT_REPORT_EVERY {
             eprintln!("waiting {:.0} s for the run's processes to join: {} so far", waited.as_secs_f64(), still.join(", "));
             last_report = std::time::Instant::now();
         }

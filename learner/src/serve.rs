@@ -365,8 +365,14 @@ impl SlabIngest {
     /// Puts the held episodes of job ids below `through` into the replay in job-id
     /// order (those not held are counted missing), then the replayed ones.
     pub fn enter(&mut self, ddpg: &mut Ddpg, through: u64) -> anyhow::Result<()> {
+        self.missing += self.missing_below(through);
+        self.push_through(ddpg, through)
+    }
+
+    /// Puts the held episodes of job ids below `through` into the replay in job-id
+    /// order, then the replayed ones; counts nothing missing.
+    fn push_through(&mut self, ddpg: &mut Ddpg, through: u64) -> anyhow::Result<()> {
         if through > self.next_job {
-            self.missing += self.missing_below(through);
             let rest = self.pending.split_off(&through);
             for (_, e) in std::mem::replace(&mut self.pending, rest) {
                 ddpg.push_episode(&e.obs, &e.act)?;
@@ -384,10 +390,7 @@ impl SlabIngest {
     /// flight when the run stopped): not missing.
     pub fn enter_all(&mut self, ddpg: &mut Ddpg) -> anyhow::Result<()> {
         let through = self.pending.keys().next_back().map_or(self.next_job, |last| last + 1);
-        let missing = self.missing;
-        self.enter(ddpg, through)?;
-        self.missing = missing;
-        Ok(())
+        self.push_through(ddpg, through)
     }
 
     /// Past [`MAX_PENDING_EPISODES`] held, the lowest job ids enter now (call
