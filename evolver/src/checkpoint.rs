@@ -1,116 +1,25 @@
 //! Checkpoints: everything the generation loop needs to continue as if it had never
-//! stopped (population, archive, RNG position, counters). Written every
+//! stopped: the common part (counters, archive, RNG position) and the search
+//! method's own state (its population, meta-population, optimiser moments...),
+//! flattened into one JSON object. Written every
 //! `run.checkpoint_every` generations and when the run is interrupted (generation 0
 //! included), durably and atomically, the one before kept as `checkpoint.prev.json`:
 //! a resume whose newest checkpoint is unreadable goes on from the previous one.
 //!
-//! JSON has no infinities or NaN (serde_json writes them as `null`, which then does
-//! not load: a run interrupted before any goal distance was seen had `+inf`), so every
-//! float of a checkpoint is written as a number when finite and as "inf", "-inf" or
-//! "nan" when not.
+//! Every float is kept with shared::json_float: a run interrupted before any goal
+//! distance was seen has `+inf`, which plain JSON cannot hold.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use rand_chacha::ChaCha8Rng;
-use serde::{de, Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use shared::cli::OrBadInput;
+use shared::json_float::{JsonF32, JsonF64};
 use shared::policy::Policy;
+pub use shared::run_dir::{Progress, CHECKPOINT_FILE, PREVIOUS_CHECKPOINT_FILE, UNREADABLE_CHECKPOINT_FILE};
 
 use crate::novelty::{ArchiveEntry, Origin};
-
-pub const CHECKPOINT_FILE: &str = "checkpoint.json";
-/// The checkpoint before the newest, for a resume whose newest is unreadable.
-pub const PREVIOUS_CHECKPOINT_FILE: &str = "checkpoint.prev.json";
-/// Where an unreadable newest checkpoint is moved when a resume falls back on the
-/// previous one: kept for a look, out of the way of the next save.
-pub const UNREADABLE_CHECKPOINT_FILE: &str = "checkpoint.unreadable.json";
-
-/// Names of the non-finite floats in a checkpoint.
-const INFINITY: &str = "inf";
-const NEG_INFINITY: &str = "-inf";
-const NAN: &str = "nan";
-
-/// A float that survives JSON whatever its value: finite ones as numbers (bit for
-/// bit, with serde_json's float_roundtrip), the others by name.
-macro_rules! json_float {
-    ($name:ident, $float:ty, $serialize:ident) => {
-        #[derive(Clone, Copy, Debug)]
-        struct $name($float);
-
-        impl PartialEq for $name {
-            /// Bit equality, so NaN equals itself and a round trip can be checked exactly.
-            fn eq(&self, other: &Self) -> bool {
-                self.0.to_bits() == other.0.to_bits() || (self.0.is_nan() && other.0.is_nan())
-            }
-        }
-
-        impl Serialize for $name {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                match self.0 {
-                    v if v.is_finite() => s.$serialize(v),
-                    v if v.is_nan() => s.serialize_str(NAN),
-                    v if v > 0.0 => s.serialize_str(INFINITY),
-                    _ => s.serialize_str(NEG_INFINITY),
-                }
-            }
-        }
-
-        impl<'de> Deserialize<'de> for $name {
-            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-                d.deserialize_any(FloatVisitor).map(|v| $name(v as $float))
-            }
-        }
-    };
-}
-
-json_float!(JsonF64, f64, serialize_f64);
-json_float!(JsonF32, f32, serialize_f32);
-
-struct FloatVisitor;
-
-impl de::Visitor<'_> for FloatVisitor {
-    type Value = f64;
-
-    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-        write!(f, "a number or one of \"{INFINITY}\", \"{NEG_INFINITY}\", \"{NAN}\"")
-    }
-
-    fn visit_f64<E: de::Error>(self, v: f64) -> Result<f64, E> {
-        Ok(v)
-    }
-
-    fn visit_u64<E: de::Error>(self, v: u64) -> Result<f64, E> {
-        Ok(v as f64)
-    }
-
-    fn visit_i64<E: de::Error>(self, v: i64) -> Result<f64, E> {
-        Ok(v as f64)
-    }
-
-    fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
-        match v {
-            INFINITY => Ok(f64::INFINITY),
-            NEG_INFINITY => Ok(f64::NEG_INFINITY),
-            NAN => Ok(f64::NAN),
-            _ => Err(E::invalid_value(de::Unexpected::Str(v), &self)),
-        }
-    }
-}
-
-/// `#[serde(with)]` for an f64 field.
-mod any_f64 {
-    use super::*;
-
-    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
-        JsonF64(*v).serialize(s)
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-        JsonF64::deserialize(d).map(|v| v.0)
-    }
-}
 
 /// An archive point as a checkpoint holds it (the same fields as [`ArchiveEntry`]).
 #[derive(Serialize, Deserialize)]
@@ -166,105 +75,91 @@ impl RngState {
     }
 }
 
+/// A population member as a checkpoint holds it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct SavedIndividual {
+pub struct SavedIndividual {
     id: u64,
     origin: Origin,
     params: Vec<JsonF32>,
 }
 
-/// The loop's state between two generations.
+impl SavedIndividual {
+    pub fn of(i: &Individual) -> SavedIndividual {
+        SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect() }
+    }
+
+    pub fn restore(&self) -> anyhow::Result<Individual> {
+        Ok(Individual { policy: Policy::from_params(self.params.iter().map(|p| p.0).collect())?, origin: self.origin, id: self.id })
+    }
+
+    pub fn all(population: &[Individual]) -> Vec<SavedIndividual> {
+        population.iter().map(SavedIndividual::of).collect()
+    }
+
+    pub fn restore_all(saved: &[SavedIndividual]) -> anyhow::Result<Vec<Individual>> {
+        saved.iter().map(SavedIndividual::restore).collect()
+    }
+}
+
+/// The loop's state between two generations: the common part, then the method's
+/// own (`S`), in one JSON object.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Checkpoint {
-    /// The next generation to run.
-    pub generation: u32,
-    population: Vec<SavedIndividual>,
+pub struct Checkpoint<S> {
+    #[serde(flatten)]
+    pub progress: Progress,
     #[serde(with = "saved_archive")]
     pub archive: Vec<ArchiveEntry>,
     pub rng: RngState,
-    pub next_policy_id: u64,
-    pub next_sim_job: u64,
-    pub next_learn_job: u64,
-    pub episodes: u64,
-    pub env_steps: u64,
-    /// `+inf` until a goal distance is seen.
-    #[serde(with = "any_f64")]
-    pub best_goal_distance: f64,
-    pub reached: bool,
-    /// Wall time of the run before this checkpoint.
-    #[serde(with = "any_f64")]
-    pub wall_s: f64,
-    /// Lines of metrics.jsonl and rows of archive.csv that belong to the generations before `generation`.
-    pub metrics_lines: usize,
-    pub archive_rows: usize,
+    #[serde(flatten)]
+    pub method: S,
 }
 
-impl Checkpoint {
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        generation: u32,
-        population: &[Individual],
-        archive: &[ArchiveEntry],
-        rng: &ChaCha8Rng,
-        next_policy_id: u64,
-        next_sim_job: u64,
-        next_learn_job: u64,
-        episodes: u64,
-        env_steps: u64,
-        best_goal_distance: f64,
-        reached: bool,
-        wall_s: f64,
-        archive_rows: usize,
-    ) -> Checkpoint {
-        Checkpoint {
-            generation,
-            population: population.iter().map(|i| SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect() }).collect(),
-            archive: archive.to_vec(),
-            rng: RngState::of(rng),
-            next_policy_id,
-            next_sim_job,
-            next_learn_job,
-            episodes,
-            env_steps,
-            best_goal_distance,
-            reached,
-            wall_s,
-            metrics_lines: generation as usize,
-            archive_rows,
-        }
-    }
-
-    pub fn population(&self) -> anyhow::Result<Vec<Individual>> {
-        self.population
-            .iter()
-            .map(|s| Ok(Individual { policy: Policy::from_params(s.params.iter().map(|p| p.0).collect())?, origin: s.origin, id: s.id }))
-            .collect()
-    }
-
-    fn path(run_dir: &Path) -> PathBuf {
-        run_dir.join(CHECKPOINT_FILE)
-    }
-
-    /// Whether the run has checkpointed: it has run and can only be resumed.
-    pub fn exists(run_dir: &Path) -> bool {
-        Checkpoint::path(run_dir).exists() || run_dir.join(PREVIOUS_CHECKPOINT_FILE).exists()
+impl<S: Serialize> Checkpoint<S> {
+    pub fn new(progress: Progress, archive: &[ArchiveEntry], rng: &ChaCha8Rng, method: S) -> Checkpoint<S> {
+        Checkpoint { progress, archive: archive.to_vec(), rng: RngState::of(rng), method }
     }
 
     /// Writes the checkpoint durably and atomically; the one it replaces becomes the previous.
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_vec(self).context("serialise checkpoint")?;
-        shared::atomic_file::write_keeping_previous(&Checkpoint::path(run_dir), &text, &run_dir.join(PREVIOUS_CHECKPOINT_FILE))
+        shared::atomic_file::write_keeping_previous(&path(run_dir), &text, &run_dir.join(PREVIOUS_CHECKPOINT_FILE))
+    }
+}
+
+fn path(run_dir: &Path) -> PathBuf {
+    run_dir.join(CHECKPOINT_FILE)
+}
+
+/// A checkpoint as read from disk, before the method that reads its own part is
+/// known: JSON with the common part checked, the rest as it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadedCheckpoint {
+    pub progress: Progress,
+    pub json: serde_json::Value,
+}
+
+impl LoadedCheckpoint {
+    /// The whole checkpoint, the method's part as `S`.
+    pub fn typed<S: serde::de::DeserializeOwned>(&self) -> serde_json::Result<Checkpoint<S>> {
+        serde_json::from_value(self.json.clone())
     }
 
-    fn read(path: &Path) -> anyhow::Result<Checkpoint> {
+    /// Whether the run has checkpointed: it has run and can only be resumed.
+    pub fn exists(run_dir: &Path) -> bool {
+        path(run_dir).exists() || run_dir.join(PREVIOUS_CHECKPOINT_FILE).exists()
+    }
+
+    fn read(path: &Path) -> anyhow::Result<LoadedCheckpoint> {
         let bytes = std::fs::read(path).with_context(|| format!("cannot read {} (the run has no checkpoint to resume from)", path.display()))?;
-        serde_json::from_slice(&bytes).with_context(|| format!("{} is corrupt", path.display()))
+        let json: serde_json::Value = serde_json::from_slice(&bytes).with_context(|| format!("{} is corrupt", path.display()))?;
+        let progress = Progress::deserialize(&json).with_context(|| format!("{} is corrupt", path.display()))?;
+        Ok(LoadedCheckpoint { progress, json })
     }
 
     /// The newest checkpoint or, when it is unreadable, the previous one (with a
     /// one-line warning); whether the previous one it is.
-    fn load_either(run_dir: &Path) -> anyhow::Result<(Checkpoint, bool)> {
-        let newest = match Checkpoint::read(&Checkpoint::path(run_dir)) {
+    fn load_either(run_dir: &Path) -> anyhow::Result<(LoadedCheckpoint, bool)> {
+        let newest = match LoadedCheckpoint::read(&path(run_dir)) {
             Ok(c) => return Ok((c, false)),
             Err(e) => e,
         };
@@ -273,14 +168,14 @@ impl Checkpoint {
         if !previous_path.exists() {
             return Err(newest).or_bad_input();
         }
-        let previous = Checkpoint::read(&previous_path).with_context(|| format!("{newest:#}; and the previous checkpoint is unreadable too")).or_bad_input()?;
-        eprintln!("warning: {newest:#}; going on from {} (generation {})", previous_path.display(), previous.generation);
+        let previous = LoadedCheckpoint::read(&previous_path).with_context(|| format!("{newest:#}; and the previous checkpoint is unreadable too")).or_bad_input()?;
+        eprintln!("warning: {newest:#}; going on from {} (generation {})", previous_path.display(), previous.progress.generation);
         Ok((previous, true))
     }
 
     /// The checkpoint a resume goes on from: the newest, else the previous one.
-    pub fn load(run_dir: &Path) -> anyhow::Result<Checkpoint> {
-        Checkpoint::load_either(run_dir).map(|(c, _)| c)
+    pub fn load(run_dir: &Path) -> anyhow::Result<LoadedCheckpoint> {
+        LoadedCheckpoint::load_either(run_dir).map(|(c, _)| c)
     }
 
     /// [`Checkpoint::load`] for the run's owner (the evolver, holding the run's lock):
@@ -288,10 +183,10 @@ impl Checkpoint {
     /// aside and the previous one put in its place, so the next save keeps a good
     /// previous and every reader of the run directory sees the checkpoint the run
     /// goes on from.
-    pub fn load_to_resume(run_dir: &Path) -> anyhow::Result<Checkpoint> {
-        let (checkpoint, fell_back) = Checkpoint::load_either(run_dir)?;
+    pub fn load_to_resume(run_dir: &Path) -> anyhow::Result<LoadedCheckpoint> {
+        let (checkpoint, fell_back) = LoadedCheckpoint::load_either(run_dir)?;
         if fell_back {
-            let newest = Checkpoint::path(run_dir);
+            let newest = path(run_dir);
             if newest.exists() {
                 let aside = run_dir.join(UNREADABLE_CHECKPOINT_FILE);
                 std::fs::rename(&newest, &aside).with_context(|| format!("cannot move {} aside to {}", newest.display(), aside.display()))?;
@@ -328,25 +223,55 @@ mod tests {
         assert!(values.iter().zip(&back).all(|(a, b)| a.to_bits() == b.to_bits()));
     }
 
+    /// A method's own state, as a GA population is kept.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    struct Population {
+        population: Vec<SavedIndividual>,
+    }
+
+    fn progress(generation: u32, best_goal_distance: f64, wall_s: f64) -> Progress {
+        Progress {
+            generation,
+            next_policy_id: 9,
+            next_sim_job: 200,
+            next_learn_job: 40,
+            episodes: 200,
+            env_steps: 100_000,
+            best_goal_distance,
+            reached: false,
+            wall_s,
+            metrics_lines: generation as usize,
+            archive_rows: 1,
+        }
+    }
+
+    fn load(dir: &Path) -> Checkpoint<Population> {
+        LoadedCheckpoint::load(dir).unwrap().typed().unwrap()
+    }
+
     #[test]
     fn checkpoint_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let population: Vec<Individual> = (0..3).map(|i| Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id: i }).collect();
         let archive = vec![ArchiveEntry { bc: [0.1, -2.5], generation: 0, origin: Origin::Initial }];
-        let c = Checkpoint::new(4, &population, &archive, &rng, 9, 200, 40, 200, 100_000, 3.5, false, 12.0, 1);
+        let c = Checkpoint::new(progress(4, 3.5, 12.0), &archive, &rng, Population { population: SavedIndividual::all(&population) });
         c.save(dir.path()).unwrap();
-        let back = Checkpoint::load(dir.path()).unwrap();
+        let loaded = LoadedCheckpoint::load(dir.path()).unwrap();
+        assert_eq!(loaded.progress, c.progress);
+        let back: Checkpoint<Population> = loaded.typed().unwrap();
         assert_eq!(back, c);
-        assert_eq!(back.population().unwrap(), population);
+        assert_eq!(SavedIndividual::restore_all(&back.method.population).unwrap(), population);
+        // The method's part sits beside the common one, as one object.
+        assert!(loaded.json.get("population").is_some() && loaded.json.get("generation").is_some());
         std::fs::write(dir.path().join(CHECKPOINT_FILE), b"{").unwrap();
-        assert!(Checkpoint::load(dir.path()).unwrap_err().to_string().contains("corrupt"));
+        assert!(LoadedCheckpoint::load(dir.path()).unwrap_err().to_string().contains("corrupt"));
     }
 
-    fn tiny_checkpoint(generation: u32, best_goal_distance: f64, wall_s: f64, bc: [f64; 2], population: &[Individual]) -> Checkpoint {
+    fn tiny_checkpoint(generation: u32, best_goal_distance: f64, wall_s: f64, bc: [f64; 2], population: &[Individual]) -> Checkpoint<Population> {
         let rng = ChaCha8Rng::seed_from_u64(u64::from(generation));
         let archive = vec![ArchiveEntry { bc, generation: 0, origin: Origin::Initial }];
-        Checkpoint::new(generation, population, &archive, &rng, 3, 8, 0, 8, 4_000, best_goal_distance, false, wall_s, 1)
+        Checkpoint::new(progress(generation, best_goal_distance, wall_s), &archive, &rng, Population { population: SavedIndividual::all(population) })
     }
 
     #[test]
@@ -363,12 +288,12 @@ mod tests {
         c.save(dir.path()).unwrap();
         let text = std::fs::read_to_string(dir.path().join(CHECKPOINT_FILE)).unwrap();
         assert!(!text.contains("null"), "a float reached JSON as null");
-        let back = Checkpoint::load(dir.path()).unwrap();
-        assert_eq!(back.best_goal_distance, f64::INFINITY);
-        assert!(back.wall_s.is_nan());
+        let back = load(dir.path());
+        assert_eq!(back.progress.best_goal_distance, f64::INFINITY);
+        assert!(back.progress.wall_s.is_nan());
         assert_eq!(back.archive[0].bc[0], f64::NEG_INFINITY);
         assert!(back.archive[0].bc[1].is_nan());
-        let back_params = back.population().unwrap()[0].policy.params().to_vec();
+        let back_params = SavedIndividual::restore_all(&back.method.population).unwrap()[0].policy.params().to_vec();
         assert!(back_params.iter().zip(&params).all(|(a, b)| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())));
         // Finite values stay plain numbers, bit for bit.
         let finite = tiny_checkpoint(1, 3.25, 0.1, [1.0 / 3.0, -7.5], &population);
@@ -377,7 +302,7 @@ mod tests {
         assert_eq!(json["archive"][0]["bc"][0].as_f64().unwrap().to_bits(), (1.0f64 / 3.0).to_bits());
         // A name that is no float is refused, not read as something.
         let bad = serde_json::to_string(&finite).unwrap().replace("\"wall_s\":0.1", "\"wall_s\":\"lots\"");
-        assert!(serde_json::from_str::<Checkpoint>(&bad).is_err());
+        assert!(serde_json::from_str::<Checkpoint<Population>>(&bad).is_err());
     }
 
     #[test]
@@ -390,20 +315,20 @@ mod tests {
         let newest = dir.path().join(CHECKPOINT_FILE);
         let bytes = std::fs::read(&newest).unwrap();
         std::fs::write(&newest, &bytes[..bytes.len() / 2]).unwrap();
-        assert_eq!(Checkpoint::load(dir.path()).unwrap().generation, 1, "a reader takes the previous");
+        assert_eq!(LoadedCheckpoint::load(dir.path()).unwrap().progress.generation, 1, "a reader takes the previous");
         assert_eq!(std::fs::read(&newest).unwrap().len(), bytes.len() / 2, "a plain reader changes nothing");
         // The owner puts the previous in place and keeps the unreadable one aside.
-        assert_eq!(Checkpoint::load_to_resume(dir.path()).unwrap().generation, 1);
-        assert_eq!(Checkpoint::read(&newest).unwrap().generation, 1);
+        assert_eq!(LoadedCheckpoint::load_to_resume(dir.path()).unwrap().progress.generation, 1);
+        assert_eq!(LoadedCheckpoint::read(&newest).unwrap().progress.generation, 1);
         assert_eq!(std::fs::read(dir.path().join(UNREADABLE_CHECKPOINT_FILE)).unwrap().len(), bytes.len() / 2);
         // The next save keeps a readable previous.
         tiny_checkpoint(2, 8.0, 2.0, [0.0, 1.0], &population).save(dir.path()).unwrap();
-        assert_eq!(Checkpoint::read(&dir.path().join(PREVIOUS_CHECKPOINT_FILE)).unwrap().generation, 1);
+        assert_eq!(LoadedCheckpoint::read(&dir.path().join(PREVIOUS_CHECKPOINT_FILE)).unwrap().progress.generation, 1);
         // Both unreadable: an error naming both, no guess.
         std::fs::write(&newest, b"{").unwrap();
         std::fs::write(dir.path().join(PREVIOUS_CHECKPOINT_FILE), b"").unwrap();
-        let err = format!("{:#}", Checkpoint::load(dir.path()).unwrap_err());
+        let err = format!("{:#}", LoadedCheckpoint::load(dir.path()).unwrap_err());
         assert!(err.contains(CHECKPOINT_FILE) && err.contains("previous"), "{err}");
-        assert!(Checkpoint::exists(dir.path()));
+        assert!(LoadedCheckpoint::exists(dir.path()));
     }
 }

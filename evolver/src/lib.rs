@@ -6,7 +6,8 @@
 //! - [`bench`]: timings behind `evolver bench`.
 //! - [`results`]: Table 1 and Fig. 5 from run directories (`results`).
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
-//! - [`ns_rl`]: the generation loop (Algorithm 1), run over the processes of a run:
+//! - [`search`]: the search methods (NS-GA, NS-RL, NS-ES, NS-LC) behind one seam, and
+//!   the generation loop they share, run over the processes of a run:
 //!   [`hub`] (who is attached, run control), [`pool`] (evaluations on the sims,
 //!   with [`dispatch`]'s bookkeeping), [`run_dir`] (what a run saves).
 
@@ -18,8 +19,8 @@ pub mod ga;
 pub mod hub;
 pub mod learners;
 pub mod novelty;
-pub mod ns_rl;
 pub mod overrides;
 pub mod pool;
 pub mod results;
 pub mod run_dir;
+pub mod search;

@@ -10,9 +10,9 @@ use std::path::PathBuf;
 use evolver::bench::{self, BenchSettings, Layout};
 use shared::config::{Preset, RunConfig};
 use evolver::hub::{Hub, Interrupted};
-use evolver::checkpoint::Checkpoint;
+use evolver::checkpoint::LoadedCheckpoint;
 use evolver::learners::LearnerPool;
-use evolver::ns_rl::{Search, State};
+use evolver::search::Search;
 use evolver::pool::SimPool;
 use evolver::run_dir::RunLog;
 use shared::config::{Algo, RunSection};
@@ -250,8 +250,8 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
     // Held until the process ends: one evolver per run directory.
     let _owner = evolver::run_dir::RunLock::acquire(run_dir)?;
     // Read the checkpoint before joining the run, so a bad one fails before anyone waits on us.
-    let checkpoint = if resume { Some(Checkpoint::load_to_resume(run_dir)?) } else { None };
-    if !resume && Checkpoint::exists(run_dir) {
+    let checkpoint = if resume { Some(LoadedCheckpoint::load_to_resume(run_dir)?) } else { None };
+    if !resume && LoadedCheckpoint::exists(run_dir) {
         return Err(shared::cli::bad_input(format!("{} has already run (checkpoint.json exists); continue it with --resume", run_dir.display())));
     }
     let iox = transport::load_iceoryx_config(run_dir)?;
@@ -259,36 +259,14 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
     let mut hub = Hub::new(Endpoint::new(node, config.transport.clone()), run_id.0)?;
     let mut sims = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
     let mut learners = LearnerPool::new(&hub)?;
-    let (mut state, mut log) = match &checkpoint {
+    let mut log = match &checkpoint {
         Some(c) => {
-            sims.resume(c.next_sim_job, c.episodes, c.env_steps);
-            learners.set_next_job_id(c.next_learn_job);
-            (State::from_checkpoint(&config, c)?, RunLog::open_resumed(run_dir, c.metrics_lines, c.archive_rows)?)
+            let p = &c.progress;
+            sims.resume(p.next_sim_job, p.episodes, p.env_steps);
+            learners.set_next_job_id(p.next_learn_job);
+            RunLog::open_resumed(run_dir, p.metrics_lines, p.archive_rows)?
         }
-        None => {
-            let state = State::fresh(&config)?;
-            // A checkpoint from the start: a run killed before its first periodic one
-            // (SIGKILL, a crash, a reboot) can be resumed, not stuck between "no
-            // checkpoint to resume from" and "has already run".
-            let at_start = Checkpoint::new(
-                state.generation,
-                &state.population,
-                state.archive.entries(),
-                &state.rng,
-                state.next_policy_id,
-                sims.next_job_id(),
-                learners.next_job_id(),
-                sims.totals.episodes,
-                sims.totals.env_steps,
-                state.best_goal_distance,
-                state.reached,
-                state.wall_s_before,
-                state.archive.len(),
-            );
-            let log = RunLog::open(run_dir)?;
-            at_start.save(run_dir)?;
-            (state, log)
-        }
+        None => RunLog::open(run_dir)?,
     };
     eprintln!(
         "run {} in {}: {} {} on {}, preset {}, seed {}{}",
@@ -299,11 +277,14 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
         config.run.env,
         config.run.preset,
         config.run.seed,
-        if resume { format!(", resumed at generation {}", state.generation) } else { String::new() },
+        match &checkpoint {
+            Some(c) => format!(", resumed at generation {}", c.progress.generation),
+            None => String::new(),
+        },
     );
-    let started = wait_for_expected(&mut hub, expected, run_dir);
     let mut search = Search { cfg: &config, hub: &mut hub, sims: &mut sims, learners: &mut learners, log: &mut log };
-    match started.and_then(|()| search.run(&mut state)) {
+    let result = evolver::search::run(&mut search, checkpoint.as_ref(), |hub| wait_for_expected(hub, expected, run_dir));
+    match result {
         Ok(outcome) => {
             println!(
                 "{}",
@@ -353,7 +334,7 @@ fn feed(run_dir: &std::path::Path, seconds: f64, sims: usize) -> anyhow::Result<
         |i| evolver::pool::EvalRequest {
             policy_id: (i % POLICIES) as u64,
             params: policies[i % POLICIES].params(),
-            episode_seed: evolver::ns_rl::episode_seed(config.run.seed, i as u64),
+            episode_seed: evolver::search::episode_seed(config.run.seed, i as u64),
             kind: shared::slab::JobKind::Bench,
         },
         until,

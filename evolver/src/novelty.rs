@@ -39,6 +39,10 @@ pub enum Origin {
     Elite,
     /// A policy after NS-RL's DDPG improvement step.
     RlImproved,
+    /// NS-ES: a meta-population member after its ES step.
+    EsUpdate,
+    /// NS-ES: one of the mirrored perturbations of the parent.
+    EsPerturbation,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -7,13 +7,13 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use shared::cli::{bad_input, OrBadInput};
 use shared::config::{Algo, RunConfig, CONFIG_FILE};
 use shared::env::EnvName;
 
 use crate::figures::EpisodesBox;
-use crate::run_dir::METRICS_FILE;
+use shared::run_dir::{AnyGenerationMetrics, METRICS_FILE};
 
 /// One cell of the paper's Table 1 (means of 5 runs, population 50).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -46,27 +46,8 @@ pub const TABLE_1: [PaperResult; 12] = [
     paper(EnvName::AntFall, "NS-RL", 36_300.0, 605.0, 42_350.0),
 ];
 
-fn method_name(algo: Algo) -> &'static str {
-    match algo {
-        Algo::NsGa => "NS-GA",
-        Algo::NsRl => "NS-RL",
-    }
-}
-
 pub fn paper_result(env: EnvName, algo: Algo) -> Option<PaperResult> {
-    TABLE_1.iter().copied().find(|p| p.env == env && p.method == method_name(algo))
-}
-
-/// The fields of a metrics.jsonl line that the table needs.
-#[derive(Deserialize)]
-struct MetricsLine {
-    generation: u32,
-    episodes: u64,
-    wall_s: f64,
-    best_goal_distance: f64,
-    reached: bool,
-    learner_s: f64,
-    sims: usize,
+    TABLE_1.iter().copied().find(|p| p.env == env && p.method == algo.label())
 }
 
 /// How one run went, up to the generation that first reached the goal (or to its
@@ -110,11 +91,11 @@ impl RunOutcome {
         // The evolver ends each line with its newline: a last line without one was cut
         // while being written.
         let unfinished = if text.ends_with('\n') { None } else { lines.last().map(|&(i, _)| i) };
-        let mut last: Option<MetricsLine> = None;
+        let mut last: Option<AnyGenerationMetrics> = None;
         let mut torn_line = None;
         let (mut learner_s, mut sims) = (0.0, [usize::MAX, 0]);
         for (i, line) in lines {
-            let m: MetricsLine = match serde_json::from_str(line) {
+            let m = match AnyGenerationMetrics::parse(line.as_bytes()) {
                 Ok(m) => m,
                 Err(_) if unfinished == Some(i) => {
                     torn_line = Some(i + 1);
@@ -229,7 +210,7 @@ pub fn episode_boxes(groups: &[(Group, Vec<&RunOutcome>)], env: EnvName) -> Vec<
         .iter()
         .filter(|(g, _)| g.env == env)
         .map(|(g, members)| EpisodesBox {
-            label: vec![method_name(g.algo).to_string(), g.preset.clone(), format!("{} of {} reached", g.reached, g.runs)],
+            label: vec![g.algo.label().to_string(), g.preset.clone(), format!("{} of {} reached", g.reached, g.runs)],
             reached: members.iter().filter(|r| r.reached).map(|r| r.episodes as f64).collect(),
             not_reached: members.iter().filter(|r| !r.reached).map(|r| r.episodes as f64).collect(),
             paper_mean: g.paper.map(|p| p.episodes),
@@ -255,7 +236,7 @@ pub fn markdown(groups: &[(Group, Vec<&RunOutcome>)]) -> String {
             s,
             "| {} | {} | {} | {} | {} | {ours} | {} | {} | {} |",
             g.env,
-            method_name(g.algo),
+            g.algo.label(),
             g.preset,
             g.runs,
             g.reached,
@@ -280,7 +261,7 @@ pub fn markdown(groups: &[(Group, Vec<&RunOutcome>)]) -> String {
             "| {} | {} | {} | {} | {} | {outcome} | {} | {} | {:.0} | {:.2} | {sims} | {} |",
             r.dir.display(),
             r.env,
-            method_name(r.algo),
+            r.algo.label(),
             r.preset,
             r.seed,
             r.generations,
@@ -296,7 +277,7 @@ pub fn markdown(groups: &[(Group, Vec<&RunOutcome>)]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run_dir::GenerationMetrics;
+    use shared::run_dir::{GaMetrics, GenerationMetrics};
     use shared::config::RunSection;
 
     /// A run directory with a config and these (generation, reached, sims) lines:
@@ -326,7 +307,7 @@ mod tests {
                 reached,
                 learner_s: 1.0,
                 sims,
-                ..GenerationMetrics::default()
+                ..GenerationMetrics::<GaMetrics>::default()
             };
             text += &serde_json::to_string(&m).unwrap();
             text.push('\n');

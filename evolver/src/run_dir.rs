@@ -8,7 +8,6 @@
 //! run through an advisory lock on `evolver.lock` (holding its pid), which dies with
 //! the process however it ends.
 
-use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Seek, Write};
 use std::os::unix::fs::{DirBuilderExt, MetadataExt};
@@ -19,59 +18,11 @@ use serde::Serialize;
 
 use crate::novelty::{ArchiveEntry, Origin};
 
-pub const METRICS_FILE: &str = "metrics.jsonl";
-pub const ARCHIVE_FILE: &str = "archive.csv";
-const ARCHIVE_HEADER: &str = "x,y,generation,origin,novelty";
-/// The lock file of the evolver that owns a run directory.
-pub const LOCK_FILE: &str = "evolver.lock";
+pub use shared::run_dir::{ARCHIVE_FILE, ARCHIVE_HEADER, LOCK_FILE, METRICS_FILE};
 /// Mode of a run directory `evolver init` creates: others may read the results, not write.
 const RUN_DIR_MODE: u32 = 0o755;
 /// Write permission for users outside the owner's group.
 const OTHERS_WRITE_BIT: u32 = 0o002;
-
-/// One generation's line in metrics.jsonl.
-#[derive(Clone, Debug, Default, Serialize, PartialEq)]
-pub struct GenerationMetrics {
-    pub generation: u32,
-    /// Episodes evaluated so far in the run, every evaluation counted once.
-    pub episodes: u64,
-    pub env_steps: u64,
-    pub wall_s: f64,
-    pub best_novelty: f64,
-    pub mean_novelty: f64,
-    /// Mean novelty of the k policies chosen for improvement, before and after (NS-RL).
-    pub k_novelty_before: Option<f64>,
-    pub k_novelty_after: Option<f64>,
-    /// How many improved policies replaced their originals.
-    pub replaced: usize,
-    /// Smallest final distance to the goal seen so far.
-    pub best_goal_distance: f64,
-    /// An episode of this generation reached the goal.
-    pub reached: bool,
-    /// Time this generation spent waiting for sims, for learners, and in the evolver itself.
-    pub sim_s: f64,
-    pub learner_s: f64,
-    pub evolver_s: f64,
-    pub sims: usize,
-    pub learners: usize,
-    /// This generation's episodes by the sim that ran them.
-    pub sim_episodes: BTreeMap<u32, u64>,
-    /// This generation's improvement jobs by the learner that did them.
-    pub learner_jobs: BTreeMap<u32, u64>,
-    /// Why the RL step did not run this generation, if it did not.
-    pub rl_step: &'static str,
-    pub lost_slabs: u64,
-    /// Slabs refused by their check (out-of-range fields, non-finite numbers), so far.
-    pub bad_slabs: u64,
-    /// Learners' results refused (non-finite weights), so far.
-    pub bad_results: u64,
-    /// Policies with non-finite weights, never evaluated, so far.
-    pub bad_policies: u64,
-    /// Recorded slabs a replay tool published into the run: counted, never results.
-    pub replayed_slabs: u64,
-    pub reissued_jobs: u64,
-    pub duplicate_results: u64,
-}
 
 fn origin_name(origin: Origin) -> &'static str {
     match origin {
@@ -79,6 +30,8 @@ fn origin_name(origin: Origin) -> &'static str {
         Origin::GaChild => "ga-child",
         Origin::Elite => "elite",
         Origin::RlImproved => "rl-improved",
+        Origin::EsUpdate => "es-update",
+        Origin::EsPerturbation => "es-perturbation",
     }
 }
 
@@ -208,7 +161,7 @@ impl RunLog {
     }
 
     /// Appends a generation: its archive rows (with the novelty each scored) and its metrics line.
-    pub fn generation(&mut self, joined: &[(ArchiveEntry, f64)], metrics: &GenerationMetrics) -> anyhow::Result<()> {
+    pub fn generation(&mut self, joined: &[(ArchiveEntry, f64)], metrics: &impl Serialize) -> anyhow::Result<()> {
         for (e, novelty) in joined {
             writeln!(self.archive, "{},{},{},{},{}", e.bc[0], e.bc[1], e.generation, origin_name(e.origin), novelty)?;
         }

@@ -8,15 +8,19 @@
 //! - [`sequence`]: loss counting from per-publisher sequence numbers.
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
 //! - [`validate`]: checks of every message where it enters a process.
+//! - [`run_dir`]: the run directory's contract: its files and the metrics line.
+//! - [`json_float`]: floats that survive JSON (checkpoints).
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
 
 pub mod atomic_file;
 pub mod cli;
 pub mod config;
 pub mod env;
+pub mod json_float;
 pub mod messages;
 pub mod policy;
 pub mod recording;
+pub mod run_dir;
 pub mod sequence;
 pub mod services;
 pub mod slab;

@@ -45,7 +45,7 @@ use mcap::records::{op, Record};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use crate::config::RunConfig;
+use crate::config::{Algo, RunConfig};
 use crate::env::{EnvName, ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use crate::policy::PARAM_COUNT;
 use crate::slab::{env_code, slab_layout, JobKind, TrajectorySlab, SLAB_TYPE_NAME};
@@ -68,7 +68,8 @@ pub const POPULATION_TOPIC: &str = "/nsrl/population";
 /// Schema and message encoding of the Pod channels: raw little-endian struct bytes,
 /// described by the JSON layout in the schema's data.
 pub const POD_ENCODING: &str = "nsrl-pod";
-pub const SUMMARY_SCHEMA_NAME: &str = "nsrl.GenerationSummary.v1";
+/// v2: each method's own fields (crate::run_dir), where v1 had NS-RL's in every line.
+pub const SUMMARY_SCHEMA_NAME: &str = "nsrl.GenerationSummary.v2";
 pub const POPULATION_SCHEMA_NAME: &str = "nsrl.Population.v1";
 /// The metadata record with the run's identity.
 pub const RUN_METADATA: &str = "nsrl.run";
@@ -89,37 +90,6 @@ pub const MAX_CHUNK_TARGET_BYTES: u64 = 32 << 20;
 /// damaged, and its claim is refused before anything of that size is allocated.
 pub const MAX_RECORD_BYTES: u64 = 4 * (MAX_CHUNK_TARGET_BYTES + MAX_MESSAGE_BYTES as u64);
 
-/// The keys of a metrics.jsonl line (evolver/src/run_dir.rs `GenerationMetrics`),
-/// with their JSON Schema types. When that struct changes, change this list: the
-/// recorder's unit test and the recording process test compare the two.
-pub const SUMMARY_KEYS: [(&str, &str); 26] = [
-    ("generation", "integer"),
-    ("episodes", "integer"),
-    ("env_steps", "integer"),
-    ("wall_s", "number"),
-    ("best_novelty", "number"),
-    ("mean_novelty", "number"),
-    ("k_novelty_before", "number|null"),
-    ("k_novelty_after", "number|null"),
-    ("replaced", "integer"),
-    ("best_goal_distance", "number"),
-    ("reached", "boolean"),
-    ("sim_s", "number"),
-    ("learner_s", "number"),
-    ("evolver_s", "number"),
-    ("sims", "integer"),
-    ("learners", "integer"),
-    ("sim_episodes", "object"),
-    ("learner_jobs", "object"),
-    ("rl_step", "string"),
-    ("lost_slabs", "integer"),
-    ("bad_slabs", "integer"),
-    ("bad_results", "integer"),
-    ("bad_policies", "integer"),
-    ("replayed_slabs", "integer"),
-    ("reissued_jobs", "integer"),
-    ("duplicate_results", "integer"),
-];
 
 // ---------------------------------------------------------------------------------
 // Layout descriptions of the Pod messages
@@ -275,27 +245,6 @@ pub fn population_schema() -> Value {
     })
 }
 
-/// The `/nsrl/generations` schema's data: a JSON Schema of a metrics.jsonl line.
-pub fn summary_schema() -> Value {
-    let properties: serde_json::Map<String, Value> = SUMMARY_KEYS
-        .iter()
-        .map(|&(key, ty)| {
-            let ty: Value = match ty.split_once('|') {
-                Some((a, b)) => json!([a, b]),
-                None => json!(ty),
-            };
-            (key.to_string(), json!({ "type": ty }))
-        })
-        .collect();
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": SUMMARY_SCHEMA_NAME,
-        "description": "One generation of an nsrl run: a line of RUN_DIR/metrics.jsonl as the evolver wrote it.",
-        "type": "object",
-        "properties": properties,
-        "required": ["generation"],
-    })
-}
 
 // ---------------------------------------------------------------------------------
 // Channels
@@ -336,12 +285,18 @@ impl Channel {
         }
     }
 
-    /// The schema's data as this build writes it.
-    pub fn schema(self) -> Value {
+    /// The schema's data as this build writes it for a run of `algo` (the summaries'
+    /// fields depend on the search method).
+    pub fn schema(self, algo: Algo) -> Value {
+        self.pod_layout().unwrap_or_else(|| crate::run_dir::summary_schema(algo))
+    }
+
+    /// The layout description of a Pod channel; None for the JSON summaries.
+    fn pod_layout(self) -> Option<Value> {
         match self {
-            Channel::Slabs => slab_schema(),
-            Channel::Generations => summary_schema(),
-            Channel::Population => population_schema(),
+            Channel::Slabs => Some(slab_schema()),
+            Channel::Generations => None,
+            Channel::Population => Some(population_schema()),
         }
     }
 
@@ -589,10 +544,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 data: Cow::Borrowed(config.as_bytes()),
             })?;
         }
+        let algo: Algo = info.algo.parse().map_err(RecordingError::Invalid)?;
         let mut channel_ids = HashMap::new();
         for channel in Channel::ALL {
             let f = channel.format();
-            let data = serde_json::to_vec(&channel.schema()).expect("schemas serialise");
+            let data = serde_json::to_vec(&channel.schema(algo)).expect("schemas serialise");
             let schema = mcap.add_schema(f.schema_name, f.schema_encoding, &data)?;
             channel_ids.insert(channel, mcap.add_channel(schema, f.topic, f.message_encoding, &BTreeMap::new())?);
         }
@@ -1312,13 +1268,12 @@ impl<'a> Entries<'a> {
             })
             .ok_or_else(unknown)?;
         // The Pod layouts must be this build's; the JSON Schema may grow keys freely.
-        if channel != Channel::Generations {
+        if let Some(ours) = channel.pod_layout() {
             let theirs: Value = serde_json::from_slice(&data).map_err(|e| RecordingError::LayoutMismatch {
                 path: self.path(),
                 schema: schema.clone(),
                 detail: format!("its layout description is not JSON: {e}"),
             })?;
-            let ours = channel.schema();
             if let Some(detail) = layout_difference(&theirs, &ours) {
                 return Err(RecordingError::LayoutMismatch { path: self.path(), schema, detail });
             }
@@ -1628,12 +1583,11 @@ mod tests {
     }
 
     #[test]
-    fn summary_schema_lists_every_key() {
-        let schema = summary_schema();
-        let props = schema["properties"].as_object().unwrap();
-        assert_eq!(props.len(), SUMMARY_KEYS.len());
-        assert_eq!(props["k_novelty_before"]["type"], json!(["number", "null"]));
-        assert_eq!(props["generation"]["type"], "integer");
+    fn the_summary_schema_is_the_methods_own() {
+        let rl = Channel::Generations.schema(Algo::NsRl);
+        assert_eq!(rl["properties"]["k_novelty_before"]["type"], json!(["number", "null"]));
+        assert_eq!(rl["properties"]["generation"]["type"], "integer");
+        assert!(Channel::Generations.schema(Algo::NsGa)["properties"].get("k_novelty_before").is_none());
     }
 
     #[test]

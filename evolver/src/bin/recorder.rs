@@ -44,7 +44,7 @@ use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::sequence::SequenceGaps;
 use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab, REPLAY_STREAM_BASE};
 use shared::validate::{self, Invalid, Refusals};
-use evolver::checkpoint::{Checkpoint, CHECKPOINT_FILE};
+use evolver::checkpoint::{LoadedCheckpoint, CHECKPOINT_FILE};
 use evolver::run_dir::METRICS_FILE;
 use shared::transport;
 use shared::worker_link::{Exit as WorkerExit, WorkerLink};
@@ -309,7 +309,7 @@ impl Recorder {
         // A later recording of a resumed run: the summaries before its checkpoint are
         // in the earlier ones.
         let later_recording = recording::run_recordings(run_dir)?.iter().any(|p| *p != path);
-        let resumed_at = if later_recording && run_dir.join(CHECKPOINT_FILE).exists() { Some(Checkpoint::load(run_dir)?.generation) } else { None };
+        let resumed_at = if later_recording && run_dir.join(CHECKPOINT_FILE).exists() { Some(LoadedCheckpoint::load(run_dir)?.progress.generation) } else { None };
         let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
         let record_populations = cfg.ga.population <= MAX_POPULATION_MEMBERS;
         if !record_populations {
@@ -634,7 +634,6 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::recording::SUMMARY_KEYS;
 
     fn line(generation: u32, tag: &str) -> String {
         format!("{{\"generation\":{generation},\"tag\":\"{tag}\"}}\n")
@@ -683,31 +682,6 @@ mod tests {
         // Cut in place (same file, shorter): read again, nothing twice.
         std::fs::write(&metrics, (0..7).map(|g| line(g, "again")).collect::<String>().split_at(10).0).unwrap();
         assert!(tail.poll().unwrap().is_empty());
-    }
-
-    /// The recording's summary schema must describe the lines this evolver writes.
-    #[test]
-    fn summary_schema_matches_the_evolvers_metrics() {
-        let line = serde_json::to_value(evolver::run_dir::GenerationMetrics::default()).unwrap();
-        let line = line.as_object().unwrap();
-        let mut keys: Vec<&str> = line.keys().map(String::as_str).collect();
-        let mut declared: Vec<&str> = SUMMARY_KEYS.iter().map(|(k, _)| *k).collect();
-        keys.sort();
-        declared.sort();
-        assert_eq!(keys, declared, "GenerationMetrics changed: update shared::recording::SUMMARY_KEYS");
-        for (key, ty) in SUMMARY_KEYS {
-            let v = &line[key];
-            let actual = match v {
-                serde_json::Value::Null => "null",
-                serde_json::Value::Bool(_) => "boolean",
-                serde_json::Value::Number(n) if n.is_f64() => "number",
-                serde_json::Value::Number(_) => "integer",
-                serde_json::Value::String(_) => "string",
-                serde_json::Value::Array(_) => "array",
-                serde_json::Value::Object(_) => "object",
-            };
-            assert!(ty.split('|').any(|t| t == actual), "{key}: SUMMARY_KEYS says {ty}, the evolver writes {v} ({actual})");
-        }
     }
 
     #[test]

@@ -42,10 +42,11 @@ use evolver::figures::{draw_archive, draw_k_novelty, ArchivePoint};
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use shared::cli::{bad_input, OrBadInput};
-use shared::config::RunConfig;
+use shared::config::{Algo, RunConfig};
 use shared::env::EnvName;
 use shared::messages::{Heartbeat, Role};
 use shared::recording::{self, Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
+use shared::run_dir::{AnyGenerationMetrics, RlMetrics};
 use shared::services::{send, send_in_place, wake, Endpoint, Wake};
 use shared::slab::{env_from_code, replay_stream_id, JobKind, TrajectorySlab};
 use shared::transport;
@@ -134,6 +135,7 @@ fn check(path: &Path) -> anyhow::Result<()> {
 fn export(path: &Path, dir: &Path) -> anyhow::Result<()> {
     use std::io::Write;
     let rec = open(path)?;
+    let algo: Algo = rec.run_info().map(|i| i.algo).unwrap_or_default().parse().map_err(|e: String| bad_input(format!("{}: {e}", path.display())))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let create = |name: &str| -> anyhow::Result<BufWriter<File>> {
         let p = dir.join(name);
@@ -166,7 +168,7 @@ fn export(path: &Path, dir: &Path) -> anyhow::Result<()> {
     // What reading found the file's Pod layouts to be: this build's (they must match to be read).
     for (name, channel) in [("slabs.layout.json", Channel::Slabs), ("populations.layout.json", Channel::Population), ("summaries.schema.json", Channel::Generations)] {
         let p = dir.join(name);
-        std::fs::write(&p, serde_json::to_string_pretty(&channel.schema())? + "\n").with_context(|| format!("cannot write {}", p.display()))?;
+        std::fs::write(&p, serde_json::to_string_pretty(&channel.schema(algo))? + "\n").with_context(|| format!("cannot write {}", p.display()))?;
     }
     let line = serde_json::json!({ "exported": dir.display().to_string(), "slabs": counts.0, "summaries": counts.1, "populations": counts.2 });
     println!("{line}");
@@ -394,9 +396,13 @@ fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>)
             }
             Entry::Summary(s) => {
                 c.max_generation = c.max_generation.max(Some(s.generation));
-                c.k_novelty.insert(s.generation, (s.number("k_novelty_before"), s.number("k_novelty_after")));
-                if let Some(e) = s.fields.get("episodes").and_then(serde_json::Value::as_u64) {
-                    c.last_summary_episodes = Some(e);
+                // Read through the run directory's contract; a line of another method
+                // (or an older format without these fields) has no k novelty.
+                let line = AnyGenerationMetrics::parse(s.line.as_bytes()).ok();
+                let rl = line.as_ref().and_then(|m| m.method_fields::<RlMetrics>().ok());
+                c.k_novelty.insert(s.generation, rl.map_or((None, None), |rl| (rl.k_novelty_before, rl.k_novelty_after)));
+                if let Some(m) = line {
+                    c.last_summary_episodes = Some(m.episodes);
                 }
             }
             Entry::Population(_) => c.populations += 1,
@@ -590,7 +596,13 @@ mod tests {
                 n += 1;
             }
             if g < summaries {
-                let line = format!("{{\"generation\":{g},\"episodes\":{},\"k_novelty_before\":{},\"k_novelty_after\":{}}}", (g + 1) * 8, 1.0 + g as f64, 1.5 + g as f64 * 1.2);
+                let line = serde_json::to_string(&shared::run_dir::GenerationMetrics {
+                    generation: g,
+                    episodes: u64::from(g + 1) * 8,
+                    method: RlMetrics { k_novelty_before: Some(1.0 + g as f64), k_novelty_after: Some(1.5 + g as f64 * 1.2), replaced: 1, rl_step: "ran".into() },
+                    ..Default::default()
+                })
+                .unwrap();
                 w.write_summary(&line, n).unwrap();
             }
         }

@@ -31,31 +31,69 @@ use crate::transport::{RunId, TransportConfig, ICEORYX_CONFIG_FILE};
 /// File name of the resolved configuration inside a run directory.
 pub const CONFIG_FILE: &str = "config.toml";
 
-/// Which search runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+/// Which search runs: one line per method here, the method itself in
+/// `evolver/src/search/` (ARCHITECTURE.md lists what a method touches).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
     NsGa,
     NsRl,
+    NsEs,
+    NsLc,
 }
 
 impl Algo {
+    pub const ALL: [Algo; 4] = [Algo::NsGa, Algo::NsRl, Algo::NsEs, Algo::NsLc];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Algo::NsGa => "ns-ga",
             Algo::NsRl => "ns-rl",
+            Algo::NsEs => "ns-es",
+            Algo::NsLc => "ns-lc",
         }
+    }
+
+    /// Table 1's name of the method.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algo::NsGa => "NS-GA",
+            Algo::NsRl => "NS-RL",
+            Algo::NsEs => "NS-ES",
+            Algo::NsLc => "NS-LC",
+        }
+    }
+
+    /// The config sections only this method reads: `--set` of one of them for
+    /// another method is refused. ([`GaConfig`] is shared by NS-GA, NS-RL and NS-LC.)
+    pub fn own_sections(self) -> &'static [&'static str] {
+        match self {
+            Algo::NsGa => &[],
+            Algo::NsRl => &["rl", "ddpg"],
+            Algo::NsEs => &["es"],
+            Algo::NsLc => &["lc"],
+        }
+    }
+
+    /// Whether the method improves policies with learners (launch/run.sh starts them).
+    pub fn uses_learners(self) -> bool {
+        self == Algo::NsRl
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(self.as_str())
     }
 }
 
 impl std::str::FromStr for Algo {
     type Err = String;
     fn from_str(s: &str) -> Result<Algo, String> {
-        match s {
-            "ns-ga" => Ok(Algo::NsGa),
-            "ns-rl" => Ok(Algo::NsRl),
-            _ => Err(format!("unknown algorithm {s:?}; valid choices: ns-ga, ns-rl")),
-        }
+        Algo::ALL.into_iter().find(|a| a.as_str() == s).ok_or_else(|| {
+            let names: Vec<&str> = Algo::ALL.iter().map(|a| a.as_str()).collect();
+            format!("unknown algorithm {s:?}; valid choices: {}", names.join(", "))
+        })
     }
 }
 

@@ -4,9 +4,10 @@
 
 mod catalog;
 mod layout;
+mod name;
 mod spec;
 
-pub use catalog::{EnvName, UnknownEnv};
+pub use name::{EnvName, UnknownEnv};
 pub use layout::{Cell, Layout, LayoutError};
 pub use spec::{AxisFreedom, BoxGeom, CellBox, EnvSpec, MovableBlock, TORSO_REST_Z};
 

@@ -1,6 +1,6 @@
 //! The typed spec of one maze environment and the geometry it implies.
 
-use super::catalog::EnvName;
+use super::name::EnvName;
 use super::layout::{Cell, Layout};
 
 /// Rest height of the ant's torso above its floor.

@@ -1,0 +1,447 @@
+//! The search methods behind one seam.
+//!
+//! A method ([`Method`]) says only what differs: its state at the start of a run,
+//! one generation, what of it a checkpoint keeps, and its own metrics. What every
+//! method shares is here: evaluation on the sims in job order with seeds fixed by the
+//! job's position ([`Generation::evaluate`]), novelty against the archive as it stood
+//! before the generation, the archive growing only once a generation is scored,
+//! stopping at the goal, checkpoints, interrupts, the metrics line and the progress
+//! line ([`Search::run`]).
+//!
+//! The methods, one file each, read like their pseudocode:
+//! - [`ns_ga`]: novelty search with a GA (docs/reference.md#ga);
+//! - [`ns_rl`]: NS-GA plus the paper's improvement step (Algorithm 1);
+//! - [`ns_es`]: novelty search with evolution strategies (Conti et al. 2018);
+//! - [`ns_lc`]: NSGA-II over novelty and local competition (Lehman & Stanley 2011).
+//!
+//! Adding one: its file here, a variant of `shared::config::Algo`, and its arm in
+//! [`run`] (ARCHITECTURE.md lists the files).
+
+pub mod ns_ga;
+pub mod ns_rl;
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use shared::config::{Algo, RunConfig};
+use shared::messages::{Role, RunState};
+use shared::run_dir::GenerationMetrics;
+use shared::slab::JobKind;
+
+use crate::checkpoint::{Checkpoint, Individual, LoadedCheckpoint, Progress};
+use crate::hub::{Hub, Interrupted};
+use crate::learners::{Improved, LearnRequest, LearnerPool};
+use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
+use crate::pool::{EvalRequest, EvalResult, SimPool, NO_SIM};
+use crate::run_dir::RunLog;
+
+/// A search method: what differs between NS-GA, NS-RL, NS-ES and NS-LC.
+pub trait Method: Sized {
+    /// What a checkpoint keeps of the method beyond the common state (its
+    /// population, meta-population, optimiser moments...), flattened into checkpoint.json.
+    type Saved: Serialize + DeserializeOwned;
+    /// The method's own fields of a metrics line (shared::run_dir).
+    type Metrics: Serialize;
+
+    /// The state at generation 0; draws from the run's RNG.
+    fn fresh(cfg: &RunConfig, ids: &mut PolicyIds, rng: &mut ChaCha8Rng) -> anyhow::Result<Self>;
+    fn restore(cfg: &RunConfig, saved: Self::Saved) -> anyhow::Result<Self>;
+    fn save(&self) -> Self::Saved;
+    /// One generation: evaluate through `g`, let BCs join the archive through
+    /// [`Generation::join`], say which novelty the generation scored through
+    /// [`Generation::scored`]. May return early with [`Interrupted`]; the loop then
+    /// checkpoints the state the generation started from.
+    fn generation(&mut self, g: &mut Generation) -> anyhow::Result<Self::Metrics>;
+
+    /// The method's part of the progress line, e.g. " | k novelty 1.2 -> 3.4".
+    fn progress_note(_metrics: &Self::Metrics) -> String {
+        String::new()
+    }
+}
+
+/// Waits for the run's other processes before the first generation (after the
+/// first checkpoint is on disk, so a run stopped while waiting can be resumed).
+pub type BeforeFirst<'f> = &'f mut dyn FnMut(&mut Hub) -> anyhow::Result<()>;
+
+/// Runs the configured method, fresh or from a checkpoint: the one place methods are listed.
+pub fn run(search: &mut Search, checkpoint: Option<&LoadedCheckpoint>, mut before_first: impl FnMut(&mut Hub) -> anyhow::Result<()>) -> anyhow::Result<Outcome> {
+    let before_first: BeforeFirst = &mut before_first;
+    match search.cfg.run.algo {
+        Algo::NsGa => search.run_method::<ns_ga::NsGa>(checkpoint, before_first),
+        Algo::NsRl => search.run_method::<ns_rl::NsRl>(checkpoint, before_first),
+        Algo::NsEs | Algo::NsLc => anyhow::bail!("{} is not implemented yet", search.cfg.run.algo),
+    }
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome {
+    pub generations: u32,
+    pub episodes: u64,
+    pub reached: bool,
+    pub best_goal_distance: f64,
+    pub wall_s: f64,
+}
+
+/// Episode seeds depend only on the run seed and the job's position in the run, never
+/// on which sim ran it, so the search is the same with any number of sims.
+pub fn episode_seed(run_seed: u64, job_id: u64) -> u64 {
+    splitmix64(run_seed ^ splitmix64(job_id.wrapping_add(0x9e37_79b9_7f4a_7c15)))
+}
+
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Policy ids: unique within the run (sims echo them in their slabs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PolicyIds {
+    pub next: u64,
+}
+
+impl PolicyIds {
+    pub fn take(&mut self) -> u64 {
+        self.next += 1;
+        self.next - 1
+    }
+
+    /// `policies` as individuals of `origin` with fresh ids.
+    pub fn individuals(&mut self, policies: impl IntoIterator<Item = shared::policy::Policy>, origin: Origin) -> Vec<Individual> {
+        policies.into_iter().map(|policy| Individual { policy, origin, id: self.take() }).collect()
+    }
+}
+
+/// What every method's run shares between generations; with the method's own
+/// state, what a checkpoint holds.
+pub struct Common {
+    pub generation: u32,
+    pub archive: Archive,
+    pub rng: ChaCha8Rng,
+    pub ids: PolicyIds,
+    pub best_goal_distance: f64,
+    pub reached: bool,
+    /// Wall time spent by earlier processes of this run (a resumed run continues it).
+    pub wall_s_before: f64,
+}
+
+/// Novelty of each result's BC against the archive; an invalid evaluation gets the
+/// lowest novelty there is (0), so it is never a goal or a parent and loses every
+/// tournament against a valid one but an individual as unnovel.
+pub fn novelty_of(archive: &Archive, results: &[EvalResult]) -> Vec<f64> {
+    results.iter().map(|r| if r.valid { archive.novelty(r.bc) } else { 0.0 }).collect()
+}
+
+/// One generation in progress: what a method may do (evaluate, improve, let BCs
+/// join the archive) and what the loop collects of it.
+pub struct Generation<'a> {
+    pub number: u32,
+    pub cfg: &'a RunConfig,
+    /// The archive as it stood before this generation: what its BCs are scored against.
+    pub archive: &'a Archive,
+    pub rng: &'a mut ChaCha8Rng,
+    pub ids: &'a mut PolicyIds,
+    hub: &'a mut Hub,
+    sims: &'a mut SimPool,
+    learners: &'a mut LearnerPool,
+    joined: Vec<(ArchiveEntry, f64)>,
+    results: Vec<EvalResult>,
+    scored: Vec<f64>,
+    sim_s: f64,
+    learner_s: f64,
+    learner_jobs: BTreeMap<u32, u64>,
+}
+
+impl Generation<'_> {
+    /// Evaluates each individual once on the sims; results in the individuals' order.
+    pub fn evaluate(&mut self, individuals: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {
+        let start = Instant::now();
+        let first_job = self.sims.next_job_id();
+        let requests: Vec<EvalRequest> = individuals
+            .iter()
+            .enumerate()
+            .map(|(i, ind)| EvalRequest {
+                policy_id: ind.id,
+                params: ind.policy.params(),
+                episode_seed: episode_seed(self.cfg.run.seed, first_job + i as u64),
+                kind,
+            })
+            .collect();
+        let results = self.sims.evaluate(self.hub, self.number, &requests)?;
+        self.sim_s += start.elapsed().as_secs_f64();
+        self.results.extend_from_slice(&results);
+        Ok(results)
+    }
+
+    /// Sends improvement jobs to the learners; `None` for a job whose learner left.
+    pub fn improve(&mut self, requests: &[LearnRequest]) -> anyhow::Result<Vec<Option<Improved>>> {
+        let start = Instant::now();
+        let improved = self.learners.improve(self.hub, self.number, requests)?;
+        self.learner_s += start.elapsed().as_secs_f64();
+        for imp in improved.iter().flatten() {
+            *self.learner_jobs.entry(imp.learner_id).or_insert(0) += 1;
+        }
+        Ok(improved)
+    }
+
+    /// The id of the next sim job: a learn job trains on the episodes below it.
+    pub fn next_sim_job(&self) -> u64 {
+        self.sims.next_job_id()
+    }
+
+    pub fn learners_attached(&self) -> usize {
+        self.hub.count(Role::Learner)
+    }
+
+    /// Learners' results refused so far (non-finite weights).
+    pub fn refused_results(&self) -> u64 {
+        self.learners.bad_results
+    }
+
+    /// Records the generation's population (the recorder keeps it for replay).
+    pub fn publish_population(&mut self, individuals: &[Individual]) -> anyhow::Result<()> {
+        self.hub.publish_population(self.number, individuals.iter().map(|i| (i.id, i.policy.params())))
+    }
+
+    /// A BC joins the archive once the generation is complete, with the novelty it scored.
+    pub fn join(&mut self, bc: Bc, origin: Origin, novelty: f64) {
+        self.joined.push((ArchiveEntry { bc, generation: self.number, origin }, novelty));
+    }
+
+    /// The novelty values the metrics' best and mean describe (the population's, say).
+    pub fn scored(&mut self, novelty: &[f64]) {
+        self.scored = novelty.to_vec();
+    }
+}
+
+/// A run's processes, as the loop uses them.
+pub struct Search<'a> {
+    pub cfg: &'a RunConfig,
+    pub hub: &'a mut Hub,
+    pub sims: &'a mut SimPool,
+    pub learners: &'a mut LearnerPool,
+    pub log: &'a mut RunLog,
+}
+
+/// Run-wide counters at a generation boundary.
+struct Counters {
+    next_sim_job: u64,
+    next_learn_job: u64,
+    episodes: u64,
+    env_steps: u64,
+}
+
+impl Search<'_> {
+    /// The state to start from: fresh at generation 0 (saved at once as the first
+    /// checkpoint, so a run killed before its first periodic one can be resumed), or
+    /// the checkpoint's.
+    fn start<M: Method>(&mut self, checkpoint: Option<&LoadedCheckpoint>) -> anyhow::Result<(Common, M)> {
+        let cfg = self.cfg;
+        match checkpoint {
+            Some(c) => {
+                let saved: Checkpoint<M::Saved> =
+                    c.typed().map_err(|e| shared::cli::bad_input(format!("the checkpoint does not hold a {} run's state: {e}", cfg.run.algo)))?;
+                let common = Common {
+                    generation: saved.progress.generation,
+                    archive: Archive::from_entries(&cfg.novelty, saved.archive)?,
+                    rng: saved.rng.restore()?,
+                    ids: PolicyIds { next: saved.progress.next_policy_id },
+                    best_goal_distance: saved.progress.best_goal_distance,
+                    reached: saved.progress.reached,
+                    wall_s_before: saved.progress.wall_s,
+                };
+                Ok((common, M::restore(cfg, saved.method)?))
+            }
+            None => {
+                let mut rng = ChaCha8Rng::seed_from_u64(cfg.run.seed);
+                let mut ids = PolicyIds { next: 0 };
+                let method = M::fresh(cfg, &mut ids, &mut rng)?;
+                let common = Common {
+                    generation: 0,
+                    archive: Archive::new(&cfg.novelty)?,
+                    rng,
+                    ids,
+                    best_goal_distance: f64::INFINITY,
+                    reached: false,
+                    wall_s_before: 0.0,
+                };
+                self.checkpoint(&common, &method.save(), common.wall_s_before, &self.counters())?;
+                Ok((common, method))
+            }
+        }
+    }
+
+    /// Runs generations of `M` until the goal is reached (when configured to stop
+    /// there) or `run.generations` have passed. On SIGINT/SIGTERM it checkpoints the
+    /// last complete generation and returns [`Interrupted`].
+    pub fn run_method<M: Method>(&mut self, checkpoint: Option<&LoadedCheckpoint>, before_first: BeforeFirst) -> anyhow::Result<Outcome> {
+        let cfg = self.cfg;
+        let (mut common, mut method) = self.start::<M>(checkpoint)?;
+        before_first(self.hub)?;
+        let started = Instant::now();
+        let wall = |c: &Common| c.wall_s_before + started.elapsed().as_secs_f64();
+        while common.generation < cfg.run.generations {
+            let at_start = (self.counters(), common.ids, method.save(), common.rng.clone());
+            match self.generation(&mut common, &mut method, started) {
+                Ok(()) => {}
+                Err(e) if e.is::<Interrupted>() => {
+                    // The archive grows only once a generation is complete; the rest
+                    // is put back as the generation found it.
+                    let (counters, ids, saved, rng) = at_start;
+                    common.ids = ids;
+                    common.rng = rng;
+                    self.checkpoint(&common, &saved, wall(&common), &counters)?;
+                    return Err(e);
+                }
+                Err(e) => return Err(e),
+            }
+            common.generation += 1;
+            if common.generation.is_multiple_of(cfg.run.checkpoint_every) {
+                self.checkpoint(&common, &method.save(), wall(&common), &self.counters())?;
+            }
+            if common.reached && cfg.run.stop_at_goal {
+                break;
+            }
+        }
+        self.checkpoint(&common, &method.save(), wall(&common), &self.counters())?;
+        self.hub.finish(RunState::Finished)?;
+        Ok(Outcome {
+            generations: common.generation,
+            episodes: self.sims.totals.episodes,
+            reached: common.reached,
+            best_goal_distance: common.best_goal_distance,
+            wall_s: wall(&common),
+        })
+    }
+
+    /// One generation of the method, then what every method does after it: the
+    /// archive grows, the goal is checked, the metrics and progress lines are written.
+    fn generation<M: Method>(&mut self, common: &mut Common, method: &mut M, run_start: Instant) -> anyhow::Result<()> {
+        let gen_start = Instant::now();
+        let mut g = Generation {
+            number: common.generation,
+            cfg: self.cfg,
+            archive: &common.archive,
+            rng: &mut common.rng,
+            ids: &mut common.ids,
+            hub: self.hub,
+            sims: self.sims,
+            learners: self.learners,
+            joined: Vec::new(),
+            results: Vec::new(),
+            scored: Vec::new(),
+            sim_s: 0.0,
+            learner_s: 0.0,
+            learner_jobs: BTreeMap::new(),
+        };
+        let method_metrics = method.generation(&mut g)?;
+        let Generation { number: generation, joined, results, scored, sim_s, learner_s, learner_jobs, .. } = g;
+
+        let points: Vec<(Bc, Origin)> = joined.iter().map(|(e, _)| (e.bc, e.origin)).collect();
+        common.archive.add_all(generation, &points)?;
+        let reached = results.iter().any(|r| r.success);
+        common.reached |= reached;
+        common.best_goal_distance = results.iter().map(|r| r.goal_distance).fold(common.best_goal_distance, f64::min);
+
+        let totals = self.sims.totals;
+        let metrics = GenerationMetrics {
+            generation,
+            episodes: totals.episodes,
+            env_steps: totals.env_steps,
+            wall_s: common.wall_s_before + run_start.elapsed().as_secs_f64(),
+            best_novelty: scored.iter().copied().fold(0.0, f64::max),
+            mean_novelty: if scored.is_empty() { 0.0 } else { scored.iter().sum::<f64>() / scored.len() as f64 },
+            best_goal_distance: common.best_goal_distance,
+            reached,
+            sim_s,
+            learner_s,
+            evolver_s: (gen_start.elapsed().as_secs_f64() - sim_s - learner_s).max(0.0),
+            sims: self.hub.count(Role::Sim),
+            learners: self.hub.count(Role::Learner),
+            sim_episodes: results.iter().filter(|r| r.sim_id != NO_SIM).fold(BTreeMap::new(), |mut m, r| {
+                *m.entry(r.sim_id).or_insert(0) += 1;
+                m
+            }),
+            learner_jobs,
+            lost_slabs: totals.lost_slabs,
+            bad_slabs: totals.bad_slabs,
+            bad_results: self.learners.bad_results,
+            bad_policies: totals.bad_policies,
+            replayed_slabs: totals.replayed_slabs,
+            reissued_jobs: totals.dispatch.reissued,
+            duplicate_results: totals.dispatch.duplicates,
+            method: method_metrics,
+        };
+        self.log.generation(&joined, &metrics)?;
+        report(&metrics, &M::progress_note(&metrics.method));
+        self.hub.status.generation = generation + 1;
+        self.hub.status.episodes = metrics.episodes;
+        self.hub.status.best_goal_distance = common.best_goal_distance as f32;
+        Ok(())
+    }
+
+    fn counters(&self) -> Counters {
+        Counters {
+            next_sim_job: self.sims.next_job_id(),
+            next_learn_job: self.learners.next_job_id(),
+            episodes: self.sims.totals.episodes,
+            env_steps: self.sims.totals.env_steps,
+        }
+    }
+
+    fn checkpoint<S: Serialize>(&self, common: &Common, method: &S, wall_s: f64, c: &Counters) -> anyhow::Result<()> {
+        let progress = Progress {
+            generation: common.generation,
+            next_policy_id: common.ids.next,
+            next_sim_job: c.next_sim_job,
+            next_learn_job: c.next_learn_job,
+            episodes: c.episodes,
+            env_steps: c.env_steps,
+            best_goal_distance: common.best_goal_distance,
+            reached: common.reached,
+            wall_s,
+            metrics_lines: common.generation as usize,
+            archive_rows: common.archive.len(),
+        };
+        Checkpoint::new(progress, common.archive.entries(), &common.rng, method).save(self.log.dir())
+    }
+}
+
+/// One progress line per generation on stderr.
+fn report<M>(m: &GenerationMetrics<M>, method_note: &str) {
+    let steps_per_s = m.env_steps as f64 / m.wall_s.max(1e-9);
+    eprintln!(
+        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {}",
+        m.generation,
+        m.episodes,
+        m.best_goal_distance,
+        if m.reached { " REACHED" } else { "" },
+        m.best_novelty,
+        m.mean_novelty,
+        steps_per_s,
+        m.sims,
+        m.learners,
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_seeds_differ_per_job_and_run() {
+        let a: Vec<u64> = (0..100).map(|j| episode_seed(1, j)).collect();
+        let mut unique = a.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), 100);
+        assert_ne!(episode_seed(1, 5), episode_seed(2, 5));
+        assert_eq!(episode_seed(1, 5), episode_seed(1, 5));
+    }
+}

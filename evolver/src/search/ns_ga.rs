@@ -1,0 +1,100 @@
+//! NS-GA: novelty search with a genetic algorithm (docs/reference.md#ga), the GA half
+//! of the paper's Algorithm 1 without its improvement step.
+//!
+//! ```text
+//! population <- N random policies                          (line 1)
+//! each generation:
+//!   evaluate every individual once; BC = final torso (x, y) (lines 4-6)
+//!   novelty of each BC against the archive so far            (line 7)
+//!   the generation's BCs join the archive
+//!   next population <- elites + tournament winners, mutated  (lines 8-12)
+//! ```
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use shared::config::RunConfig;
+use shared::policy::Policy;
+use shared::run_dir::GaMetrics;
+use shared::slab::JobKind;
+
+use super::{novelty_of, Generation, Method, PolicyIds};
+use crate::checkpoint::{Individual, SavedIndividual};
+use crate::ga;
+use crate::novelty::Origin;
+use crate::pool::EvalResult;
+
+pub struct NsGa {
+    pub population: Vec<Individual>,
+}
+
+/// What a checkpoint keeps of a GA population.
+#[derive(Serialize, Deserialize)]
+pub struct SavedPopulation {
+    pub population: Vec<SavedIndividual>,
+}
+
+/// A population's evaluations and their novelty, in the population's order.
+pub struct Scored {
+    pub results: Vec<EvalResult>,
+    pub novelty: Vec<f64>,
+}
+
+/// Lines 4-7: every individual evaluated once, scored against the archive as it
+/// stood before this generation; its valid BCs join the archive after the generation.
+pub fn score_population(g: &mut Generation, population: &[Individual]) -> anyhow::Result<Scored> {
+    let results = g.evaluate(population, JobKind::Population)?;
+    g.publish_population(population)?;
+    let novelty = novelty_of(g.archive, &results);
+    for ((ind, r), &n) in population.iter().zip(&results).zip(&novelty) {
+        if r.valid {
+            g.join(r.bc, ind.origin, n);
+        }
+    }
+    Ok(Scored { results, novelty })
+}
+
+/// Lines 8-12: the elites, then binary tournaments on novelty, mutated.
+pub fn breed(g: &mut Generation, population: &[Individual], novelty: &[f64]) -> anyhow::Result<Vec<Individual>> {
+    let parents: Vec<Policy> = population.iter().map(|i| i.policy.clone()).collect();
+    let offspring = ga::next_generation(&parents, novelty, &g.cfg.ga, g.rng)?;
+    Ok(offspring.into_iter().map(|o| Individual { policy: o.policy, origin: o.origin, id: g.ids.take() }).collect())
+}
+
+impl NsGa {
+    /// Line 1: a random initial population.
+    pub fn initial(cfg: &RunConfig, ids: &mut PolicyIds, rng: &mut ChaCha8Rng) -> NsGa {
+        NsGa { population: ids.individuals(ga::initial_population(&cfg.ga, rng), Origin::Initial) }
+    }
+
+    pub fn from_saved(saved: &SavedPopulation) -> anyhow::Result<NsGa> {
+        Ok(NsGa { population: SavedIndividual::restore_all(&saved.population)? })
+    }
+
+    pub fn saved(&self) -> SavedPopulation {
+        SavedPopulation { population: SavedIndividual::all(&self.population) }
+    }
+}
+
+impl Method for NsGa {
+    type Saved = SavedPopulation;
+    type Metrics = GaMetrics;
+
+    fn fresh(cfg: &RunConfig, ids: &mut PolicyIds, rng: &mut ChaCha8Rng) -> anyhow::Result<NsGa> {
+        Ok(NsGa::initial(cfg, ids, rng))
+    }
+
+    fn restore(_: &RunConfig, saved: SavedPopulation) -> anyhow::Result<NsGa> {
+        NsGa::from_saved(&saved)
+    }
+
+    fn save(&self) -> SavedPopulation {
+        self.saved()
+    }
+
+    fn generation(&mut self, g: &mut Generation) -> anyhow::Result<GaMetrics> {
+        let Scored { novelty, .. } = score_population(g, &self.population)?;
+        g.scored(&novelty);
+        self.population = breed(g, &self.population, &novelty)?;
+        Ok(GaMetrics {})
+    }
+}

@@ -1,0 +1,300 @@
+//! NS-RL: the paper's Algorithm 1 (docs/reference.md#ga, #rl-step). NS-GA's
+//! generation with the improvement step between scoring and breeding:
+//!
+//! ```text
+//! evaluate the population, novelty against the archive     (lines 4-7)
+//! g <- BC of the most novel individual                      (line 14)
+//! for each of the k least novel individuals:                (lines 15-30)
+//!   copy it into the actor, train M DDPG steps towards g    (lines 16-27, in a learner)
+//!   evaluate the improved policy once                       (line 28)
+//!   replace the individual as the preset says               (line 29)
+//! next population <- elites + tournaments, mutated          (lines 8-12)
+//! ```
+//!
+//! The learners train on the run's own trajectory slabs; a generation without a
+//! learner attached runs as NS-GA and says so in its metrics.
+
+use rand_chacha::ChaCha8Rng;
+use shared::config::{Replacement, RlStepConfig, RunConfig};
+use shared::policy::Policy;
+use shared::run_dir::RlMetrics;
+use shared::slab::JobKind;
+
+use super::ns_ga::{self, NsGa, SavedPopulation, Scored};
+use super::{novelty_of, Generation, Method, PolicyIds};
+use crate::checkpoint::Individual;
+use crate::learners::LearnRequest;
+use crate::novelty::{Bc, Origin};
+use crate::pool::EvalResult;
+
+pub struct NsRl {
+    ga: NsGa,
+}
+
+/// Line 14: the goal is the BC of the most novel valid individual (an invalid one's
+/// BC means nothing); equal novelty takes the lower index.
+pub fn goal_index(novelty: &[f64], valid: &[bool]) -> Option<usize> {
+    (0..novelty.len()).filter(|&i| valid[i]).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a)))
+}
+
+/// Line 15: the k least novel valid individuals, least novel first; equal novelty
+/// takes the lower index first. An invalid individual is never trained (its weights
+/// may be what made it invalid).
+pub fn least_novel(novelty: &[f64], valid: &[bool], k: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
+    order.sort_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(a.cmp(&b)));
+    order.truncate(k);
+    order
+}
+
+/// Line 29: whether an improved policy takes its original's place: the paper keeps
+/// it only if it is more novel, the authors' code always (docs/reference.md#presets).
+pub fn replaces(rule: Replacement, original_novelty: f64, improved: &EvalResult, improved_novelty: f64) -> bool {
+    improved.valid
+        && match rule {
+            Replacement::Always => true,
+            Replacement::IfMoreNovel => improved_novelty > original_novelty,
+        }
+}
+
+/// An improved policy back from a learner, evaluated once.
+pub struct Candidate {
+    /// Index of its original in the population.
+    pub index: usize,
+    pub individual: Individual,
+    pub result: EvalResult,
+    pub novelty: f64,
+}
+
+/// Line 29 over all candidates: each replaces its original as the preset says; with
+/// `select_on_improved_novelty`, the GA then sees the improved policy's novelty.
+/// Returns how many replaced theirs.
+pub fn apply_replacements(rl: &RlStepConfig, population: &mut [Individual], novelty: &mut [f64], candidates: Vec<Candidate>) -> usize {
+    let mut replaced = 0;
+    for c in candidates {
+        if replaces(rl.replacement, novelty[c.index], &c.result, c.novelty) {
+            population[c.index] = c.individual;
+            if rl.select_on_improved_novelty {
+                novelty[c.index] = c.novelty;
+            }
+            replaced += 1;
+        }
+    }
+    replaced
+}
+
+impl NsRl {
+    /// Lines 13-31 for one generation.
+    fn improve_least_novel(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64]) -> anyhow::Result<RlMetrics> {
+        let cfg = g.cfg;
+        let valid: Vec<bool> = scored.results.iter().map(|r| r.valid).collect();
+        let Some(most_novel) = goal_index(novelty, &valid) else {
+            return Ok(skipped("skipped: no valid evaluation to take a goal from"));
+        };
+        let goal: Bc = scored.results[most_novel].bc;
+        let chosen = least_novel(novelty, &valid, cfg.rl.k);
+
+        // Lines 16-27, in the learners: copy into the actor, M DDPG steps towards g.
+        let population = &self.ga.population;
+        let replay_through_job = g.next_sim_job();
+        let requests: Vec<LearnRequest> = chosen
+            .iter()
+            .map(|&i| LearnRequest {
+                policy_id: population[i].id,
+                params: population[i].policy.params(),
+                goal,
+                steps: cfg.ddpg.steps_per_improvement as u32,
+                replay_through_job,
+            })
+            .collect();
+        let refused_before = g.refused_results();
+        let improved = g.improve(&requests)?;
+        let mut done: Vec<(usize, Individual)> = Vec::new();
+        for (&i, imp) in chosen.iter().zip(improved) {
+            if let Some(imp) = imp {
+                done.push((i, Individual { policy: Policy::from_params(imp.params)?, origin: Origin::RlImproved, id: g.ids.take() }));
+            }
+        }
+        if done.is_empty() {
+            return Ok(skipped(if g.refused_results() > refused_before {
+                "skipped: the learners' results were refused (non-finite weights), generation ran as NS-GA"
+            } else {
+                "skipped: the learners left, generation ran as NS-GA"
+            }));
+        }
+
+        // Line 28: each improved policy evaluated once; its slab feeds the replay too,
+        // its BC joins the archive, scored against the archive its original met.
+        let individuals: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();
+        let results = g.evaluate(&individuals, JobKind::Improved)?;
+        let new_novelty = novelty_of(g.archive, &results);
+        for (r, &n) in results.iter().zip(&new_novelty) {
+            if r.valid {
+                g.join(r.bc, Origin::RlImproved, n);
+            }
+        }
+
+        // Line 29.
+        let before: Vec<f64> = done.iter().map(|&(i, _)| novelty[i]).collect();
+        let all_came_back = done.len() == chosen.len();
+        let candidates = done
+            .into_iter()
+            .zip(results)
+            .zip(&new_novelty)
+            .map(|(((index, individual), result), &novelty)| Candidate { index, individual, result, novelty })
+            .collect();
+        let replaced = apply_replacements(&cfg.rl, &mut self.ga.population, novelty, candidates);
+        Ok(RlMetrics {
+            k_novelty_before: Some(mean(&before)),
+            k_novelty_after: Some(mean(&new_novelty)),
+            replaced,
+            rl_step: if all_came_back { "ran" } else { "ran for some: a learner left mid-job" }.into(),
+        })
+    }
+}
+
+fn skipped(why: &str) -> RlMetrics {
+    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into() }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+impl Method for NsRl {
+    type Saved = SavedPopulation;
+    type Metrics = RlMetrics;
+
+    fn fresh(cfg: &RunConfig, ids: &mut PolicyIds, rng: &mut ChaCha8Rng) -> anyhow::Result<NsRl> {
+        Ok(NsRl { ga: NsGa::initial(cfg, ids, rng) })
+    }
+
+    fn restore(_: &RunConfig, saved: SavedPopulation) -> anyhow::Result<NsRl> {
+        Ok(NsRl { ga: NsGa::from_saved(&saved)? })
+    }
+
+    fn save(&self) -> SavedPopulation {
+        self.ga.saved()
+    }
+
+    fn progress_note(m: &RlMetrics) -> String {
+        match (m.k_novelty_before, m.k_novelty_after) {
+            (Some(b), Some(a)) => format!(" | k novelty {b:.2} -> {a:.2}, {} replaced", m.replaced),
+            _ => String::new(),
+        }
+    }
+
+    fn generation(&mut self, g: &mut Generation) -> anyhow::Result<RlMetrics> {
+        // Lines 4-7.
+        let scored = ns_ga::score_population(g, &self.ga.population)?;
+        let mut novelty = scored.novelty.clone();
+        // Lines 13-31.
+        let metrics = if g.learners_attached() == 0 {
+            skipped("skipped: no learner attached, generation ran as NS-GA")
+        } else {
+            self.improve_least_novel(g, &scored, &mut novelty)?
+        };
+        g.scored(&novelty);
+        // Lines 8-12.
+        self.ga.population = ns_ga::breed(g, &self.ga.population, &novelty)?;
+        Ok(metrics)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn result(valid: bool, bc: Bc) -> EvalResult {
+        EvalResult { valid, bc, torso_z: 0.5, goal_distance: 10.0, success: false, sim_id: 0, sim_seconds: 0.1 }
+    }
+
+    /// A hand-made population of 8 with known novelties; index 5 is invalid.
+    fn population() -> (Vec<Individual>, Vec<f64>, Vec<bool>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let pop = (0..8).map(|id| Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id }).collect();
+        //            0    1    2    3    4    5(invalid) 6    7
+        let novelty = vec![4.0, 0.5, 9.0, 0.5, 2.0, 0.0, 9.0, 1.0];
+        let valid = vec![true, true, true, true, true, false, true, true];
+        (pop, novelty, valid)
+    }
+
+    #[test]
+    fn the_goal_is_the_most_novel_valid_bc() {
+        let (_, novelty, valid) = population();
+        // 2 and 6 tie at 9.0: the lower index.
+        assert_eq!(goal_index(&novelty, &valid), Some(2));
+        let mut only_invalid_high = novelty.clone();
+        only_invalid_high[5] = 100.0;
+        assert_eq!(goal_index(&only_invalid_high, &valid), Some(2), "an invalid individual is never the goal");
+        assert_eq!(goal_index(&novelty, &[false; 8]), None);
+    }
+
+    #[test]
+    fn the_k_least_novel_valid_are_chosen_least_first() {
+        let (_, novelty, valid) = population();
+        // 5 (novelty 0, invalid) is skipped; 1 and 3 tie at 0.5, lower index first.
+        assert_eq!(least_novel(&novelty, &valid, 3), [1, 3, 7]);
+        assert_eq!(least_novel(&novelty, &valid, 5), [1, 3, 7, 4, 0]);
+        assert_eq!(least_novel(&novelty, &valid, 100).len(), 7, "k beyond the valid ones takes them all");
+    }
+
+    fn candidates(pop: &[Individual], improved_novelty: &[(usize, f64, bool)]) -> Vec<Candidate> {
+        improved_novelty
+            .iter()
+            .enumerate()
+            .map(|(n, &(index, novelty, valid))| Candidate {
+                index,
+                individual: Individual { policy: pop[(index + 1) % pop.len()].policy.clone(), origin: Origin::RlImproved, id: 100 + n as u64 },
+                result: result(valid, [n as f64, 0.0]),
+                novelty,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_paper_replaces_only_a_more_novel_improvement() {
+        let (mut pop, mut novelty, _) = population();
+        let rl = RlStepConfig::for_preset(shared::config::Preset::Paper);
+        assert_eq!(rl.replacement, Replacement::IfMoreNovel);
+        // 1 improves (0.5 -> 3.0), 3 gets worse (0.5 -> 0.2), 7 improves but its
+        // evaluation was invalid, 4 stays equal (2.0 -> 2.0: not more novel).
+        let c = candidates(&pop, &[(1, 3.0, true), (3, 0.2, true), (7, 5.0, false), (4, 2.0, true)]);
+        let original = pop.clone();
+        let replaced = apply_replacements(&rl, &mut pop, &mut novelty, c);
+        assert_eq!(replaced, 1);
+        assert_eq!(pop[1].id, 100);
+        assert_eq!(pop[1].origin, Origin::RlImproved);
+        for i in [0, 2, 3, 4, 5, 6, 7] {
+            assert_eq!(pop[i], original[i], "individual {i} kept");
+        }
+        let expected_novelty = if rl.select_on_improved_novelty { 3.0 } else { 0.5 };
+        assert_eq!(novelty[1], expected_novelty);
+        assert_eq!(novelty[3], 0.5);
+    }
+
+    #[test]
+    fn the_authors_code_always_replaces() {
+        let (mut pop, mut novelty, _) = population();
+        let rl = RlStepConfig::for_preset(shared::config::Preset::AuthorsCode);
+        assert_eq!(rl.replacement, Replacement::Always);
+        let c = candidates(&pop, &[(1, 3.0, true), (3, 0.2, true), (7, 5.0, false)]);
+        let replaced = apply_replacements(&rl, &mut pop, &mut novelty, c);
+        assert_eq!(replaced, 2, "all valid improvements replace, even a less novel one; an invalid one never");
+        assert_eq!((pop[1].id, pop[3].id, pop[7].id), (100, 101, 7));
+        let (n1, n3) = if rl.select_on_improved_novelty { (3.0, 0.2) } else { (0.5, 0.5) };
+        assert_eq!((novelty[1], novelty[3]), (n1, n3));
+    }
+
+    #[test]
+    fn the_improved_novelty_feeds_the_ga_only_when_configured() {
+        for select in [false, true] {
+            let (mut pop, mut novelty, _) = population();
+            let rl = RlStepConfig { select_on_improved_novelty: select, replacement: Replacement::Always, ..RlStepConfig::for_preset(shared::config::Preset::Paper) };
+            let c = candidates(&pop, &[(1, 7.5, true)]);
+            apply_replacements(&rl, &mut pop, &mut novelty, c);
+            assert_eq!(novelty[1], if select { 7.5 } else { 0.5 });
+        }
+    }
+}
