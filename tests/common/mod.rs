@@ -219,3 +219,145 @@ pub fn iceoryx_root(run_dir: &Path) -> PathBuf {
     assert!(!root.is_empty());
     PathBuf::from(root)
 }
+
+// Runs started the way a user starts them, through `launch/run.sh` (tests/presets.rs,
+// resume_kill.rs, attach.rs, results.rs, set.rs).
+
+/// One run directory `run` that `launch/run.sh` makes, in a temporary folder that
+/// also holds what the scripts print (`*.log` beside it).
+pub struct ShRun {
+    tmp: tempfile::TempDir,
+    dir: PathBuf,
+}
+
+impl Default for ShRun {
+    fn default() -> ShRun {
+        ShRun::new()
+    }
+}
+
+impl ShRun {
+    pub fn new() -> ShRun {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("run");
+        ShRun { tmp, dir }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn path_str(&self) -> &str {
+        self.dir.to_str().expect("temp paths are UTF-8")
+    }
+
+    /// The folder the run directory is made in.
+    pub fn parent(&self) -> &Path {
+        self.tmp.path()
+    }
+
+    /// `launch/run.sh ARGS...` with the release binaries already built; a new run
+    /// (not `--resume`) gets `--run-dir` this run's directory. Stdout and stderr are
+    /// the caller's to set.
+    pub fn command(&self, args: &[&str]) -> Command {
+        let mut cmd = Command::new(repo_root().join("launch/run.sh"));
+        cmd.args(args);
+        if args.first() != Some(&"--resume") {
+            cmd.arg("--run-dir").arg(&self.dir);
+        }
+        cmd.env("NSRL_SKIP_SETUP", "1").stdin(Stdio::null());
+        cmd
+    }
+
+    /// Starts run.sh with its stderr (the progress lines) in `LOG` beside the run
+    /// directory: a file, not a pipe, so a long run never blocks on a full pipe.
+    pub fn spawn(&self, args: &[&str], log: &str) -> Child {
+        let stderr = std::fs::File::create(self.tmp.path().join(log)).unwrap();
+        self.command(args).stdout(Stdio::null()).stderr(stderr).spawn().unwrap()
+    }
+
+    /// What run.sh printed on stderr into `log`.
+    pub fn log(&self, log: &str) -> String {
+        std::fs::read_to_string(self.tmp.path().join(log)).unwrap_or_default()
+    }
+
+    /// Runs run.sh to its end: its exit code and stderr.
+    pub fn run(&self, args: &[&str], log: &str, timeout: Duration) -> (Option<i32>, String) {
+        let out = wait_with_timeout(self.spawn(args, log), timeout);
+        (out.status.code(), self.log(log))
+    }
+
+    pub fn metrics(&self) -> Vec<serde_json::Value> {
+        metrics_of(&self.dir)
+    }
+
+    pub fn archive(&self) -> String {
+        std::fs::read_to_string(self.dir.join("archive.csv")).unwrap()
+    }
+
+    /// The run's config.toml, read and checked by the project's own loader.
+    pub fn config(&self) -> shared::config::RunConfig {
+        shared::config::RunConfig::load(&self.dir).unwrap()
+    }
+
+    /// A process's log in RUN_DIR/logs/.
+    pub fn process_log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join("logs").join(name)).unwrap_or_default()
+    }
+
+    /// Waits until metrics.jsonl satisfies `done`; returns its lines.
+    pub fn wait_metrics(&self, what: &str, timeout: Duration, mut done: impl FnMut(&[serde_json::Value]) -> bool) -> Vec<serde_json::Value> {
+        let start = Instant::now();
+        loop {
+            let metrics = self.metrics();
+            if done(&metrics) {
+                return metrics;
+            }
+            assert!(start.elapsed() < timeout, "no {what} in metrics.jsonl within {timeout:?}: {metrics:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Nothing of the run is left: no process names its directory, and the run's
+    /// shared memory is gone (a cleanup after run.sh's own finds nothing to remove).
+    pub fn assert_gone(&self) {
+        let alive = Command::new("pgrep").arg("-f").arg(&self.dir).output().unwrap();
+        assert!(alive.stdout.is_empty(), "processes of the run outlived run.sh: {}", String::from_utf8_lossy(&alive.stdout));
+        let out = Command::new(bin("evolver")).args(["cleanup", "--run-dir"]).arg(&self.dir).output().unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(stderr(&out).contains("removed 0 leftover file(s)"), "run.sh left shared memory: {}", stderr(&out));
+    }
+}
+
+/// metrics.jsonl of a run directory, a JSON value a line (none before the first generation).
+pub fn metrics_of(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// The `generation` of each metrics line.
+pub fn generations_in(metrics: &[serde_json::Value]) -> Vec<u64> {
+    metrics.iter().map(|m| m["generation"].as_u64().unwrap()).collect()
+}
+
+/// `["--set", a, "--set", b, ...]`.
+pub fn set_flags<'a>(sets: &[&'a str]) -> Vec<&'a str> {
+    sets.iter().flat_map(|s| ["--set", *s]).collect()
+}
+
+/// The summary a learner prints when it stops: the last line of its log that is a
+/// JSON object (run.sh and attach-learner.sh send its stdout and stderr there).
+pub fn learner_summary(log: &str) -> Option<serde_json::Value> {
+    log.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok().filter(|v| v.is_object()))
+}
+
+/// The slabs a learner's log says it warmed its replay with from the recordings
+/// ("warmed the replay from N recording(s): S slabs, T transitions").
+pub fn warmed_slabs(log: &str) -> Option<u64> {
+    log.split("warmed the replay from ").nth(1)?.split(": ").nth(1)?.split(' ').next()?.parse().ok()
+}
+
+/// Whether process `pid` runs: it exists and is no zombie (an orphan that ended may
+/// wait a while for its reaper).
+pub fn process_runs(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')))
+}
