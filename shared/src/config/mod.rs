@@ -4,9 +4,11 @@
 //! - [`preset`]: `paper` (default) and `authors-code`.
 //! - [`ga`]: the GA and novelty settings (docs/reference.md#novelty, #ga).
 //! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (docs/reference.md#rl-step).
+//! - [`es`]: the NS-ES baseline (docs/reference.md#baselines).
 //! - [`RunSection`] and [`crate::transport::TransportConfig`]: the run and its plumbing.
 
 pub mod ddpg;
+pub mod es;
 pub mod ga;
 pub mod preset;
 pub mod rl;
@@ -19,6 +21,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
+pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Shaping};
 pub use ga::{GaConfig, Mutation, NoveltyConfig};
 pub use preset::{Preset, UnknownPreset};
 pub use rl::{Replacement, RlStepConfig};
