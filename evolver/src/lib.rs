@@ -23,3 +23,4 @@ pub mod overrides;
 pub mod pool;
 pub mod results;
 pub mod run_dir;
+pub mod search;

@@ -55,8 +55,9 @@ pub enum NoveltyDistance {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MetaNovelty {
-    /// Conti's `nses.py`: every member is run again (a new episode each) and that BC
-    /// is scored against the archive; the new BCs do not join the archive.
+    /// Conti's `nses.py`: every member is run again (`get_mean_bc`: new episodes, 5 a
+    /// member in their Humanoid config, one here where a BC is one episode) and that BC
+    /// is scored against the archive; these BCs do not join the archive.
     ReEvaluate,
     /// The authors' code: each member's stored BC (from its last evaluation) is scored
     /// against the archive as it has grown; no episodes.
@@ -91,9 +92,10 @@ pub const CONTI_ADAM: Optimizer = Optimizer::Adam { beta1: 0.9, beta2: 0.999, ep
 pub const AUTHORS_ADAM: Optimizer = Optimizer::Adam { beta1: 0.9, beta2: 0.99, epsilon: 1e-8 };
 
 impl EsConfig {
-    /// `paper`: Conti et al. 2018's NS-ES. `authors-code`: `ns_es.py`, which steps with
+    /// `paper`: Conti et al. 2018's NS-ES, including their re-evaluation of the
+    /// meta-population before each pick. `authors-code`: `ns_es.py`, which steps with
     /// its own Adam (`policy.adam_update`; the plain `policy.update` is commented out),
-    /// so its optimiser is Adam, not SGD, and it has no L2 term.
+    /// so its optimiser is Adam (beta2 0.99), not SGD, and it has no L2 term.
     pub fn for_preset(preset: Preset) -> EsConfig {
         match preset {
             Preset::Paper => EsConfig {
@@ -203,21 +205,18 @@ mod tests {
 
     #[test]
     fn presets_hold_the_sources_numbers() {
-        let paper = EsConfig::for_preset(Preset::Paper);
-        assert_eq!((paper.meta_population, paper.pairs, paper.sigma, paper.lr, paper.l2), (5, 50, 0.02, 0.01, 0.005));
-        assert_eq!(paper.optimizer, Optimizer::Adam { beta1: 0.9, beta2: 0.999, epsilon: 1e-8 });
-        assert_eq!(
-            (paper.shaping, paper.archive, paper.distance, paper.meta_novelty),
-            (Shaping::CentredRanks, ArchiveJoin::ParentOnly, NoveltyDistance::Euclidean, MetaNovelty::ReEvaluate)
-        );
-        let code = EsConfig::for_preset(Preset::AuthorsCode);
-        assert_eq!((code.meta_population, code.pairs, code.sigma, code.lr, code.l2), (3, 50, 0.5, 0.1, 0.0));
-        assert_eq!(code.optimizer, Optimizer::Adam { beta1: 0.9, beta2: 0.99, epsilon: 1e-8 });
-        assert_eq!(
-            (code.shaping, code.archive, code.distance, code.meta_novelty),
-            (Shaping::Raw, ArchiveJoin::AllPerturbations, NoveltyDistance::Squared, MetaNovelty::StoredBc)
-        );
-        assert_eq!(EsConfig::default(), paper);
+        // Typed in from the sources: Conti et al. 2018 for `paper`, ns_es.py for `authors-code`.
+        let expected = [
+            (Preset::Paper, (5, 50, 0.02, 0.01, 0.005), (0.9, 0.999, 1e-8), (Shaping::CentredRanks, ArchiveJoin::ParentOnly, NoveltyDistance::Euclidean, MetaNovelty::ReEvaluate)),
+            (Preset::AuthorsCode, (3, 50, 0.5, 0.1, 0.0), (0.9, 0.99, 1e-8), (Shaping::Raw, ArchiveJoin::AllPerturbations, NoveltyDistance::Squared, MetaNovelty::StoredBc)),
+        ];
+        for (preset, numbers, (beta1, beta2, epsilon), choices) in expected {
+            let c = EsConfig::for_preset(preset);
+            assert_eq!((c.meta_population, c.pairs, c.sigma, c.lr, c.l2), numbers, "{preset}");
+            assert_eq!(c.optimizer, Optimizer::Adam { beta1, beta2, epsilon }, "{preset}");
+            assert_eq!((c.shaping, c.archive, c.distance, c.meta_novelty), choices, "{preset}");
+        }
+        assert_eq!(EsConfig::default(), EsConfig::for_preset(Preset::Paper));
         for p in Preset::ALL {
             EsConfig::for_preset(p).validate().unwrap();
         }
