@@ -17,6 +17,7 @@
 //! Adding one: its file here, a variant of `shared::config::Algo`, and its arm in
 //! [`run`] (ARCHITECTURE.md lists the files).
 
+pub mod es;
 pub mod ns_ga;
 pub mod ns_rl;
 
