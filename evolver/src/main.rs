@@ -154,7 +154,7 @@ struct InitArgs {
     /// Environment: ant-maze, ant-push or ant-fall.
     #[arg(long, value_parser = shared::cli::env_name)]
     env: EnvName,
-    /// Search algorithm: ns-ga or ns-rl.
+    /// Search method: ns-ga, ns-rl (NS-GA + the RL step), ns-es or ns-lc.
     #[arg(long, default_value = "ns-rl", value_parser = parse_algo)]
     algo: Algo,
     /// Hyperparameter preset: paper (the paper's text) or authors-code (their published code).

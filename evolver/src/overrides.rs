@@ -4,7 +4,7 @@
 
 use serde_json::Value as Json;
 use shared::cli::bad_input;
-use shared::config::{Field, Num, RunConfig, Section, FLAG_KEYS};
+use shared::config::{Algo, Field, Num, RunConfig, Section, FLAG_KEYS};
 
 /// Applies `key.path=value` assignments in order; values are TOML (numbers,
 /// booleans, "strings", inline tables for a whole enum such as
@@ -26,6 +26,11 @@ fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> 
     let (path, raw) = (path.trim(), raw.trim());
     if let Some((_, flag, why)) = FLAG_KEYS.iter().find(|(key, _, _)| *key == path) {
         return Err(bad_input(format!("--set {path}: not settable, choose it with {flag} ({why})")));
+    }
+    let section = path.split('.').next().unwrap_or_default();
+    let algo = config.run.algo;
+    if let Some(owner) = Algo::ALL.into_iter().find(|a| a.own_sections().contains(&section)).filter(|&owner| owner != algo) {
+        return Err(bad_input(format!("--set {path}: [{section}] holds settings of {owner} only, and this run is {algo}")));
     }
     let mut value = parse_value(raw);
     check_numbers(path, &mut value, raw, &config.fields())?;
@@ -95,7 +100,7 @@ fn parse_value(raw: &str) -> toml::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::config::{Algo, Mutation, Preset, RunSection};
+    use shared::config::{Mutation, Preset, RunSection};
     use shared::env::EnvName;
 
     fn config(preset: Preset) -> RunConfig {
@@ -177,5 +182,20 @@ mod tests {
         assert!(refusal("ga=3").contains("section"));
         assert!(refusal("ddpg.reward_bonus.constant=1").contains("ddpg.reward_bonus is not a section"));
         assert!(refusal("nothing").contains("key.path=value"));
+    }
+
+    #[test]
+    fn a_setting_of_another_method_is_refused() {
+        let mut ga = config(Preset::Paper);
+        ga.run.algo = Algo::NsGa;
+        for key in ["rl.k=3", "ddpg.batch_size=32", "es.sigma=0.1"] {
+            let err = apply(&ga, &[key.to_string()]).unwrap_err();
+            assert!(shared::cli::is_bad_input(&err) && err.to_string().contains("and this run is ns-ga"), "{key}: {err:#}");
+        }
+        assert!(set(&["rl.k=3"]).is_ok(), "an NS-RL run takes its own");
+        let es = RunConfig::from_preset(RunSection { algo: Algo::NsEs, ..ga.run.clone() }, Preset::Paper);
+        let set_es = apply(&es, &["es.sigma=0.1".to_string()]).unwrap();
+        assert_eq!(set_es.es.unwrap().sigma, 0.1);
+        assert!(apply(&es, &["rl.k=3".to_string()]).unwrap_err().to_string().contains("settings of ns-rl only"));
     }
 }

@@ -175,11 +175,16 @@ pub struct RunConfig {
     pub novelty: NoveltyConfig,
     pub rl: RlStepConfig,
     pub ddpg: DdpgConfig,
+    /// NS-ES's settings: present only in an ns-es run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub es: Option<EsConfig>,
 }
 
 impl RunConfig {
-    /// The configuration of a new run from a preset.
+    /// The configuration of a new run from a preset; a method's own section only
+    /// for that method.
     pub fn from_preset(run: RunSection, preset: Preset) -> RunConfig {
+        let algo = run.algo;
         RunConfig {
             run: RunSection { preset: preset.name().to_string(), ..run },
             transport: TransportConfig::default(),
@@ -187,7 +192,13 @@ impl RunConfig {
             novelty: NoveltyConfig::for_preset(preset),
             rl: RlStepConfig::for_preset(preset),
             ddpg: DdpgConfig::preset(preset),
+            es: (algo == Algo::NsEs).then(|| EsConfig::for_preset(preset)),
         }
+    }
+
+    /// A method's own section, present exactly when the run is of that method.
+    fn method_sections(&self) -> Vec<(&'static str, Algo, Option<&dyn Section>)> {
+        vec![("es", Algo::NsEs, self.es.as_ref().map(|s| s as &dyn Section))]
     }
 
     /// Every range and rule of every section, and the rules between sections;
@@ -244,8 +255,10 @@ impl RunConfig {
 }
 
 impl RunConfig {
-    fn sections(&self) -> [&dyn Section; 6] {
-        [&self.run, &self.transport, &self.ga, &self.novelty, &self.rl, &self.ddpg]
+    fn sections(&self) -> Vec<&dyn Section> {
+        let mut all: Vec<&dyn Section> = vec![&self.run, &self.transport, &self.ga, &self.novelty, &self.rl, &self.ddpg];
+        all.extend(self.method_sections().into_iter().filter_map(|(_, _, s)| s));
+        all
     }
 }
 
@@ -256,9 +269,16 @@ impl Section for RunConfig {
 
     fn rules(&self) -> Vec<Rule> {
         let mut rules: Vec<Rule> = self.sections().iter().flat_map(|s| s.rules()).collect();
-        rules.push(Rule::new(self.rl.k <= self.ga.population, || {
+        rules.push(Rule::new(self.run.algo != Algo::NsRl || self.rl.k <= self.ga.population, || {
             format!("rl.k = {} cannot exceed ga.population = {}", self.rl.k, self.ga.population)
         }));
+        let algo = self.run.algo;
+        for (name, owner, section) in self.method_sections() {
+            rules.push(Rule::new(section.is_some() == (owner == algo), move || match section {
+                Some(_) => format!("[{name}] holds {owner}'s settings but run.algo = {algo:?}", algo = algo.as_str()),
+                None => format!("run.algo = {:?} needs its [{name}] section", algo.as_str()),
+            }));
+        }
         rules
     }
 }
