@@ -1,6 +1,6 @@
 //! Gives the learner's binaries (and test binaries) an RPATH to libtorch, so they
 //! run with no LD_LIBRARY_PATH: torch-sys links libtorch but sets no rpath
-//! (DEPENDENCIES.md). libtorch's own libraries carry RPATHs that find the nvidia
+//! (its build script emits none). libtorch's own libraries carry RPATHs that find the nvidia
 //! runtime libraries installed next to them.
 //!
 //! It also records, for `learner info` and the CUDA loader in src/device.rs,

@@ -73,7 +73,7 @@ use crate::snapshot::Snapshots;
 /// Job ids remembered to drop duplicates of re-sent jobs.
 const REMEMBERED_JOBS: usize = 4096;
 /// DDPG updates between two looks at the wire during a job: ~10 ms on CPU at
-/// batch 256 (DEPENDENCIES.md), short next to a heartbeat and to the time 32 sims
+/// batch 256 (`learner bench`), short next to a heartbeat and to the time 32 sims
 /// need to fill a slab buffer.
 pub const UPDATES_PER_CHUNK: usize = 10;
 /// How long a job waits for episodes below its `replay_through_job` that have not

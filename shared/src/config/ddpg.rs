@@ -97,7 +97,7 @@ impl DdpgConfig {
     /// - learning rates: not stated; the authors' 1e-4 / 1e-4 (Adam).
     /// - batch m: not stated; 256, because each policy gets only M = 100 updates
     ///   from a large, diverse replay and the update cost is per-op overhead, so
-    ///   256 samples cost little more than 32 (DEPENDENCIES.md: ~1.1 vs ~0.75 ms).
+    ///   256 samples cost little more than 32 (`learner bench` times both; README, Benchmarks).
     /// - replay: "all trajectories"; capped at 2,000,000 transitions (~550 MB of
     ///   f32), past which reservoir sampling keeps a uniform sample of them all.
     /// - target action: pi'(s') as written; it is already within ±ACTION_BOUND.
