@@ -19,6 +19,11 @@
 //! Index: a static k-d tree over most of the archive plus an unindexed tail of the
 //! newest points, scanned directly. The tree is rebuilt when the tail outgrows a
 //! fraction of it, so inserting a generation is cheap and rebuilds are amortised.
+//!
+//! [`Archive::nearest`] gives the K nearest points themselves (NS-LC's local
+//! competition reads their BCs); novelty is the mean of their distances.
+
+use std::cmp::Ordering;
 
 use serde::{Deserialize, Serialize};
 
@@ -112,12 +117,23 @@ impl Archive {
         if self.entries.is_empty() {
             return 0.0;
         }
-        let mut nearest = Nearest::new(self.k);
+        mean_distance(&self.nearest(bc, self.k))
+    }
+
+    /// The `k` archive points nearest to `bc` in [`Neighbour::nearest_first`] order
+    /// (all of them when the archive has fewer; none for a non-finite `bc`). Which
+    /// points they are depends only on the archive's contents, never on how the index
+    /// was built: ties at the k-th distance go by BC.
+    pub fn nearest(&self, bc: Bc, k: usize) -> Vec<Neighbour> {
+        if k == 0 {
+            return Vec::new();
+        }
+        let mut nearest = Nearest::new(k);
         self.tree.search(bc, &mut nearest);
         for e in &self.entries[self.tree.len()..] {
-            nearest.offer(dist2(bc, e.bc));
+            nearest.offer(Neighbour::new(bc, e.bc));
         }
-        nearest.mean_distance()
+        nearest.found
     }
 
     /// Novelty of each BC against the archive as it is now (none of `bcs` counts).
@@ -159,40 +175,68 @@ fn dist2(a: Bc, b: Bc) -> f64 {
     dx * dx + dy * dy
 }
 
-/// The K smallest squared distances seen so far, ascending.
+/// A point near a query: its BC and its squared distance to the query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neighbour {
+    pub dist2: f64,
+    pub bc: Bc,
+}
+
+impl Neighbour {
+    pub fn new(query: Bc, bc: Bc) -> Neighbour {
+        Neighbour { dist2: dist2(query, bc), bc }
+    }
+
+    /// Nearest first; equal distances by BC (x, then y). A total order on distinct
+    /// points, so the K nearest are one set whatever order they were met in; points
+    /// that tie on both are the same position, interchangeable to every caller.
+    pub fn nearest_first(&self, other: &Neighbour) -> Ordering {
+        self.dist2
+            .total_cmp(&other.dist2)
+            .then(self.bc[0].total_cmp(&other.bc[0]))
+            .then(self.bc[1].total_cmp(&other.bc[1]))
+    }
+}
+
+/// Mean Euclidean distance of `neighbours` (NaN for none). Taken in the order given:
+/// in [`Neighbour::nearest_first`] order the sum's rounding does not depend on the
+/// order the index visited them, so a resumed run, whose index is built differently,
+/// scores exactly as the uninterrupted one.
+pub fn mean_distance(neighbours: &[Neighbour]) -> f64 {
+    neighbours.iter().map(|n| n.dist2.sqrt()).sum::<f64>() / neighbours.len() as f64
+}
+
+/// The K nearest points seen so far, in [`Neighbour::nearest_first`] order.
 struct Nearest {
     k: usize,
-    d2: Vec<f64>,
+    found: Vec<Neighbour>,
 }
 
 impl Nearest {
     fn new(k: usize) -> Nearest {
-        Nearest { k, d2: Vec::with_capacity(k + 1) }
+        Nearest { k, found: Vec::with_capacity(k + 1) }
     }
 
-    /// Squared distance a candidate must beat to enter.
+    /// Squared distance beyond which no candidate can enter (one at exactly this
+    /// distance still can, on the BC tie-break).
     fn bound(&self) -> f64 {
-        if self.d2.len() < self.k {
-            f64::INFINITY
-        } else {
-            self.d2[self.k - 1]
+        match self.k.checked_sub(1).and_then(|last| self.found.get(last)) {
+            Some(kth) => kth.dist2,
+            None => f64::INFINITY,
         }
     }
 
-    fn offer(&mut self, d2: f64) {
-        if d2 < self.bound() {
-            // K is small (15): a sorted insert beats a heap here.
-            let at = self.d2.partition_point(|&x| x <= d2);
-            self.d2.insert(at, d2);
-            self.d2.truncate(self.k);
+    fn offer(&mut self, candidate: Neighbour) {
+        // A point at an infinite or NaN distance (a non-finite query) is no neighbour.
+        if !(candidate.dist2 < f64::INFINITY) || candidate.dist2 > self.bound() {
+            return;
         }
-    }
-
-    /// `d2` is kept ascending, so the sum's order (and its rounding) does not depend
-    /// on the order the index visited the neighbours: a resumed run, whose index is
-    /// built differently, scores exactly as the uninterrupted one.
-    fn mean_distance(&self) -> f64 {
-        self.d2.iter().map(|d| d.sqrt()).sum::<f64>() / self.d2.len() as f64
+        // K is small (15): a sorted insert beats a heap here.
+        let at = self.found.partition_point(|x| x.nearest_first(&candidate) != Ordering::Greater);
+        if at < self.k {
+            self.found.insert(at, candidate);
+            self.found.truncate(self.k);
+        }
     }
 }
 
@@ -231,15 +275,16 @@ impl KdTree {
         match self.nodes[id] {
             Node::Leaf { start, end } => {
                 for &p in &self.points[start..end] {
-                    nearest.offer(dist2(q, p));
+                    nearest.offer(Neighbour::new(q, p));
                 }
             }
             Node::Split { axis, value, right } => {
                 let diff = q[axis] - value;
                 let (near, far) = if diff < 0.0 { (id + 1, right) } else { (right, id + 1) };
                 self.visit(near, q, nearest);
-                // Every point beyond the split plane is at least |diff| away.
-                if diff * diff < nearest.bound() {
+                // Every point beyond the split plane is at least |diff| away; one at
+                // exactly the bound may still win its tie.
+                if diff * diff <= nearest.bound() {
                     self.visit(far, q, nearest);
                 }
             }
@@ -367,6 +412,56 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The K nearest by sorting every point in [`Neighbour::nearest_first`] order.
+    fn brute_force_nearest(points: &[Bc], q: Bc, k: usize) -> Vec<Neighbour> {
+        let mut all: Vec<Neighbour> = points.iter().map(|&p| Neighbour::new(q, p)).collect();
+        all.sort_by(Neighbour::nearest_first);
+        all.truncate(k);
+        all
+    }
+
+    #[test]
+    fn nearest_points_match_brute_force_whatever_the_index() {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        for n in [0, 1, 14, 15, 16, 600, 5_000] {
+            // Duplicates and the lattice tie at the k-th distance all the time: the
+            // tie-break must pick the same points as the sort, tree or tail.
+            for points in [uniform(&mut rng, n), duplicates(&mut rng, n), lattice(n)] {
+                let mut queries = uniform(&mut rng, 10);
+                queries.extend(points.iter().take(10).copied());
+                queries.extend([[0.5, 0.5], [1.0, 1.0], [2.0, 2.0]]);
+                let whole = Archive::from_entries(
+                    &NoveltyConfig { k: 15 },
+                    points.iter().map(|&bc| ArchiveEntry { bc, generation: 0, origin: Origin::Initial }).collect(),
+                )
+                .unwrap();
+                let mut grown = archive(15);
+                for c in points.chunks(60) {
+                    let batch: Vec<(Bc, Origin)> = c.iter().map(|&bc| (bc, Origin::GaChild)).collect();
+                    grown.add_all(1, &batch).unwrap();
+                }
+                for &q in &queries {
+                    for k in [1, 15, 16, 40] {
+                        let want = brute_force_nearest(&points, q, k);
+                        assert_eq!(whole.nearest(q, k), want, "n={n} k={k} q={q:?}");
+                        assert_eq!(grown.nearest(q, k), want, "n={n} k={k} q={q:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nearest_of_nothing() {
+        let mut a = archive(15);
+        assert!(a.nearest([0.0, 0.0], 15).is_empty());
+        a.add([3.0, 4.0], 0, Origin::Initial).unwrap();
+        assert_eq!(a.nearest([0.0, 0.0], 15), vec![Neighbour { dist2: 25.0, bc: [3.0, 4.0] }]);
+        assert!(a.nearest([0.0, 0.0], 0).is_empty());
+        assert!(a.nearest([f64::NAN, 0.0], 15).is_empty());
+        assert!(a.novelty([f64::INFINITY, 0.0]).is_nan());
     }
 
     #[test]
