@@ -86,13 +86,35 @@ pub const MAX_POPULATION: u64 = 10_000;
 /// below f32's range, in which the GA draws.
 pub const MAX_MUTATION_SCALE: f64 = 10.0;
 
-impl Section for GaConfig {
-    fn fields(&self) -> Vec<Field> {
-        let (sigma, gene_prob, std) = match self.mutation {
-            Mutation::Additive { sigma } => (Some(sigma), None, None),
-            Mutation::Multiplicative { gene_prob, std } => (None, Some(gene_prob), Some(std)),
+/// The full keys of a [`Mutation`]'s fields in the section that holds it.
+#[derive(Clone, Copy, Debug)]
+pub struct MutationKeys {
+    pub sigma: &'static str,
+    pub gene_prob: &'static str,
+    pub std: &'static str,
+}
+
+impl MutationKeys {
+    /// A mutation's numeric fields under these keys with their ranges; the other
+    /// variant's (all of them for None: the section chose no mutation) unset. One
+    /// table for every section that holds a mutation (the GA's, NS-LC's).
+    pub fn fields(self, mutation: Option<&Mutation>) -> Vec<Field> {
+        let (sigma, gene_prob, std) = match mutation {
+            Some(&Mutation::Additive { sigma }) => (Some(sigma), None, None),
+            Some(&Mutation::Multiplicative { gene_prob, std }) => (None, Some(gene_prob), Some(std)),
+            None => (None, None, None),
         };
         vec![
+            Field::maybe(self.sigma, sigma, Valid::real(0.0, MAX_MUTATION_SCALE)),
+            Field::maybe(self.gene_prob, gene_prob, Valid::PROBABILITY),
+            Field::maybe(self.std, std, Valid::real(0.0, MAX_MUTATION_SCALE)),
+        ]
+    }
+}
+
+impl Section for GaConfig {
+    fn fields(&self) -> Vec<Field> {
+        let mut fields = vec![
             // A tournament needs two individuals to compare.
             Field::new("ga.population", self.population, Valid::whole(2, MAX_POPULATION)),
             // Below the population (a rule): at least one child comes from a tournament.
@@ -101,10 +123,10 @@ impl Section for GaConfig {
             // the most novel individual always wins.
             Field::new("ga.tournament_size", self.tournament_size, Valid::whole(1, MAX_POPULATION)),
             Field::new("ga.mutation_prob", self.mutation_prob, Valid::PROBABILITY),
-            Field::maybe("ga.mutation.sigma", sigma, Valid::real(0.0, MAX_MUTATION_SCALE)),
-            Field::maybe("ga.mutation.gene_prob", gene_prob, Valid::PROBABILITY),
-            Field::maybe("ga.mutation.std", std, Valid::real(0.0, MAX_MUTATION_SCALE)),
-        ]
+        ];
+        let keys = MutationKeys { sigma: "ga.mutation.sigma", gene_prob: "ga.mutation.gene_prob", std: "ga.mutation.std" };
+        fields.extend(keys.fields(Some(&self.mutation)));
+        fields
     }
 
     fn rules(&self) -> Vec<Rule> {

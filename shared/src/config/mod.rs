@@ -3,11 +3,13 @@
 //!
 //! - [`preset`]: `paper` (default) and `authors-code`.
 //! - [`ga`]: the GA and novelty settings (docs/reference.md#novelty, #ga).
+//! - [`lc`]: NS-LC, the novelty-search-with-local-competition baseline (docs/reference.md#baselines).
 //! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (docs/reference.md#rl-step).
 //! - [`RunSection`] and [`crate::transport::TransportConfig`]: the run and its plumbing.
 
 pub mod ddpg;
 pub mod ga;
+pub mod lc;
 pub mod preset;
 pub mod rl;
 pub mod transport;
@@ -19,7 +21,8 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
-pub use ga::{GaConfig, Mutation, NoveltyConfig};
+pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
+pub use lc::{Competition, LcConfig, Variation};
 pub use preset::{Preset, UnknownPreset};
 pub use rl::{Replacement, RlStepConfig};
 pub use valid::{Field, Num, Rule, Section, Valid};
