@@ -3,6 +3,8 @@
 //!
 //! - [`novelty`]: the [`novelty::Archive`] of behaviour characteristics and K-nearest novelty.
 //! - [`ga`]: elitism, binary tournaments on novelty, mutation.
+//! - [`search`]: the baselines' building blocks: NSGA-II selection, local
+//!   competition, bounded variation (NS-LC).
 //! - [`bench`]: timings behind `evolver bench`.
 //! - [`results`]: Table 1 and Fig. 5 from run directories (`results`).
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
@@ -23,3 +25,4 @@ pub mod overrides;
 pub mod pool;
 pub mod results;
 pub mod run_dir;
+pub mod search;
