@@ -228,7 +228,7 @@ impl Nearest {
 
     fn offer(&mut self, candidate: Neighbour) {
         // A point at an infinite or NaN distance (a non-finite query) is no neighbour.
-        if !(candidate.dist2 < f64::INFINITY) || candidate.dist2 > self.bound() {
+        if !candidate.dist2.is_finite() || candidate.dist2 > self.bound() {
             return;
         }
         // K is small (15): a sorted insert beats a heap here.

@@ -79,18 +79,18 @@ pub fn crowding_distances<const M: usize>(points: &[[f64; M]], front: &[usize]) 
     let mut distance = vec![0.0; len];
     // Positions in `front`, sorted by one objective.
     let mut order: Vec<usize> = (0..len).collect();
-    for m in 0..M {
-        let value = |i: usize| points[front[i]][m];
-        order.sort_by(|&a, &b| value(a).total_cmp(&value(b)).then(front[a].cmp(&front[b])));
+    // One objective's values over the front at a time.
+    for value in (0..M).map(|m| front.iter().map(|&i| points[i][m]).collect::<Vec<f64>>()) {
+        order.sort_by(|&a, &b| value[a].total_cmp(&value[b]).then(front[a].cmp(&front[b])));
         let (first, last) = (order[0], order[len - 1]);
-        let range = value(last) - value(first);
+        let range = value[last] - value[first];
         if range <= 0.0 {
             continue;
         }
         distance[first] = f64::INFINITY;
         distance[last] = f64::INFINITY;
         for w in order.windows(3) {
-            distance[w[1]] += (value(w[2]) - value(w[0])) / range;
+            distance[w[1]] += (value[w[2]] - value[w[0]]) / range;
         }
     }
     distance
@@ -343,15 +343,15 @@ mod tests {
                     if hi.0 == lo.0 {
                         continue;
                     }
-                    for i in 0..front.len() {
+                    for (i, want) in want.iter_mut().enumerate() {
                         let k = key(m, i);
                         if k == lo || k == hi {
-                            want[i] = INF;
+                            *want = INF;
                             continue;
                         }
                         let below = (0..front.len()).map(|j| key(m, j)).filter(|&o| o < k).max_by(|a, b| a.partial_cmp(b).unwrap()).unwrap();
                         let above = (0..front.len()).map(|j| key(m, j)).filter(|&o| o > k).min_by(|a, b| a.partial_cmp(b).unwrap()).unwrap();
-                        want[i] += (above.0 - below.0) / (hi.0 - lo.0);
+                        *want += (above.0 - below.0) / (hi.0 - lo.0);
                     }
                 }
                 assert_close(&got, &want);
