@@ -75,6 +75,7 @@ pub fn paper(archive: &Archive, unarchived: &[Bc], scored: &[Bc], goal: [f64; 2]
 /// [`Competition::AuthorsCode`]). Scored, as novelty is, against the archive as it
 /// stood before the generation joins it. An empty archive gives 1 (the code's 0).
 pub fn authors_code(archive: &Archive, scored: &[Bc], goal: [f64; 2], k: usize, goal_radius: f64) -> Vec<f64> {
+    assert!(k >= 1, "a share of k = 0 neighbours is no score");
     scored
         .iter()
         .map(|&q| {

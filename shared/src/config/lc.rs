@@ -33,11 +33,11 @@ pub enum Competition {
     Paper { k: usize },
     /// `ns_lc.py`'s `cal_novelty_v2`: `lc = #(of the k nearest archive points, those
     /// farther than goal_radius from the goal) / k`, minimised. Scored here as
-    /// `1 - lc`, maximised: NSGA-II sees objectives only through comparisons
-    /// (dominance, crowding's sort) and range-normalised differences (crowding's
-    /// gaps), which x -> 1 - x under max for min leaves unchanged, so every rank,
-    /// crowding distance and survivor is the code's. With an empty archive the code
-    /// sets lc = 0, and 1 - 0 is what the count gives.
+    /// `1 - lc`, maximised. NSGA-II reads objectives only through comparisons
+    /// (dominance, crowding's sort) and gaps divided by their range (crowding);
+    /// minimising lc and maximising 1 - lc give the same comparisons and the same
+    /// normalised gaps, so the same ranks and crowding distances. With an empty
+    /// archive the code sets lc = 0; the count gives 1 - 0 here.
     AuthorsCode { k: usize, goal_radius: f64 },
 }
 
