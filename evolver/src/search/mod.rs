@@ -17,9 +17,12 @@
 //! Adding one: its file here, a variant of `shared::config::Algo`, and its arm in
 //! [`run`] (ARCHITECTURE.md lists the files).
 
+pub mod bounded_variation;
 pub mod es;
+pub mod local_competition;
 pub mod ns_ga;
 pub mod ns_rl;
+pub mod nsga2;
 
 use std::collections::BTreeMap;
 use std::time::Instant;

@@ -3,6 +3,7 @@
 //!
 //! - [`preset`]: `paper` (default) and `authors-code`.
 //! - [`ga`]: the GA and novelty settings (docs/reference.md#novelty, #ga).
+//! - [`lc`]: NS-LC, the novelty-search-with-local-competition baseline (docs/reference.md#baselines).
 //! - [`rl`], [`ddpg`]: NS-RL's improvement step and its DDPG (docs/reference.md#rl-step).
 //! - [`es`]: the NS-ES baseline (docs/reference.md#baselines).
 //! - [`RunSection`] and [`crate::transport::TransportConfig`]: the run and its plumbing.
@@ -10,6 +11,7 @@
 pub mod ddpg;
 pub mod es;
 pub mod ga;
+pub mod lc;
 pub mod preset;
 pub mod rl;
 pub mod transport;
@@ -22,7 +24,8 @@ use serde::{Deserialize, Serialize};
 
 pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
 pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Shaping};
-pub use ga::{GaConfig, Mutation, NoveltyConfig};
+pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
+pub use lc::{Competition, LcConfig, Variation};
 pub use preset::{Preset, UnknownPreset};
 pub use rl::{Replacement, RlStepConfig};
 pub use valid::{Field, Num, Rule, Section, Valid};
