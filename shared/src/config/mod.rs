@@ -181,6 +181,9 @@ pub struct RunConfig {
     /// NS-ES's settings: present only in an ns-es run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub es: Option<EsConfig>,
+    /// NS-LC's settings: present only in an ns-lc run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lc: Option<LcConfig>,
 }
 
 impl RunConfig {
@@ -196,12 +199,16 @@ impl RunConfig {
             rl: RlStepConfig::for_preset(preset),
             ddpg: DdpgConfig::preset(preset),
             es: (algo == Algo::NsEs).then(|| EsConfig::for_preset(preset)),
+            lc: (algo == Algo::NsLc).then(|| LcConfig::for_preset(preset)),
         }
     }
 
     /// A method's own section, present exactly when the run is of that method.
     fn method_sections(&self) -> Vec<(&'static str, Algo, Option<&dyn Section>)> {
-        vec![("es", Algo::NsEs, self.es.as_ref().map(|s| s as &dyn Section))]
+        vec![
+            ("es", Algo::NsEs, self.es.as_ref().map(|s| s as &dyn Section)),
+            ("lc", Algo::NsLc, self.lc.as_ref().map(|s| s as &dyn Section)),
+        ]
     }
 
     /// Every range and rule of every section, and the rules between sections;
