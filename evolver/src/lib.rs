@@ -4,6 +4,7 @@
 //! - [`novelty`]: the [`novelty::Archive`] of behaviour characteristics and K-nearest novelty.
 //! - [`ga`]: elitism, binary tournaments on novelty, mutation.
 //! - [`bench`]: timings behind `evolver bench`.
+//! - [`feed`]: the evolver's side of `sim-pool bench --pipeline` (`evolver feed`).
 //! - [`results`]: Table 1 and Fig. 5 from run directories (`results`).
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
 //! - [`ns_rl`]: the generation loop (Algorithm 1), run over the processes of a run:
@@ -13,6 +14,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod dispatch;
+pub mod feed;
 pub mod figures;
 pub mod ga;
 pub mod hub;

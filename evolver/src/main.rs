@@ -326,61 +326,11 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
     }
 }
 
-/// `evolver feed`: the evolver's side of the pipeline benchmark.
-fn feed(run_dir: &std::path::Path, seconds: f64, sims: usize) -> anyhow::Result<()> {
-    use rand::SeedableRng;
-    const POLICIES: usize = 16;
-    let config = RunConfig::load(run_dir)?;
-    let iox = transport::load_iceoryx_config(run_dir)?;
-    let node = transport::create_node(iox, "evolver")?;
-    let mut hub = Hub::new(Endpoint::new(node, config.transport.clone()), config.run.run_id()?.0)?;
-    let mut pool = SimPool::new(&hub, shared::slab::env_code(config.run.env))?;
-    let wait_start = std::time::Instant::now();
-    while hub.count(shared::messages::Role::Sim) < sims {
-        anyhow::ensure!(wait_start.elapsed().as_secs() < 60, "only {} of {sims} sims attached within 60 s", hub.count(shared::messages::Role::Sim));
-        hub.pump()?;
-        hub.wait(std::time::Duration::from_millis(20));
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.run.seed);
-    let policies: Vec<shared::policy::Policy> = (0..POLICIES).map(|_| shared::policy::Policy::random(&mut rng)).collect();
-    // More jobs than the window can finish, so the sims never wait for work.
-    let jobs = 1_000 * sims + (seconds as usize) * 100 * sims;
-    let start = std::time::Instant::now();
-    let until = start + std::time::Duration::from_secs_f64(seconds);
-    let results = pool.stream(
-        &mut hub,
-        jobs,
-        |i| evolver::pool::EvalRequest {
-            policy_id: (i % POLICIES) as u64,
-            params: policies[i % POLICIES].params(),
-            episode_seed: evolver::ns_rl::episode_seed(config.run.seed, i as u64),
-            kind: shared::slab::JobKind::Bench,
-        },
-        until,
-    )?;
-    let elapsed = start.elapsed().as_secs_f64();
-    hub.finish(RunState::Finished)?;
-    let env_steps = pool.totals.env_steps;
-    println!(
-        "{}",
-        serde_json::json!({
-            "episodes": results.len(),
-            "env_steps": env_steps,
-            "seconds": elapsed,
-            "env_steps_per_s": env_steps as f64 / elapsed,
-            "lost_slabs": pool.totals.lost_slabs,
-            "duplicates": pool.totals.dispatch.duplicates,
-            "sims": sims,
-        })
-    );
-    Ok(())
-}
-
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Init(args) => init(args)?,
         Command::Run { run_dir, resume, expect } => run_search(&run_dir, resume, expect)?,
-        Command::Feed { run_dir, seconds, sims } => feed(&run_dir, seconds, sims)?,
+        Command::Feed { run_dir, seconds, sims } => evolver::feed::run(&run_dir, seconds, sims)?,
         Command::Cleanup { stale: true, .. } => {
             for run in transport::sweep_stale_runs()? {
                 eprintln!("removed the shared memory left by crashed run {}", run.hex());

@@ -31,14 +31,21 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Updates per second of the learner's path vs a bare tch loop, one JSON line per batch size.
+    /// Updates per second of the learner's path vs a bare tch loop, one JSON line per
+    /// replay size and batch size.
     Bench {
-        /// Timed seconds per batch size (both sides together).
+        /// Timed seconds per replay size and batch size (both sides together).
         #[arg(long, default_value_t = 5.0, value_parser = shared::cli::positive)]
         seconds: f64,
         /// Batch sizes to measure.
         #[arg(long, value_delimiter = ',', default_values_t = [32, 256], value_parser = shared::cli::count)]
         batch: Vec<usize>,
+        /// Replay sizes (transitions) to sample from, each filled with random episodes first.
+        #[arg(long, value_delimiter = ',', default_values_t = bench::DEFAULT_REPLAY_SIZES, value_parser = shared::cli::count)]
+        replay: Vec<usize>,
+        /// Rounds per line, the order of the two sides alternating; their spread is reported.
+        #[arg(long, default_value_t = bench::DEFAULT_ROUNDS, value_parser = shared::cli::count)]
+        rounds: usize,
         /// Hyperparameter preset (the batch size is replaced by --batch).
         #[arg(long, default_value_t = Preset::Paper)]
         preset: Preset,
@@ -71,12 +78,18 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let settings = TorchSettings { device: cli.device, threads: cli.threads };
     match cli.command {
-        Command::Bench { seconds, batch, preset } => {
+        Command::Bench { seconds, batch, replay, rounds, preset } => {
             let device = settings.apply().or_bad_input()?;
             let config = DdpgConfig::preset(preset);
-            for b in batch {
-                let line = bench::run(&config, b, seconds, device, BENCH_SEED)?;
-                println!("{}", serde_json::to_string(&line)?);
+            let setups: Vec<bench::BenchSetup> =
+                replay.iter().flat_map(|&replay| batch.iter().map(move |&batch| bench::BenchSetup { batch, replay, seconds, rounds })).collect();
+            // Every size is checked before the first one runs.
+            for setup in &setups {
+                bench::config_for(&config, setup)
+                    .map_err(|e| shared::cli::bad_input(format!("--replay {} --batch {}: {e}", setup.replay, setup.batch)))?;
+            }
+            for setup in setups {
+                println!("{}", serde_json::to_string(&bench::run(&config, setup, device, BENCH_SEED)?)?);
             }
         }
         Command::Info => {

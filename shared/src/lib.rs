@@ -9,8 +9,10 @@
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
 //! - [`validate`]: checks of every message where it enters a process.
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
+//! - [`bench`]: what the benchmarks share: alternating rounds, spreads, the pipeline's episodes.
 
 pub mod atomic_file;
+pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod env;

@@ -76,10 +76,11 @@ struct RolloutArgs {
 
 #[derive(Args)]
 struct BenchArgs {
-    /// Environments to measure (repeat the flag); all three when omitted.
+    /// Environments to measure (repeat the flag); all three when omitted (ant-maze with --pipeline).
     #[arg(long, value_parser = shared::cli::env_name)]
     env: Vec<EnvName>,
-    /// Seconds of measurement per env (split between the two paths), or per phase with --pipeline.
+    /// Seconds of measurement per env (split between the rounds, both paths together),
+    /// or per phase of each round with --pipeline.
     #[arg(long, default_value_t = 10.0, value_parser = shared::cli::positive)]
     seconds: f64,
     /// Measure the whole pipeline (sims -> slabs -> evolver) against the same sims without IPC.
@@ -88,18 +89,22 @@ struct BenchArgs {
     /// Sim processes for --pipeline (default: the number of cores).
     #[arg(long, value_parser = shared::cli::count)]
     sims: Option<usize>,
-    /// Alternating rounds of the two phases for --pipeline.
-    #[arg(long, default_value_t = 2, value_parser = shared::cli::count)]
-    rounds: usize,
+    /// Rounds, the order of the two sides alternating; their spread is reported
+    /// (default 5, or 3 with --pipeline).
+    #[arg(long, value_parser = shared::cli::count)]
+    rounds: Option<usize>,
     /// One process's no-IPC share of --pipeline (internal).
     #[arg(long, hide = true)]
     local: bool,
     /// Seed of --local's episodes (internal).
     #[arg(long, hide = true, default_value_t = 0)]
     seed: u64,
+    /// --local runs jobs first-job, first-job + job-stride, ... (internal).
+    #[arg(long, hide = true, default_value_t = 0)]
+    first_job: u64,
+    #[arg(long, hide = true, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    job_stride: u64,
 }
-
-
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
@@ -136,41 +141,31 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Bench(args) if args.local => {
             let env = args.env.first().copied().unwrap_or(EnvName::AntMaze);
-            println!("{}", serde_json::to_string(&bench::local(env.spec(), args.seconds, args.seed)?)?);
+            let share = bench::JobShare { seed: args.seed, first: args.first_job, stride: args.job_stride };
+            println!("{}", serde_json::to_string(&bench::local(env.spec(), args.seconds, share)?)?);
         }
         Command::Bench(args) if args.pipeline => {
             let sims = args.sims.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let rounds = args.rounds.unwrap_or(bench::PIPELINE_ROUNDS);
             let envs = if args.env.is_empty() { vec![EnvName::AntMaze] } else { args.env };
             for env in envs {
-                let mut ratios = Vec::new();
-                for round in 0..args.rounds {
-                    let result = bench::pipeline(env, args.seconds, sims, round)?;
-                    println!("{}", serde_json::to_string(&result).context("serialise bench result")?);
-                    ratios.push(result.ratio);
-                }
-                // Rounds alternate the two phases; the median shrugs off a round a noisy neighbour hit.
-                ratios.sort_by(f64::total_cmp);
-                let summary = serde_json::json!({
-                    "bench": "pipeline-summary",
-                    "env": env.as_str(),
-                    "rounds": ratios.len(),
-                    // An even count's median is the mean of its middle two.
-                    "median_ratio": (ratios[(ratios.len() - 1) / 2] + ratios[ratios.len() / 2]) / 2.0,
-                    "min_ratio": ratios[0],
-                    "max_ratio": ratios[ratios.len() - 1],
-                    "target_ratio": bench::PIPELINE_TARGET_RATIO,
-                });
-                println!("{summary}");
+                let summary = bench::pipeline(env, args.seconds, sims, rounds, print_line)?;
+                print_line(&summary)?;
             }
         }
         Command::Bench(args) => {
             let envs = if args.env.is_empty() { EnvName::ALL.to_vec() } else { args.env };
             for env in envs {
-                let result = bench::physics(env.spec(), args.seconds)?;
-                println!("{}", serde_json::to_string(&result).context("serialise bench result")?);
+                print_line(&bench::physics(env.spec(), args.seconds, args.rounds.unwrap_or(bench::PHYSICS_ROUNDS))?)?;
             }
         }
     }
+    Ok(())
+}
+
+/// One JSON line of a benchmark's results.
+fn print_line(line: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(line).context("serialise bench result")?);
     Ok(())
 }
 

@@ -32,6 +32,7 @@ use iceoryx2::prelude::ipc;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use shared::bench::{run_round, Rounds, Spread};
 use shared::config::RunConfig;
 use shared::env::{EnvName, EPISODE_STEPS, TIME_OBS_SCALE};
 use shared::messages::{PopulationMember, Role};
@@ -49,8 +50,12 @@ use evolver::run_dir::METRICS_FILE;
 use shared::transport;
 use shared::worker_link::{Exit as WorkerExit, WorkerLink};
 
-/// A sim's pace on this machine: ~2000 env steps/s, so 4 slabs/s. The bench compares with it.
-const SIM_STEPS_PER_S: f64 = 2000.0;
+/// The env whose sim the bench measures: run.sh's default.
+const SIM_BENCH_ENV: EnvName = EnvName::AntMaze;
+/// Slabs the bench writes over and over.
+const SYNTHETIC_SLABS: usize = 64;
+/// Slabs written between clock reads: a slab takes ~0.1 ms.
+const SLABS_PER_CLOCK_READ: usize = 16;
 
 #[derive(Parser, Debug)]
 #[command(name = "recorder", version, about = "Records an nsrl run's slabs, generation summaries and populations to an MCAP file")]
@@ -74,9 +79,13 @@ struct Cli {
     /// Measure the write path on synthetic slabs; prints a JSON line per compression.
     #[arg(long)]
     bench: bool,
-    /// --bench: seconds of writing per compression.
+    /// --bench: seconds of writing per compression (split between the rounds); a sim
+    /// runs as long beside each round.
     #[arg(long, default_value_t = 5.0, value_parser = shared::cli::positive)]
     seconds: f64,
+    /// --bench: rounds per compression, the order of writing and the sim alternating.
+    #[arg(long, default_value_t = 3, value_parser = shared::cli::count)]
+    rounds: usize,
 }
 
 fn main() -> ExitCode {
@@ -515,20 +524,24 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
 struct BenchLine {
     bench: &'static str,
     compression: Compression,
-    seconds: f64,
+    rounds: usize,
+    seconds_per_round: f64,
     slabs: u64,
     slab_bytes: usize,
     chunk_bytes: u64,
-    /// Slab bytes taken per second by the writer (compression and file writes included).
-    write_mb_per_s: f64,
-    file_mb_per_s: f64,
+    /// The figure: slab bytes taken per second by the writer (compression, file writes
+    /// and closing the file included), per round.
+    write_mb_per_s: Spread,
+    /// Where it came from.
+    write_rate_from: String,
+    /// The limit it is held against: the slab bytes one sim produces per second, from
+    /// its env steps/s measured in the same run, per round.
+    sim_mb_per_s: Spread,
+    sim_env_steps_per_s: Spread,
+    sim_rate_from: String,
+    /// Per round: how many such sims one recorder keeps up with (each on its own core).
+    sims_per_recorder: Spread,
     compression_ratio: f64,
-    slabs_per_s: f64,
-    /// What one sim produces at SIM_STEPS_PER_S.
-    sim_slabs_per_s: f64,
-    sim_mb_per_s: f64,
-    /// How many such sims one recorder keeps up with.
-    sims_per_recorder: f64,
 }
 
 /// Slabs that compress like real ones: a random policy's actions (tanh-saturated
@@ -578,53 +591,100 @@ fn synthetic_slabs(n: usize, seed: u64) -> Vec<Box<TrajectorySlab>> {
         .collect()
 }
 
+/// One round's writing: a fresh file, `seconds` of slabs, closed.
+struct Written {
+    slabs: u64,
+    file_bytes: u64,
+    seconds: f64,
+}
+
+fn write_for(cli: &Cli, compression: Compression, slabs: &[Box<TrajectorySlab>], seconds: f64) -> anyhow::Result<Written> {
+    let path = cli.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("nsrl-recorder-bench-{}.mcap", std::process::id())));
+    let _ = std::fs::remove_file(&path);
+    let mut writer = RecordingWriter::create(&path, &RunInfo { run_id: "00000001".into(), ..RunInfo::default() }, writer_options(cli, compression))?;
+    let start = Instant::now();
+    let budget = Duration::from_secs_f64(seconds);
+    let mut n = 0u64;
+    while start.elapsed() < budget {
+        for _ in 0..SLABS_PER_CLOCK_READ {
+            writer.write_slab(&slabs[n as usize % slabs.len()], now_ns())?;
+            n += 1;
+        }
+    }
+    let (file, _) = writer.finish()?;
+    let file = file.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", path.display(), e.error()))?;
+    let seconds = start.elapsed().as_secs_f64();
+    let file_bytes = file.metadata()?.len();
+    drop(file);
+    if cli.out.is_none() {
+        std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+    }
+    Ok(Written { slabs: n, file_bytes, seconds })
+}
+
+/// The sim-pool binary beside this one: the recorder links no MuJoCo, so a sim's rate
+/// is measured by a sim (`sim-pool bench --local`: a sim's episodes without IPC).
+fn sim_pool_binary() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("where this binary is")?;
+    let path = exe.parent().context("this binary's directory")?.join("sim-pool");
+    anyhow::ensure!(path.exists(), "{} not built (cargo build --release --workspace): the recorder bench measures a sim with it", path.display());
+    Ok(path)
+}
+
+/// Runs one sim's episodes for `seconds` without IPC; its env steps/s.
+fn sim_env_steps_per_s(sim_pool: &Path, seconds: f64) -> anyhow::Result<f64> {
+    let out = std::process::Command::new(sim_pool)
+        .args(["bench", "--local", "--env", SIM_BENCH_ENV.as_str(), "--seconds", &seconds.to_string()])
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .with_context(|| format!("cannot start {}", sim_pool.display()))?;
+    anyhow::ensure!(out.status.success(), "{} bench --local failed ({})", sim_pool.display(), out.status);
+    let run: serde_json::Value = serde_json::from_slice(&out.stdout).context("sim-pool bench --local output")?;
+    let (steps, seconds) = (run["env_steps"].as_f64(), run["seconds"].as_f64());
+    steps.zip(seconds).map(|(n, s)| n / s).context("sim-pool bench --local output without env_steps and seconds")
+}
+
 fn bench(cli: &Cli) -> anyhow::Result<()> {
-    let slabs = synthetic_slabs(64, 0);
+    let slabs = synthetic_slabs(SYNTHETIC_SLABS, 0);
+    let sim_pool = sim_pool_binary()?;
     let compressions = match cli.compression {
         Some(c) => vec![c],
         None => vec![Compression::Lz4, Compression::Zstd],
     };
     let slab_bytes = std::mem::size_of::<TrajectorySlab>();
-    let sim_slabs_per_s = SIM_STEPS_PER_S / EPISODE_STEPS as f64;
-    let sim_mb_per_s = sim_slabs_per_s * slab_bytes as f64 / 1e6;
+    let mb_per_s = |slabs_per_s: f64| slabs_per_s * slab_bytes as f64 / 1e6;
+    let per_round = cli.seconds / cli.rounds as f64;
     for compression in compressions {
-        let path = cli.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("nsrl-recorder-bench-{}.mcap", std::process::id())));
-        let _ = std::fs::remove_file(&path);
-        let options = writer_options(cli, compression);
-        let mut writer = RecordingWriter::create(&path, &RunInfo { run_id: "00000001".into(), ..RunInfo::default() }, options)?;
-        let start = Instant::now();
-        let budget = Duration::from_secs_f64(cli.seconds);
-        let mut n = 0u64;
-        while start.elapsed() < budget {
-            // A batch between clock reads: a slab takes ~0.1 ms.
-            for _ in 0..16 {
-                writer.write_slab(&slabs[n as usize % slabs.len()], now_ns())?;
-                n += 1;
-            }
+        let mut measured = Rounds::default();
+        let mut sim_steps = Vec::new();
+        let (mut slabs_written, mut file_bytes) = (0, 0);
+        for round in 0..cli.rounds {
+            let (written, sim_rate) = run_round(
+                round,
+                &mut (),
+                |_| write_for(cli, compression, &slabs, per_round),
+                |_| sim_env_steps_per_s(&sim_pool, per_round),
+            )?;
+            measured.push(mb_per_s(written.slabs as f64 / written.seconds), mb_per_s(sim_rate / EPISODE_STEPS as f64));
+            sim_steps.push(sim_rate);
+            slabs_written += written.slabs;
+            file_bytes += written.file_bytes;
         }
-        let (file, _) = writer.finish()?;
-        let file = file.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", path.display(), e.error()))?;
-        let seconds = start.elapsed().as_secs_f64();
-        let file_bytes = file.metadata()?.len();
-        drop(file);
-        if cli.out.is_none() {
-            std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
-        }
-        let write_mb_per_s = (n as f64 * slab_bytes as f64) / seconds / 1e6;
         let line = BenchLine {
             bench: "recorder-write",
             compression,
-            seconds,
-            slabs: n,
+            rounds: cli.rounds,
+            seconds_per_round: per_round,
+            slabs: slabs_written,
             slab_bytes,
-            chunk_bytes: options.chunk_bytes,
-            write_mb_per_s,
-            file_mb_per_s: file_bytes as f64 / seconds / 1e6,
-            compression_ratio: (n as f64 * slab_bytes as f64) / file_bytes as f64,
-            slabs_per_s: n as f64 / seconds,
-            sim_slabs_per_s,
-            sim_mb_per_s,
-            sims_per_recorder: write_mb_per_s / sim_mb_per_s,
+            chunk_bytes: cli.chunk_kib * 1024,
+            write_mb_per_s: measured.figure(),
+            write_rate_from: format!("this process: the recording writer ({compression}) on {SYNTHETIC_SLABS} synthetic slabs"),
+            sim_mb_per_s: measured.limit(),
+            sim_env_steps_per_s: Spread::of(&sim_steps),
+            sim_rate_from: format!("{} bench --local --env {SIM_BENCH_ENV}: one sim's episodes without IPC, alternating with the writes", sim_pool.display()),
+            sims_per_recorder: measured.ratio(),
+            compression_ratio: (slabs_written as f64 * slab_bytes as f64) / file_bytes as f64,
         };
         println!("{}", serde_json::to_string(&line)?);
     }
