@@ -4,7 +4,8 @@
 //! The budget: one generation's 60 novelty queries must take well under
 //! [`QUERY_LIMIT_MS`], so that scoring never matters next to the episodes themselves.
 //! Each query result is also checked against a brute-force scan, whose time is
-//! reported beside the index's.
+//! reported beside the index's (the two alternate which goes first). Times are the
+//! spread (min, median, max) over the repetitions.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -15,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
+use shared::bench::{run_round, Spread};
 use shared::config::NoveltyConfig;
 use crate::novelty::{Archive, ArchiveEntry, Bc, Origin};
 
@@ -42,7 +44,7 @@ pub struct BenchSettings {
     pub layout: Layout,
     /// Queries per timed batch (a generation: 50 individuals + 10 improved).
     pub queries: usize,
-    /// Timed batches; the median is reported.
+    /// Timed batches; their spread is reported.
     pub repetitions: usize,
     /// Generations of `queries` points inserted in the insert benchmark.
     pub insert_generations: usize,
@@ -58,13 +60,14 @@ pub struct QueryBench {
     pub archive_size: usize,
     pub queries: usize,
     pub repetitions: usize,
-    /// Median time of one batch of `queries` novelty queries.
-    pub ms: f64,
+    /// Time of one batch of `queries` novelty queries, over the repetitions.
+    pub ms: Spread,
+    /// The budget the figure is held against (a fixed number, not a measurement).
     pub limit_ms: f64,
     /// ms / limit_ms.
-    pub ratio: f64,
-    /// Median time of the same batch by scanning every archive point.
-    pub brute_force_ms: f64,
+    pub ratio: Spread,
+    /// Time of the same batch by scanning every archive point.
+    pub brute_force_ms: Spread,
     /// Archive points in the scanned tail rather than the k-d tree during the queries.
     pub unindexed: usize,
 }
@@ -78,9 +81,8 @@ pub struct InsertBench {
     /// Points per insert (one generation).
     pub points: usize,
     pub generations: usize,
-    pub median_ms: f64,
-    /// Slowest insert: one that rebuilds the k-d tree.
-    pub max_ms: f64,
+    /// Time of one insert; the slowest is one that rebuilds the k-d tree.
+    pub ms: Spread,
     /// Mean over all inserts, rebuilds included.
     pub mean_ms: f64,
     pub rebuilds: usize,
@@ -102,30 +104,39 @@ pub fn queries(s: &BenchSettings) -> anyhow::Result<QueryBench> {
 
     let mut index_ms = Vec::with_capacity(s.repetitions);
     let mut brute_ms = Vec::with_capacity(s.repetitions);
-    for _ in 0..s.repetitions {
+    for repetition in 0..s.repetitions {
         let batch: Vec<Bc> = (0..s.queries).map(|_| sampler.sample(&mut rng)).collect();
-        let start = Instant::now();
-        let fast = black_box(archive.novelty_batch(black_box(&batch)));
-        index_ms.push(elapsed_ms(start));
-
-        let start = Instant::now();
-        let slow: Vec<f64> = black_box(batch.iter().map(|&q| brute_force_novelty(&points, q, config.k)).collect());
-        brute_ms.push(elapsed_ms(start));
+        let ((fast, fast_ms), (slow, slow_ms)) = run_round(
+            repetition,
+            &mut (),
+            |_| {
+                let start = Instant::now();
+                let fast = black_box(archive.novelty_batch(black_box(&batch)));
+                anyhow::Ok((fast, elapsed_ms(start)))
+            },
+            |_| {
+                let start = Instant::now();
+                let slow: Vec<f64> = black_box(batch.iter().map(|&q| brute_force_novelty(&points, q, config.k)).collect());
+                Ok((slow, elapsed_ms(start)))
+            },
+        )?;
+        index_ms.push(fast_ms);
+        brute_ms.push(slow_ms);
         for (f, b) in fast.iter().zip(&slow) {
             ensure!((f - b).abs() <= 1e-9 * b.max(1.0), "index gave novelty {f}, brute force {b}");
         }
     }
-    let ms = round(median(&mut index_ms));
+    let ms = Spread::of(&index_ms);
     Ok(QueryBench {
         bench: "novelty-queries",
         layout: s.layout,
         archive_size: s.archive_size,
         queries: s.queries,
         repetitions: s.repetitions,
-        ms,
+        ms: ms.map(round),
         limit_ms: QUERY_LIMIT_MS,
-        ratio: round(ms / QUERY_LIMIT_MS),
-        brute_force_ms: round(median(&mut brute_ms)),
+        ratio: ms.map(|ms| round(ms / QUERY_LIMIT_MS)),
+        brute_force_ms: Spread::of(&brute_ms).map(round),
         unindexed: archive.unindexed_len(),
     })
 }
@@ -156,15 +167,13 @@ pub fn inserts(s: &BenchSettings) -> anyhow::Result<InsertBench> {
         rebuilds += (archive.unindexed_len() < tail_before) as usize;
     }
     let mean_ms = times.iter().sum::<f64>() / times.len() as f64;
-    let max_ms = times.iter().copied().fold(0.0, f64::max);
     Ok(InsertBench {
         bench: "archive-insert",
         layout: s.layout,
         archive_size: s.archive_size,
         points: s.queries,
         generations: s.insert_generations,
-        median_ms: round(median(&mut times)),
-        max_ms: round(max_ms),
+        ms: Spread::of(&times).map(round),
         mean_ms: round(mean_ms),
         rebuilds,
     })
@@ -214,16 +223,6 @@ fn elapsed_ms(start: Instant) -> f64 {
     start.elapsed().as_secs_f64() * 1e3
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -245,16 +244,10 @@ mod tests {
         for layout in [Layout::Uniform, Layout::Clustered] {
             let q = queries(&settings(layout)).unwrap();
             assert_eq!((q.archive_size, q.queries, q.limit_ms), (5_000, 60, QUERY_LIMIT_MS));
-            assert!(q.ms > 0.0 && (q.ratio - q.ms / q.limit_ms).abs() <= 1e-4);
+            assert!(q.ms.median > 0.0 && (q.ratio.median - q.ms.median / q.limit_ms).abs() <= 1e-4);
             let i = inserts(&settings(layout)).unwrap();
             // 100 x 60 points onto 5,000 indexed ones must cross the rebuild threshold.
-            assert!(i.rebuilds >= 1 && i.max_ms >= i.median_ms, "{i:?}");
+            assert!(i.rebuilds >= 1 && i.ms.max >= i.ms.median, "{i:?}");
         }
-    }
-
-    #[test]
-    fn median_of_odd_and_even() {
-        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
     }
 }

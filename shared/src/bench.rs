@@ -68,9 +68,9 @@ impl Spread {
         Spread { min: sorted[0], median: (sorted[(n - 1) / 2] + sorted[n / 2]) / 2.0, max: sorted[n - 1] }
     }
 
-    /// The same spread in another unit (`factor` > 0 keeps the order).
-    pub fn scaled(self, factor: f64) -> Spread {
-        Spread { min: self.min * factor, median: self.median * factor, max: self.max * factor }
+    /// Each value through `f`, which must keep their order (a unit, a rounding).
+    pub fn map(self, f: impl Fn(f64) -> f64) -> Spread {
+        Spread { min: f(self.min), median: f(self.median), max: f(self.max) }
     }
 }
 
@@ -182,7 +182,7 @@ mod tests {
         assert_eq!(Spread::of(&[3.0, 1.0, 2.0]), Spread { min: 1.0, median: 2.0, max: 3.0 });
         assert_eq!(Spread::of(&[4.0, 1.0, 3.0, 2.0]), Spread { min: 1.0, median: 2.5, max: 4.0 });
         assert_eq!(Spread::of(&[5.0]), Spread { min: 5.0, median: 5.0, max: 5.0 });
-        assert_eq!(Spread::of(&[1.0, 3.0]).scaled(5.0), Spread { min: 5.0, median: 10.0, max: 15.0 });
+        assert_eq!(Spread::of(&[1.0, 3.0]).map(|x| x * 5.0), Spread { min: 5.0, median: 10.0, max: 15.0 });
     }
 
     #[test]

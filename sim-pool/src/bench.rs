@@ -95,7 +95,7 @@ pub fn physics(spec: EnvSpec, seconds: f64, rounds: usize) -> anyhow::Result<Phy
         env: name,
         env_steps_per_s: measured.figure(),
         bare_env_steps_per_s: measured.limit(),
-        bare_mj_steps_per_s: measured.limit().scaled(FRAME_SKIP as f64),
+        bare_mj_steps_per_s: measured.limit().map(|rate| rate * FRAME_SKIP as f64),
         ratio: measured.ratio(),
         target_ratio: TARGET_RATIO,
         rounds,
