@@ -6,6 +6,7 @@
 //! - [`search`]: the baselines' building blocks: NSGA-II selection, local
 //!   competition, bounded variation (NS-LC).
 //! - [`bench`]: timings behind `evolver bench`.
+//! - [`feed`]: the evolver's side of `sim-pool bench --pipeline` (`evolver feed`).
 //! - [`results`]: Table 1 and Fig. 5 from run directories (`results`).
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
 //! - [`search`]: the search methods (NS-GA, NS-RL, NS-ES, NS-LC) behind one seam, and
@@ -16,6 +17,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod dispatch;
+pub mod feed;
 pub mod figures;
 pub mod ga;
 pub mod hub;

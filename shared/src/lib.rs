@@ -11,8 +11,10 @@
 //! - [`run_dir`]: the run directory's contract: its files and the metrics line.
 //! - [`json_float`]: floats that survive JSON (checkpoints).
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
+//! - [`bench`]: what the benchmarks share: alternating rounds, spreads, the pipeline's episodes.
 
 pub mod atomic_file;
+pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod env;
