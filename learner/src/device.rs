@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use tch::Device;
 
 /// Torch threads unless told otherwise: the update is per-op overhead on tiny
-/// matrices, and DEPENDENCIES.md measured 2 threads slower than 1.
+/// matrices; `learner bench --threads 2` ran far slower than `--threads 1` on the
+/// project's 2-core VM (README, Benchmarks).
 pub const DEFAULT_THREADS: usize = 1;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
