@@ -50,16 +50,18 @@ fn authors_code_replaces_every_improved_policy_and_gives_the_same_archive_with_o
     assert_eq!((d.reward_bonus, d.terminal_at_episode_end, d.target_action_clip, d.reset_actor_optimizer), (RewardBonus::None, false, Some(30.0), false));
 
     // Every generation improved k policies with the one learner, and all k replaced
-    // their originals. Generation 0 scores everything 0 (an empty archive,
-    // docs/reference.md#novelty), so the paper's rule (replace only if more novel)
-    // replaces none there: k replaced in generation 0 is this preset's rule alone.
+    // their originals (the rule itself, against the paper's, is unit-tested in
+    // evolver/src/search/ns_rl.rs). Generation 0 scores its population 0 (an empty
+    // archive); its improved policies are scored against that population, one at a
+    // time (docs/reference.md#novelty), so they score more.
     let metrics = one.metrics();
     assert_eq!(generations_in(&metrics), (0..GENERATIONS).collect::<Vec<_>>());
     for m in &metrics {
         assert_eq!((m["rl_step"].as_str(), m["learner_jobs"]["0"].as_u64()), (Some("ran"), Some(K)), "{m}");
         assert_eq!(m["replaced"], K, "an improved policy did not replace its original: {m}");
     }
-    assert_eq!((metrics[0]["k_novelty_before"].as_f64(), metrics[0]["k_novelty_after"].as_f64()), (Some(0.0), Some(0.0)), "{}", metrics[0]);
+    assert_eq!(metrics[0]["k_novelty_before"].as_f64(), Some(0.0), "{}", metrics[0]);
+    assert!(metrics[0]["k_novelty_after"].as_f64().is_some_and(|n| n > 0.0), "{}", metrics[0]);
     let episodes = GENERATIONS * (POPULATION + K);
     assert_eq!(metrics.last().unwrap()["episodes"], episodes);
     let archive = one.archive();

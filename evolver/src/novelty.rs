@@ -13,7 +13,8 @@
 //! which is why generation 0 has novelty 0 everywhere. A query does not skip archive
 //! points equal to it either: an elite whose re-evaluation repeats an earlier BC finds
 //! that earlier entry at distance 0, as the code's plain distance sort does. NS-RL's
-//! improved policies are scored and added one at a time ([`Archive::novelty`] then
+//! improved policies are scored and added one at a time (`search::ns_rl::score_improved`:
+//! the generation's population first, then [`Archive::novelty`] and
 //! [`Archive::add`]), each seeing the ones before it, again as in the code.
 //!
 //! Index: a static k-d tree over most of the archive plus an unindexed tail of the

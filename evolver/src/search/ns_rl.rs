@@ -21,10 +21,10 @@ use shared::run_dir::RlMetrics;
 use shared::slab::JobKind;
 
 use super::ns_ga::{self, NsGa, SavedPopulation, Scored};
-use super::{novelty_of, Generation, Method, PolicyIds};
+use super::{Generation, Method, PolicyIds};
 use crate::checkpoint::Individual;
 use crate::learners::LearnRequest;
-use crate::novelty::{Bc, Origin};
+use crate::novelty::{Archive, Bc, Origin};
 use crate::pool::EvalResult;
 
 pub struct NsRl {
@@ -55,6 +55,26 @@ pub fn replaces(rule: Replacement, original_novelty: f64, improved: &EvalResult,
             Replacement::Always => true,
             Replacement::IfMoreNovel => improved_novelty > original_novelty,
         }
+}
+
+/// Novelty of the improved policies' BCs, as the authors' code scores them
+/// (docs/reference.md#novelty): against the archive with this generation's
+/// population already in it, one at a time, each seeing the improved ones before it.
+/// An invalid evaluation scores 0 and is not seen by the next.
+pub fn score_improved(archive: &Archive, generation: u32, population: &[EvalResult], improved: &[EvalResult]) -> anyhow::Result<Vec<f64>> {
+    let mut seen = archive.clone();
+    let population_bcs: Vec<(Bc, Origin)> = population.iter().filter(|r| r.valid).map(|r| (r.bc, Origin::GaChild)).collect();
+    seen.add_all(generation, &population_bcs)?;
+    let mut novelty = Vec::with_capacity(improved.len());
+    for r in improved {
+        if r.valid {
+            novelty.push(seen.novelty(r.bc));
+            seen.add(r.bc, generation, Origin::RlImproved)?;
+        } else {
+            novelty.push(0.0);
+        }
+    }
+    Ok(novelty)
 }
 
 /// An improved policy back from a learner, evaluated once.
@@ -124,10 +144,10 @@ impl NsRl {
         }
 
         // Line 28: each improved policy evaluated once; its slab feeds the replay too,
-        // its BC joins the archive, scored against the archive its original met.
+        // its BC joins the archive.
         let individuals: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();
         let results = g.evaluate(&individuals, JobKind::Improved)?;
-        let new_novelty = novelty_of(g.archive, &results);
+        let new_novelty = score_improved(g.archive, g.number, &scored.results, &results)?;
         for (r, &n) in results.iter().zip(&new_novelty) {
             if r.valid {
                 g.join(r.bc, Origin::RlImproved, n);
@@ -297,4 +317,20 @@ mod tests {
             assert_eq!(novelty[1], if select { 7.5 } else { 0.5 });
         }
     }
+
+    #[test]
+    fn improved_policies_see_the_generation_and_the_improved_before_them() {
+        let cfg = shared::config::NoveltyConfig { k: 1, ..shared::config::NoveltyConfig::for_preset(shared::config::Preset::Paper) };
+        let mut archive = Archive::new(&cfg).unwrap();
+        archive.add([0.0, 0.0], 0, Origin::Initial).unwrap();
+        // The generation's population sits at x = 10 (one of them invalid, at x = 3).
+        let population = [result(true, [10.0, 0.0]), result(false, [3.0, 0.0])];
+        // First improved at x = 11: nearest is the population's 10 (not the archive's 0).
+        // Second at x = 12: nearest is the first improved one (11). Third invalid.
+        let improved = [result(true, [11.0, 0.0]), result(true, [12.0, 0.0]), result(false, [50.0, 0.0])];
+        let n = score_improved(&archive, 1, &population, &improved).unwrap();
+        assert_eq!(n, [1.0, 1.0, 0.0]);
+        assert_eq!(archive.len(), 1, "the generation's archive is not changed: its points join with the generation");
+    }
+
 }
