@@ -144,7 +144,8 @@ pub struct EsMetrics {
     pub step_norm: f64,
 }
 
-/// NS-LC's generation: NSGA-II over (novelty, local competition).
+/// NS-LC's generation: NSGA-II over (novelty, local competition). Generation 0
+/// evaluates and ranks the initial population, which stands in for the offspring.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LcMetrics {
     /// Non-dominated fronts among parents + offspring, and the first front's size.
@@ -153,6 +154,8 @@ pub struct LcMetrics {
     /// Mean and highest local-competition score of the offspring.
     pub mean_lc: f64,
     pub best_lc: f64,
+    /// Offspring among the survivors (the next parents).
+    pub offspring_survived: usize,
 }
 
 /// The `/nsrl/generations` schema of a recording: a JSON Schema of a metrics.jsonl

@@ -21,6 +21,7 @@ pub mod bounded_variation;
 pub mod es;
 pub mod local_competition;
 pub mod ns_ga;
+pub mod ns_lc;
 pub mod ns_rl;
 pub mod nsga2;
 
@@ -77,7 +78,8 @@ pub fn run(search: &mut Search, checkpoint: Option<&LoadedCheckpoint>, mut befor
     match search.cfg.run.algo {
         Algo::NsGa => search.run_method::<ns_ga::NsGa>(checkpoint, before_first),
         Algo::NsRl => search.run_method::<ns_rl::NsRl>(checkpoint, before_first),
-        Algo::NsEs | Algo::NsLc => anyhow::bail!("{} is not implemented yet", search.cfg.run.algo),
+        Algo::NsLc => search.run_method::<ns_lc::NsLc>(checkpoint, before_first),
+        Algo::NsEs => anyhow::bail!("{} is not implemented yet", search.cfg.run.algo),
     }
 }
 

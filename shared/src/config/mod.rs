@@ -265,6 +265,18 @@ impl RunConfig {
 }
 
 impl RunConfig {
+    /// The most individuals one generation publishes as its population (what the
+    /// recorder must take), with the key that sets it: NS-LC publishes the
+    /// individuals it evaluates, `lc.population` in generation 0 and `lc.offspring`
+    /// after it; the GA's methods their `ga.population`.
+    pub fn published_population(&self) -> (&'static str, usize) {
+        match &self.lc {
+            Some(lc) if lc.offspring > lc.population => ("lc.offspring", lc.offspring),
+            Some(lc) => ("lc.population", lc.population),
+            None => ("ga.population", self.ga.population),
+        }
+    }
+
     fn sections(&self) -> Vec<&dyn Section> {
         let mut all: Vec<&dyn Section> = vec![&self.run, &self.transport, &self.ga, &self.novelty, &self.rl, &self.ddpg];
         all.extend(self.method_sections().into_iter().filter_map(|(_, _, s)| s));
@@ -321,6 +333,20 @@ mod tests {
             assert_eq!(RunConfig::load(dir.path()).unwrap(), cfg);
             assert_eq!(cfg.run.preset, preset.name());
         }
+    }
+
+    #[test]
+    fn the_published_population_is_the_largest_a_generation_evaluates() {
+        let mut cfg = RunConfig::from_preset(run_section(), Preset::Paper);
+        cfg.ga.population = 7;
+        assert_eq!(cfg.published_population(), ("ga.population", 7));
+        cfg = RunConfig::from_preset(RunSection { algo: Algo::NsLc, ..run_section() }, Preset::Paper);
+        cfg.ga.population = 7;
+        let lc = cfg.lc.as_mut().unwrap();
+        (lc.population, lc.offspring) = (20, 30);
+        assert_eq!(cfg.published_population(), ("lc.offspring", 30));
+        cfg.lc.as_mut().unwrap().offspring = 5;
+        assert_eq!(cfg.published_population(), ("lc.population", 20));
     }
 
     #[test]
