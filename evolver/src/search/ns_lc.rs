@@ -17,7 +17,7 @@
 //! generation t >= 1:
 //!   1. Q <- lc.offspring children of crowded binary tournaments over P, varied
 //!      (paper: each winner mutated; authors-code: winners crossed in pairs by SBX,
-//!      then polynomial mutation)
+//!      then polynomial mutation, a copy of a parent or of another child mated again)
 //!   2. evaluate each of Q once                                (lc.offspring episodes)
 //!   3. novelty of Q against the archive as it stood before this generation
 //!   4. with rescore_parents (paper): P's novelty re-measured against that archive,
@@ -36,6 +36,13 @@
 //! first population). Every valid BC evaluated joins the archive, as in NS-GA; the
 //! metrics' novelty is the evaluated individuals' (Q; P in generation 0). An invalid
 //! evaluation scores the lowest of both objectives and joins nothing.
+//!
+//! What the authors-code preset does with this (as `ns_lc.py` does): the initial
+//! population keeps the objectives of generation 0, novelty 0 and the best LC there
+//! is (an empty archive), and no offspring dominates it until its 15 nearest archive
+//! points all lie within 0.1 of the goal. So the initial parents hold the first front
+//! and few offspring survive (`offspring_survived` in metrics.jsonl: 1 of 50 in
+//! generations 1 and 2 of seed 1).
 
 use anyhow::Context;
 use rand::Rng;
@@ -125,20 +132,45 @@ pub fn offspring<R: Rng>(variation: &Variation, n: usize, parents: &[Member], ra
         // is mutated; an odd `n` drops the last pair's second child.
         &Variation::Bounded { gene_bound, crossover_prob, crossover_eta, mutation_gene_prob, mutation_eta } => {
             let bounds = Bounds::symmetric(gene_bound)?;
-            let mut children = Vec::with_capacity(n + 1);
-            while children.len() < n {
+            let mate = |rng: &mut R| {
                 let (mut a, mut b) = (winner(rng), winner(rng));
                 bounded_variation::simulated_binary_crossover(a.params_mut(), b.params_mut(), bounds, crossover_prob, crossover_eta, rng);
                 for child in [&mut a, &mut b] {
                     bounded_variation::polynomial_mutation(child.params_mut(), bounds, mutation_gene_prob, mutation_eta, rng);
                 }
-                children.extend([a, b]);
+                [a, b]
+            };
+            // ns_lc.py's `eliminate_duplicates=True`: a child equal to a parent or to
+            // another child is dropped (a pair not crossed and a child no gene of
+            // which was drawn: about 4% of them at the preset's rates) and the
+            // missing ones are mated again, at most MATING_ROUNDS times.
+            let mut children: Vec<Policy> = Vec::with_capacity(n + 1);
+            for _ in 0..MATING_ROUNDS {
+                if children.len() >= n {
+                    break;
+                }
+                for _ in 0..(n - children.len()).div_ceil(2) {
+                    for child in mate(rng) {
+                        if parents.iter().all(|p| p.individual.policy != child) && !children.contains(&child) {
+                            children.push(child);
+                        }
+                    }
+                }
+            }
+            // pymoo then goes on with fewer offspring; a generation here evaluates
+            // `n`, so settings that make only copies (no crossover, no mutation) get copies.
+            while children.len() < n {
+                children.extend(mate(rng));
             }
             children.truncate(n);
             Ok(children)
         }
     }
 }
+
+/// How often pymoo mates again for offspring lost to duplicate elimination
+/// (`Mating`'s `n_max_iterations`).
+pub const MATING_ROUNDS: usize = 100;
 
 /// Step 4: a parent's novelty against the archive it is already in: the mean
 /// distance to its K nearest archive points with one copy of its own BC left out,
@@ -157,8 +189,7 @@ pub fn parent_novelty(archive: &Archive, bc: Bc) -> anyhow::Result<f64> {
 /// invalid one scores [`INVALID_SCORE`]. `unarchived`: the generation's valid BCs
 /// not yet in the archive (the paper's reading counts them as neighbours).
 pub fn set_local_competition(competition: &Competition, archive: &Archive, unarchived: &[Bc], goal: [f64; 2], members: &mut [Member]) -> anyhow::Result<()> {
-    let valid: Vec<Bc> = members.iter().filter(|m| m.valid).map(|m| m.bc).collect();
-    let mut scores = local_competition::scores(competition, archive, unarchived, &valid, goal)?.into_iter();
+    let mut scores = local_competition::scores(competition, archive, unarchived, &valid_bcs(members), goal)?.into_iter();
     for m in members {
         m.lc = if m.valid { scores.next().expect("a score per valid member") } else { INVALID_SCORE };
     }
@@ -327,7 +358,8 @@ impl Method for NsLc {
                 let unarchived = valid_bcs(&children);
                 let mut parents = parents.clone();
                 if lc.rescore_parents {
-                    // 4-5 for the parents.
+                    // 4-5 for the parents (the paper's LC leaves a parent's own
+                    // entry out too; the authors' share, under this setting, counts it).
                     for p in parents.iter_mut().filter(|p| p.valid) {
                         p.novelty = parent_novelty(g.archive, p.bc)?;
                     }
@@ -475,6 +507,34 @@ mod tests {
         let again = |seed| offspring(&variation, 5, &parents, &ranking, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
         assert_eq!(again(3), again(3));
         assert_ne!(again(3), again(4));
+    }
+
+    #[test]
+    fn authors_offspring_are_never_copies_unless_nothing_else_can_come() {
+        let mut rng = ChaCha8Rng::seed_from_u64(63);
+        let (mut parents, ranking) = ranked(4);
+        let bounded = |crossover_prob: f64, mutation_gene_prob: f64| Variation::Bounded {
+            gene_bound: 10.0,
+            crossover_prob,
+            crossover_eta: 15.0,
+            mutation_gene_prob,
+            mutation_eta: 20.0,
+        };
+        for (p, policy) in parents.iter_mut().zip(initial_policies(&bounded(0.0, 0.0), 4, &mut rng).unwrap()) {
+            p.individual.policy = policy;
+        }
+        // No crossover, a gene drawn once in 20,000: nearly every mated child is a
+        // parent's copy, yet all 9 children are new and distinct.
+        let children = offspring(&bounded(0.0, 5e-5), 9, &parents, &ranking, &mut rng).unwrap();
+        assert_eq!(children.len(), 9);
+        for (i, c) in children.iter().enumerate() {
+            assert!(parents.iter().all(|p| p.individual.policy != *c), "child {i} is a parent's copy");
+            assert!(children[..i].iter().all(|o| o != c), "child {i} repeats an earlier one");
+        }
+        // Nothing but copies can come: copies, after MATING_ROUNDS tries.
+        let copies = offspring(&bounded(0.0, 0.0), 3, &parents, &ranking, &mut rng).unwrap();
+        assert_eq!(copies.len(), 3);
+        assert!(copies.iter().all(|c| parents.iter().any(|p| p.individual.policy == *c)));
     }
 
     #[test]
