@@ -29,7 +29,7 @@ fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> 
     }
     let section = path.split('.').next().unwrap_or_default();
     let algo = config.run.algo;
-    if let Some(owner) = Algo::ALL.into_iter().find(|a| a.own_sections().contains(&section)).filter(|&owner| owner != algo) {
+    if let Some(owner) = Algo::ALL.into_iter().find(|a| a.own_sections().contains(&section)).filter(|&owner| !algo.may_set_sections_of(owner)) {
         return Err(bad_input(format!("--set {path}: [{section}] holds settings of {owner} only, and this run is {algo}")));
     }
     let mut value = parse_value(raw);
@@ -188,10 +188,11 @@ mod tests {
     fn a_setting_of_another_method_is_refused() {
         let mut ga = config(Preset::Paper);
         ga.run.algo = Algo::NsGa;
-        for key in ["rl.k=3", "ddpg.batch_size=32", "es.sigma=0.1"] {
+        for key in ["es.sigma=0.1", "lc.population=20"] {
             let err = apply(&ga, &[key.to_string()]).unwrap_err();
             assert!(shared::cli::is_bad_input(&err) && err.to_string().contains("and this run is ns-ga"), "{key}: {err:#}");
         }
+        assert!(apply(&ga, &["rl.k=3".to_string()]).is_ok(), "NS-GA, NS-RL's ablation, shares its settings");
         assert!(set(&["rl.k=3"]).is_ok(), "an NS-RL run takes its own");
         let es = RunConfig::from_preset(RunSection { algo: Algo::NsEs, ..ga.run.clone() }, Preset::Paper);
         let set_es = apply(&es, &["es.sigma=0.1".to_string()]).unwrap();

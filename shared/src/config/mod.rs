@@ -81,6 +81,13 @@ impl Algo {
         }
     }
 
+    /// Whether `--set` may change `owner`'s own sections in a run of this method: its
+    /// own, and NS-RL's for NS-GA, which is NS-RL without the improvement step (its
+    /// ablation), so a pair of twin runs shares one command line.
+    pub fn may_set_sections_of(self, owner: Algo) -> bool {
+        owner == self || (self == Algo::NsGa && owner == Algo::NsRl)
+    }
+
     /// Whether the method improves policies with learners (launch/run.sh starts them).
     pub fn uses_learners(self) -> bool {
         self == Algo::NsRl
