@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{bin, repo_root, stderr, wait_with_timeout};
+use common::{bin, launch, stderr, wait_with_timeout};
 
 struct Row {
     what: &'static str,
@@ -220,8 +220,8 @@ fn run_row(row: &Row) -> Option<String> {
     (row.setup)(dir.path());
     let words: Vec<String> = row.command.split(' ').map(|w| w.replace("{dir}", dir_text)).collect();
     let script = words[0] == "run.sh";
-    let mut cmd = if script { Command::new(repo_root().join("launch/run.sh")) } else { Command::new(bin(&words[0])) };
-    cmd.args(&words[1..]).env("NSRL_SKIP_SETUP", "1").stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let mut cmd = if script { launch("run.sh") } else { Command::new(bin(&words[0])) };
+    cmd.args(&words[1..]).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     let out = wait_with_timeout(cmd.spawn().unwrap(), Duration::from_secs(60));
     let err = stderr(&out);
     let says = row.says.replace("{dir}", dir_text);

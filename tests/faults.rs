@@ -129,12 +129,6 @@ fn running(pid: i32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')))
 }
 
-fn launch(script: &str) -> Command {
-    let mut cmd = Command::new(repo_root().join("launch").join(script));
-    cmd.env("NSRL_SKIP_SETUP", "1");
-    cmd
-}
-
 fn tiny_sets(cmd: &mut Command, extra: &[&str]) {
     for s in TINY.iter().chain(extra) {
         cmd.args(["--set", s]);

@@ -3,13 +3,13 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use common::*;
 
 /// `launch/run.sh ARGS...` with the release binaries already built, to its end.
 fn run_sh(args: &[&str]) -> Output {
-    Command::new(repo_root().join("launch/run.sh")).args(args).env("NSRL_SKIP_SETUP", "1").output().unwrap()
+    launch("run.sh").args(args).output().unwrap()
 }
 
 fn read(dir: &Path, file: &str) -> String {
@@ -60,12 +60,11 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
 fn a_short_chaos_soak_leaves_each_run_equal_to_its_undisturbed_twin() {
     let _serial = serial();
     let out_dir = tempfile::tempdir().unwrap();
-    let out = Command::new(repo_root().join("launch/chaos.sh"))
+    let out = launch("chaos.sh")
         .args(["--minutes", "1.2", "--fault-every", "5", "--generations", "60", "--out"])
         .arg(out_dir.path().join("soak"))
         .args(["--set", "ga.population=8", "--set", "ga.elites=2", "--set", "rl.k=3"])
         .args(["--set", "ddpg.steps_per_improvement=20", "--set", "ddpg.batch_size=32", "--set", "transport.heartbeat_ms=100"])
-        .env("NSRL_SKIP_SETUP", "1")
         .output()
         .unwrap();
     let log = stderr(&out);

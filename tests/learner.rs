@@ -53,8 +53,7 @@ fn a_learner_takes_every_episode_of_a_run_and_leaves_when_it_ends() {
 #[test]
 fn attach_learner_refuses_what_is_not_a_running_run() {
     let _serial = serial();
-    let script = repo_root().join("launch/attach-learner.sh");
-    let attach = |args: &[&str]| Command::new(&script).args(args).output().unwrap();
+    let attach = |args: &[&str]| launch("attach-learner.sh").args(args).output().unwrap();
 
     let out = attach(&["--help"]);
     assert!(out.status.success() && String::from_utf8_lossy(&out.stdout).contains("--learner-id"));

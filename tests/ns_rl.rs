@@ -46,7 +46,7 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     run.wait_generations(2, TIMEOUT);
 
     // Attach a second learner with the user's script, to the running run.
-    let attach = Command::new(repo_root().join("launch/attach-learner.sh"))
+    let attach = launch("attach-learner.sh")
         .arg(run.path())
         .args(["--learner-id", "1", "--device", "cpu"])
         .output()

@@ -150,15 +150,13 @@ fn a_sim_started_mid_run_takes_work() {
 #[test]
 fn run_sh_leaves_nothing_in_shared_memory() {
     let _serial = serial();
-    let root = repo_root();
     let dirs = tempfile::tempdir().unwrap();
-    let launch = |name: &str, generations: &str| {
-        Command::new(root.join("launch/run.sh"))
+    let run_sh = |name: &str, generations: &str| {
+        launch("run.sh")
             .args(["ant-maze", "--algo", "ns-ga", "--sims", "2", "--no-record", "--generations", generations])
             .args(["--set", "ga.population=6", "--set", "ga.elites=1", "--set", "rl.k=1", "--set", "run.stop_at_goal=false"])
             .arg("--run-dir")
             .arg(dirs.path().join(name))
-            .env("NSRL_SKIP_SETUP", "1")
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()
@@ -172,7 +170,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
         std::fs::read_dir("/dev/shm").unwrap().filter_map(Result::ok).filter(|e| e.file_name().to_string_lossy().starts_with(&format!("nsrl_{id}_"))).count()
     };
 
-    let out = wait_with_timeout(launch("done", "2"), TIMEOUT);
+    let out = wait_with_timeout(run_sh("done", "2"), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     let id = run_id("done");
     assert_eq!(shm_of(&id), 0);
@@ -180,7 +178,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     assert!(root.parent().is_some_and(Path::exists), "the user root stays, {} goes", root.display());
     assert!(!root.exists(), "{} is left", root.display());
 
-    let child = launch("stopped", "1000");
+    let child = run_sh("stopped", "1000");
     let metrics = dirs.path().join("stopped/metrics.jsonl");
     let start = std::time::Instant::now();
     while std::fs::read_to_string(&metrics).map(|t| t.lines().count()).unwrap_or(0) < 1 {

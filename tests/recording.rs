@@ -399,7 +399,7 @@ print(json.dumps({'width': w, 'height': h, 'non_white': 1 - white / len(pixels),
 fn report_prints_a_summary_and_draws_the_figures() {
     let f = fixture();
     let out_dir = tempfile::tempdir().unwrap();
-    let out = Command::new(repo_root().join("launch/replay.sh")).arg(&f.recording).args(["--report", "--out"]).arg(out_dir.path()).output().unwrap();
+    let out = launch("replay.sh").arg(&f.recording).args(["--report", "--out"]).arg(out_dir.path()).output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let text = String::from_utf8_lossy(&out.stdout);
     let episodes = GENERATIONS as usize * POPULATION;
@@ -433,7 +433,7 @@ fn report_prints_a_summary_and_draws_the_figures() {
 fn learn_offline_trains_from_the_recording() {
     let f = fixture();
     let save = tempfile::tempdir().unwrap();
-    let out = Command::new(repo_root().join("launch/replay.sh"))
+    let out = launch("replay.sh")
         .arg(&f.recording)
         .args(["--to-learner", "--steps", "10", "--policies", "2", "--device", "cpu", "--save"])
         .arg(save.path())
@@ -577,7 +577,7 @@ fn files_that_are_not_nsrl_recordings_get_clear_errors() {
     assert!(stderr(&out).contains("geometry_msgs/Pose"), "{}", stderr(&out));
 
     // The launcher refuses what it cannot do before starting anything.
-    let out = Command::new(repo_root().join("launch/replay.sh")).arg(&foreign).arg("--fly").output().unwrap();
+    let out = launch("replay.sh").arg(&foreign).arg("--fly").output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("unknown mode '--fly'"), "{}", stderr(&out));
 }

@@ -14,12 +14,12 @@ const TIMEOUT: Duration = Duration::from_secs(120);
 
 /// `launch/run.sh` with the binaries already built, its stderr piped.
 fn run_sh(args: &[&str], run_dir: &Path) -> Child {
-    let mut cmd = Command::new(repo_root().join("launch/run.sh"));
+    let mut cmd = launch("run.sh");
     cmd.args(args);
     if !args.contains(&"--resume") {
         cmd.arg("--run-dir").arg(run_dir);
     }
-    cmd.env("NSRL_SKIP_SETUP", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+    cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
 }
 
 /// A tiny NS-GA run of `generations` on one sim, not recorded.

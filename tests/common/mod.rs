@@ -5,20 +5,67 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
-/// Release binaries sit next to the directory holding this test binary (target/release/deps).
+/// A workspace binary, from [`bin_dir`].
 pub fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("test binary path");
-    let dir = exe.parent().and_then(Path::parent).expect("target dir");
-    let path = dir.join(name);
-    assert!(path.exists(), "{} not built: run `cargo build --release --workspace` (launch/test.sh does)", path.display());
+    let path = bin_dir().join(name);
+    assert!(path.exists(), "{} is not one of the workspace's binaries", path.display());
     path
+}
+
+/// Where the workspace's binaries are, built the first time a test of this test binary
+/// asks, so that no test runs a stale build: `cargo build --workspace --bins` with
+/// the cargo, profile and target directory this test binary was built with. (The
+/// root package has no binaries, so `cargo test --test NAME` alone would not build
+/// them.) Test binaries run at once queue on cargo's own lock.
+pub fn bin_dir() -> &'static Path {
+    static BUILT: OnceLock<PathBuf> = OnceLock::new();
+    BUILT.get_or_init(build_workspace_bins)
+}
+
+fn build_workspace_bins() -> PathBuf {
+    // This test binary is TARGET_DIR/PROFILE_DIR/deps/NAME-HASH.
+    let exe = std::env::current_exe().expect("test binary path");
+    let profile_dir = exe.parent().and_then(Path::parent).expect("the profile's directory").to_path_buf();
+    let target_dir = profile_dir.parent().expect("the target directory");
+    let dir_name = profile_dir.file_name().and_then(|n| n.to_str()).expect("a profile directory name");
+    // Cargo puts the dev profile in `debug`; every other profile in a directory of its name.
+    let profile = if dir_name == "debug" { "dev" } else { dir_name };
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = Command::new(&cargo)
+        .args(["build", "--workspace", "--bins", "--quiet", "--profile", profile])
+        .env("CARGO_TARGET_DIR", target_dir)
+        .current_dir(repo_root())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", cargo.to_string_lossy()));
+    assert!(out.status.success(), "building the binaries these tests run failed (cargo build --workspace --bins --profile {profile}):\n{}", stderr(&out));
+    profile_dir
 }
 
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Where the launch/ scripts take their binaries from.
+const SCRIPTS_BIN_DIR: &str = "target/release";
+
+/// `launch/SCRIPT`, with setup skipped (its build is [`bin_dir`]'s). The scripts run
+/// the binaries in ROOT/target/release: built anywhere else (CARGO_TARGET_DIR,
+/// another profile), the tests would run stale ones through them, so that is refused.
+pub fn launch(script: &str) -> Command {
+    let scripts_run = repo_root().join(SCRIPTS_BIN_DIR);
+    let same = |a: &Path, b: &Path| a.canonicalize().ok().is_some_and(|a| b.canonicalize().is_ok_and(|b| a == b));
+    assert!(
+        same(bin_dir(), &scripts_run),
+        "launch/{script} runs the binaries in {}, but these tests were built in {}: run them with --release and the default target directory (launch/test.sh does)",
+        scripts_run.display(),
+        bin_dir().display()
+    );
+    let mut cmd = Command::new(repo_root().join("launch").join(script));
+    cmd.env("NSRL_SKIP_SETUP", "1");
+    cmd
 }
 
 /// Process-level tests each start several processes; on a 2-core machine they run one at a time.
