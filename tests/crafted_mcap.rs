@@ -14,13 +14,10 @@ use serde_json::Value;
 use shared::recording::{RecordingWriter, RunInfo, WriterOptions};
 use shared::slab::{env_code, JobKind, TrajectorySlab};
 
-/// MCAP's framing: a record is an opcode, a little-endian u64 length and its body.
-const RECORD_PREFIX: usize = 9;
-const MAGIC_LEN: usize = 8;
+const RECORD_PREFIX: usize = MCAP_RECORD_PREFIX;
 const OP_MESSAGE: u8 = 0x05;
 const OP_CHUNK: u8 = 0x06;
 const OP_METADATA: u8 = 0x0c;
-const OP_DATA_END: u8 = 0x0f;
 /// Where a chunk's uncompressed size sits in its body (after two u64 times).
 const CHUNK_UNCOMPRESSED_SIZE_AT: usize = 16;
 const HUGE: u64 = 1 << 62;
@@ -57,18 +54,6 @@ fn recording(dir: &Path) -> PathBuf {
     path
 }
 
-/// The file's top-level records before its DataEnd: (offset, opcode, length).
-fn framing(bytes: &[u8]) -> Vec<(usize, u8, u64)> {
-    let mut records = Vec::new();
-    let mut at = MAGIC_LEN;
-    while at + RECORD_PREFIX <= bytes.len() && bytes[at] != OP_DATA_END {
-        let len = u64::from_le_bytes(bytes[at + 1..at + RECORD_PREFIX].try_into().unwrap());
-        records.push((at, bytes[at], len));
-        at += RECORD_PREFIX + len as usize;
-    }
-    records
-}
-
 fn put_u64(bytes: &mut [u8], at: usize, v: u64) {
     bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
 }
@@ -85,9 +70,9 @@ fn stored_chunk(content: &[u8]) -> Vec<u8> {
 
 /// The damaged files, each with what its error must say.
 fn crafted(dir: &Path, whole: &[u8]) -> Vec<(PathBuf, &'static str)> {
-    let records = framing(whole);
+    let records = mcap_records(whole);
     let chunks: Vec<usize> = records.iter().filter(|r| r.1 == OP_CHUNK).map(|r| r.0).collect();
-    let data_end = records.last().map(|&(at, _, len)| at + RECORD_PREFIX + len as usize).unwrap();
+    let data_end = mcap_whole_records_end(whole);
     let metadata = records.iter().find(|r| r.1 == OP_METADATA).unwrap().0;
     let mut files = Vec::new();
     let mut write = |name: &str, bytes: Vec<u8>, says: &'static str| {
@@ -139,7 +124,7 @@ fn damaged_recordings_exit_2_naming_the_file_and_the_damage() {
 fn a_recording_cut_in_a_chunk_reads_up_to_the_chunk_before() {
     let tmp = tempfile::tempdir().unwrap();
     let whole = std::fs::read(recording(tmp.path())).unwrap();
-    let (at, _, len) = *framing(&whole).iter().filter(|r| r.1 == OP_CHUNK).nth(2).unwrap();
+    let (at, _, len) = *mcap_records(&whole).iter().filter(|r| r.1 == OP_CHUNK).nth(2).unwrap();
     let cut = tmp.path().join("cut.mcap");
     std::fs::write(&cut, &whole[..at + RECORD_PREFIX + len as usize / 2]).unwrap();
     let out = tool("replay", &[s(&cut), "--check"]);

@@ -26,17 +26,9 @@ fn assert_complete(run_dir: &Path, metrics: &[serde_json::Value], generations: u
     assert_eq!(archive_rows(&archive) as u64, generations * POPULATION);
 }
 
-fn metrics_of(run_dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
-}
-
 /// Waits until some metrics line satisfies `done`.
-fn wait_metrics(run_dir: &Path, what: &str, mut done: impl FnMut(&serde_json::Value) -> bool) {
-    let start = Instant::now();
-    while !metrics_of(run_dir).iter().any(&mut done) {
-        assert!(start.elapsed() < TIMEOUT, "no metrics line with {what} within {TIMEOUT:?}: {:?}", metrics_of(run_dir));
-        std::thread::sleep(Duration::from_millis(50));
-    }
+fn wait_line(run_dir: &Path, what: &str, done: impl Fn(&serde_json::Value) -> bool) {
+    wait_metrics(run_dir, &format!("a line with {what}"), TIMEOUT, |m| m.iter().any(&done));
 }
 
 fn signal(pid: i32, sig: i32) {
@@ -81,7 +73,7 @@ fn an_evolver_stopped_for_10_s_finds_every_worker_still_attached() {
     let sims: Vec<Child> = (0..2).map(|i| run.sim(i)).collect();
     let recorder = Command::new(bin("recorder")).arg("--run-dir").arg(run.path()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let evolver = run.evolver();
-    wait_metrics(run.path(), "2 sims", |m| m["sims"] == 2);
+    wait_line(run.path(), "2 sims", |m| m["sims"] == 2);
     signal(evolver.id() as i32, libc::SIGSTOP);
     std::thread::sleep(PAUSE);
     signal(evolver.id() as i32, libc::SIGCONT);
@@ -148,7 +140,7 @@ fn a_hang_up_checkpoints_the_run_and_resume_completes_it() {
     // Its own process group, as a terminal's job is: the hang-up goes to all of it.
     let child = cmd.process_group(0).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let group = child.id() as i32;
-    wait_metrics(&run_dir, "generation 1", |m| m["generation"] == 1);
+    wait_line(&run_dir, "generation 1", |m| m["generation"] == 1);
     signal(-group, libc::SIGHUP);
     let out = wait_with_timeout(child, TIMEOUT);
     assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
@@ -189,7 +181,7 @@ fn attach_sim_adds_a_sim_to_a_live_run() {
     // Sim 0 is alive: the new one takes id 1.
     assert!(stderr(&out).contains("sim 1 (pid"), "{}", stderr(&out));
     let pid: i32 = String::from_utf8(out.stdout).unwrap().trim().parse().unwrap();
-    wait_metrics(run.path(), "2 sims", |m| m["sims"] == 2);
+    wait_line(run.path(), "2 sims", |m| m["sims"] == 2);
     let out = wait_with_timeout(evolver, TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(wait_with_timeout(sim, TIMEOUT).status.success());

@@ -29,6 +29,8 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
         let out = run_sh(&[
             "ant-maze", "--algo", "ns-rl", "--sims", sims, "--generations", "3", "--seed", "7", "--no-record",
             "--run-dir", run_dir.to_str().unwrap(),
+            // Exact counts: no sim may be taken for dead and run a job twice.
+            "--set", STEADY_PEER_TIMEOUT,
         ]);
         assert!(out.status.success(), "{sims} sim(s): {}", stderr(&out));
     }

@@ -4,7 +4,6 @@
 
 mod common;
 
-use std::process::Command;
 use std::time::Duration;
 
 use common::*;
@@ -15,7 +14,8 @@ const EPISODE_STEPS: u64 = 500;
 #[test]
 fn a_learner_takes_every_episode_of_a_run_and_leaves_when_it_ends() {
     let _serial = serial();
-    let run = Run::init("ant-maze", 9, 3, TINY);
+    // Exact counts: no sim may be taken for dead and run a job twice.
+    let run = Run::init("ant-maze", 9, 3, &steady());
     let learner = run.learner(0);
     // Subscribed before the first episode is published, it must see every one.
     wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);

@@ -2,7 +2,6 @@
 
 mod common;
 
-use std::process::Command;
 use std::time::Duration;
 
 use common::*;
@@ -15,6 +14,12 @@ fn sets() -> Vec<&'static str> {
     [TINY, RL].concat()
 }
 
+/// [`sets`] with [`steady`]'s peer timeout, for runs whose learners must count in
+/// every generation.
+fn steady_sets() -> Vec<&'static str> {
+    [&steady()[..], RL].concat()
+}
+
 fn learner_jobs(m: &serde_json::Value, id: &str) -> u64 {
     m["learner_jobs"].get(id).and_then(|v| v.as_u64()).unwrap_or(0)
 }
@@ -22,7 +27,7 @@ fn learner_jobs(m: &serde_json::Value, id: &str) -> u64 {
 #[test]
 fn without_learners_ns_rl_runs_as_ns_ga_and_says_so() {
     let _serial = serial();
-    let run = Run::init_algo("ant-maze", "ns-rl", 2, 2, &sets());
+    let run = Run::init_algo("ant-maze", "ns-rl", 2, 2, &steady_sets());
     let sim = run.sim(0);
     let out = wait_with_timeout(run.evolver(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -38,8 +43,9 @@ fn without_learners_ns_rl_runs_as_ns_ga_and_says_so() {
 #[test]
 fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     let _serial = serial();
-    let generations = 7;
-    let run = Run::init_algo("ant-maze", "ns-rl", 3, generations, &sets());
+    // Until stopped: how many generations pass while the attached learner starts
+    // libtorch is the machine's business.
+    let run = Run::init_algo("ant-maze", "ns-rl", 3, UNTIL_STOPPED, &sets());
     let sims = [run.sim(0), run.sim(1)];
     let first = run.learner(0);
     let evolver = run.evolver();
@@ -54,21 +60,17 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     assert!(attach.status.success(), "attach: {}", stderr(&attach));
     let pid: i32 = String::from_utf8_lossy(&attach.stdout).split_whitespace().last().unwrap().parse().expect("attach prints the pid");
 
-    // Wait for a generation in which both learners did improvement jobs.
-    let start = std::time::Instant::now();
-    loop {
-        let m = run.metrics();
-        if m.iter().any(|m| learner_jobs(m, "0") > 0 && learner_jobs(m, "1") > 0) {
-            break;
-        }
-        assert!(start.elapsed() < TIMEOUT, "the two learners never shared a generation: {m:?}");
-        assert!(m.len() < generations as usize - 1, "run ended before both learners worked: {m:?}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_metrics(run.path(), "generation in which both learners did improvement jobs", TIMEOUT, |m| {
+        m.iter().any(|m| learner_jobs(m, "0") > 0 && learner_jobs(m, "1") > 0)
+    });
     kill(&first, libc::SIGKILL);
-
+    let killed_at = run.metrics().len();
+    // The run goes on: a later generation's step ran on the survivor alone.
+    let alone = |m: &serde_json::Value| m["rl_step"] == "ran" && learner_jobs(m, "1") == 3 && learner_jobs(m, "0") == 0;
+    wait_metrics(run.path(), "generation stepped by the survivor alone", TIMEOUT, |m| m.iter().skip(killed_at).any(alone));
+    kill(&evolver, libc::SIGTERM);
     let out = wait_with_timeout(evolver, TIMEOUT);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
     for s in sims {
         wait_with_timeout(s, TIMEOUT);
     }
@@ -81,7 +83,6 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     }
 
     let metrics = run.metrics();
-    assert_eq!(metrics.len(), generations as usize);
     // Every generation: 8 individuals, plus one episode per improved policy.
     let mut episodes = 0;
     for m in &metrics {
@@ -96,35 +97,28 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     let rows = archive_rows(&run.archive()) as u64;
     assert_eq!(rows, episodes, "every evaluated BC joins the archive");
     assert!(run.archive().contains(",rl-improved,"));
-    // After the kill, the survivor carried the RL step alone.
-    let last = metrics.last().unwrap();
-    assert!(learner_jobs(last, "1") == 3 && learner_jobs(last, "0") == 0, "{last}");
     assert!(run.cleanup().status.success());
 }
 
 #[test]
 fn a_learner_attached_mid_run_warms_its_replay_from_the_recording() {
     let _serial = serial();
-    let run = Run::init_algo("ant-maze", "ns-rl", 4, 5, &sets());
+    let run = Run::init_algo("ant-maze", "ns-rl", 4, UNTIL_STOPPED, &sets());
     let sims = [run.sim(0), run.sim(1)];
     // Chunks end every 0.2 s, so the recording on disk is never far behind the run.
-    let recorder = Command::new(bin("recorder"))
-        .args(["--chunk-seconds", "0.2", "--run-dir"])
-        .arg(run.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let recorder = run.recorder();
     let evolver = run.evolver();
     run.wait_generations(2, TIMEOUT);
-    std::thread::sleep(Duration::from_millis(500));
+    // Two whole generations of 8 are in the recording's finished chunks.
+    let recorded = wait_recorded_slabs(&run.path().join("recording.mcap"), 16, TIMEOUT);
     let learner = run.learner(3);
     let log = wait_for_text(&run.learner_log(3), "warmed the replay", TIMEOUT);
     let slabs: u64 = log.split("recording(s): ").nth(1).and_then(|t| t.split(' ').next()).and_then(|n| n.parse().ok()).expect("slab count in the log");
-    // Two whole generations of 8 were done before the learner started.
-    assert!(slabs >= 16, "{log}");
+    assert!(slabs >= recorded, "{recorded} slabs were recorded before the learner started: {log}");
+    wait_metrics(run.path(), "improvement job of the warm learner", TIMEOUT, |m| m.iter().any(|m| learner_jobs(m, "3") > 0));
+    kill(&evolver, libc::SIGTERM);
     let out = wait_with_timeout(evolver, TIMEOUT);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
     let learner_out = wait_with_timeout(learner, TIMEOUT);
     let summary: serde_json::Value = serde_json::from_slice(&learner_out.stdout).unwrap();
     // What the recording had is not taken twice from the live stream.
@@ -134,14 +128,15 @@ fn a_learner_attached_mid_run_warms_its_replay_from_the_recording() {
     let unseen = summary["unseen_slabs"].as_u64().unwrap_or_else(|| panic!("{summary}"));
     let log = std::fs::read_to_string(run.learner_log(3)).unwrap();
     assert!(log.contains(&format!("{unseen} slab(s) of the run were published before it subscribed")), "{log}");
-    let replay = summary["replay"].as_u64().unwrap();
-    let episodes = run.metrics().last().unwrap()["episodes"].as_u64().unwrap();
-    assert!(replay <= episodes * 500, "replay {replay} holds more than the run's {episodes} episodes: {summary}");
-    assert!(run.metrics().iter().any(|m| learner_jobs(m, "3") > 0), "the warm learner never got a job");
     for s in sims {
         wait_with_timeout(s, TIMEOUT);
     }
     wait_with_timeout(recorder, TIMEOUT);
+    // The recorder took every slab of the run (the stopped generation's too); the
+    // replay holds each episode once.
+    let published = recorded_slabs(&run.path().join("recording.mcap")).expect("a readable recording");
+    let replay = summary["replay"].as_u64().unwrap();
+    assert!(replay <= published * 500, "replay {replay} holds more than the run's {published} episodes: {summary}");
     assert!(run.cleanup().status.success());
 }
 
@@ -193,7 +188,7 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
 fn with_one_learner_a_seed_gives_the_same_archive_with_one_and_two_sims() {
     let _serial = serial();
     let archive = |sims: u32| {
-        let run = Run::init_algo("ant-maze", "ns-rl", 9, 3, &sets());
+        let run = Run::init_algo("ant-maze", "ns-rl", 9, 3, &steady_sets());
         let sims: Vec<_> = (0..sims).map(|i| run.sim(i)).collect();
         let learner = run.learner(0);
         // Joined before the evolver starts, so that every generation has its RL step.

@@ -16,8 +16,9 @@ const SEED: u64 = 21;
 /// preset keeps the actor's Adam moments across jobs, so its snapshot holds them too.
 const RL: &[&str] = &["ddpg.steps_per_improvement=20", "ddpg.batch_size=32", "ddpg.reset_actor_optimizer=false"];
 
+/// No worker is killed, and the learner must count in every generation: [`steady`].
 fn sets() -> Vec<&'static str> {
-    [TINY, RL].concat()
+    [&steady()[..], RL].concat()
 }
 
 /// Starts one learner and waits for it to have joined (warm-up done) before the

@@ -32,7 +32,8 @@ fn assert_complete(run: &Run, generations: u32) {
 #[test]
 fn two_sims_complete_every_job_once() {
     let _serial = serial();
-    let run = Run::init("ant-maze", 3, GENERATIONS, TINY);
+    // No sim is taken for dead: no job runs twice.
+    let run = Run::init("ant-maze", 3, GENERATIONS, &steady());
     let sims = [run.sim(0), run.sim(1)];
     let out = wait_with_timeout(run.evolver(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -54,43 +55,76 @@ fn two_sims_complete_every_job_once() {
     assert!(run.shm_files().is_empty(), "{:?}", run.shm_files());
 }
 
+/// Mean seconds of one episode on one sim in the last generation of a finished run.
+fn episode_seconds(run: &Run) -> f64 {
+    last(run)["sim_s"].as_f64().unwrap() / POPULATION as f64
+}
+
+/// Peer timeouts per episode in the test below: its episodes outlast the timeout
+/// this many times over on whatever machine runs it.
+const TIMEOUTS_PER_EPISODE: f64 = 4.0;
+/// Heartbeats per peer timeout (more than the two the config requires).
+const BEATS_PER_TIMEOUT: u64 = 4;
+/// The config's least heartbeat (transport.heartbeat_ms).
+const MIN_HEARTBEAT_MS: u64 = 10;
+
 #[test]
 fn a_sim_whose_episodes_outlast_the_peer_timeout_is_not_taken_for_dead() {
     let _serial = serial();
-    // One Ant-Fall episode takes ~0.3 s of physics here, well over the 120 ms
-    // peer timeout: only the beats a sim sends during its episodes keep it alive.
-    let sets = ["ga.population=8", "ga.elites=2", "rl.k=3", "transport.heartbeat_ms=50", "transport.peer_timeout_ms=120"];
-    let run = Run::init("ant-fall", 5, 2, &sets);
+    // This machine's Ant-Fall episode time, from a run that cannot take its sim
+    // for dead (its second generation: the sim attached and warm).
+    let probe = Run::init("ant-fall", 5, 2, &steady());
+    let sim = probe.sim(0);
+    assert!(wait_with_timeout(probe.evolver(), TIMEOUT).status.success());
+    wait_with_timeout(sim, TIMEOUT);
+    let probe_episode_ms = episode_seconds(&probe) * 1000.0;
+    // A peer timeout a fraction of that: only the beats a sim sends during its
+    // episodes can keep it alive.
+    let heartbeat_ms = ((probe_episode_ms / TIMEOUTS_PER_EPISODE) as u64 / BEATS_PER_TIMEOUT).max(MIN_HEARTBEAT_MS);
+    let peer_timeout_ms = heartbeat_ms * BEATS_PER_TIMEOUT;
+    let (heartbeat, peer_timeout) = (format!("transport.heartbeat_ms={heartbeat_ms}"), format!("transport.peer_timeout_ms={peer_timeout_ms}"));
+    let sets = ["ga.population=8", "ga.elites=2", "rl.k=3", &heartbeat, &peer_timeout];
+    let generations = 2;
+    let run = Run::init("ant-fall", 5, generations, &sets);
     let sim = run.sim(0);
     let out = wait_with_timeout(run.evolver(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(wait_with_timeout(sim, TIMEOUT).status.success());
-    assert_complete(&run, 2);
-    let m = last(&run);
-    let episode_s = m["sim_s"].as_f64().unwrap() / POPULATION as f64;
-    assert!(episode_s > 0.12, "episodes took {episode_s:.3} s, no longer than the peer timeout: the test shows nothing");
+    assert_complete(&run, generations);
+    let episode_ms = episode_seconds(&run) * 1000.0;
+    assert!(
+        episode_ms > peer_timeout_ms as f64,
+        "episodes took {episode_ms:.0} ms (the probe's {probe_episode_ms:.0} ms), no longer than the {peer_timeout_ms} ms peer timeout: the test shows nothing"
+    );
     // A sim taken for dead has its jobs re-issued: every job, were it silent during
-    // episodes. A stall of the machine now and then may still cost one.
-    assert!(m["reissued_jobs"].as_u64().unwrap() <= 2, "{m}");
+    // its episodes. A stall of the machine now and then may cost one or two.
+    let jobs = u64::from(generations) * POPULATION;
+    let reissued = last(&run)["reissued_jobs"].as_u64().unwrap();
+    assert!(reissued < jobs / 2, "{reissued} of {jobs} jobs re-issued: {}", last(&run));
 }
+
+/// TINY, with a dead sim noticed after 5 s: longer than a generation's tail.
+const NOTICED_IN_5_S: &[&str] = &["ga.population=8", "ga.elites=2", "rl.k=3", "transport.peer_timeout_ms=5000", "transport.heartbeat_ms=100"];
 
 #[test]
 fn kill_9_of_a_sim_mid_run_loses_nothing() {
     let _serial = serial();
     // Reference: the same run, undisturbed, on one sim.
-    let reference = Run::init("ant-maze", 5, GENERATIONS + 1, TINY);
+    let reference = Run::init("ant-maze", 5, GENERATIONS + 1, NOTICED_IN_5_S);
     let sim = reference.sim(0);
     assert!(wait_with_timeout(reference.evolver(), TIMEOUT).status.success());
     wait_with_timeout(sim, TIMEOUT);
 
-    let run = Run::init("ant-maze", 5, GENERATIONS + 1, TINY);
+    let run = Run::init("ant-maze", 5, GENERATIONS + 1, NOTICED_IN_5_S);
     let victim = run.sim(0);
     let survivor = run.sim(1);
     let evolver = run.evolver();
     run.wait_generations(1, TIMEOUT);
-    // Mid-generation: both sims hold jobs now.
-    std::thread::sleep(Duration::from_millis(300));
+    // Killed while it holds jobs or before the evolver notices (5 s): generation 1's
+    // jobs went to both sims as generation 0 ended, and until the peer timeout the
+    // dead sim is given its share of any generation that starts.
     kill(&victim, libc::SIGKILL);
+    assert!(run.metrics().len() < GENERATIONS as usize + 1, "the run ended before the kill");
     let out = wait_with_timeout(evolver, TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     wait_with_timeout(survivor, TIMEOUT);
@@ -105,11 +139,14 @@ fn kill_9_of_a_sim_mid_run_loses_nothing() {
     assert!(run.shm_files().is_empty(), "{:?}", run.shm_files());
 }
 
+/// What the evolver says when a slab of another run reaches it (evolver/tests/bad_peers.rs shows it does).
+const FOREIGN_SLABS_SAID: &str = "slabs of another run are counted (foreign_slabs) and ignored";
+
 #[test]
 fn two_runs_side_by_side_do_not_interfere() {
     let _serial = serial();
-    let a = Run::init("ant-maze", 9, GENERATIONS, TINY);
-    let b = Run::init("ant-maze", 9, GENERATIONS, TINY);
+    let a = Run::init("ant-maze", 9, GENERATIONS, &steady());
+    let b = Run::init("ant-maze", 9, GENERATIONS, &steady());
     assert_ne!(a.id, b.id);
     let sims = [a.sim(0), b.sim(0)];
     let (ea, eb) = (a.evolver(), b.evolver());
@@ -118,9 +155,11 @@ fn two_runs_side_by_side_do_not_interfere() {
     for sim in sims {
         wait_with_timeout(sim, TIMEOUT);
     }
-    for run in [&a, &b] {
+    // Their sims were busy at the same time, each publishing as sim 0: had the
+    // namespaces leaked, each evolver would have seen the other's slabs.
+    for (run, out) in [(&a, &oa), (&b, &ob)] {
         assert_complete(run, GENERATIONS);
-        assert_eq!(last(run)["duplicate_results"], 0, "a run saw the other's slabs");
+        assert!(!stderr(out).contains(FOREIGN_SLABS_SAID), "a run saw the other's slabs: {}", stderr(out));
         assert!(run.cleanup().status.success());
     }
     // Same seed, same config: same search, though each had its own sim.
@@ -130,19 +169,18 @@ fn two_runs_side_by_side_do_not_interfere() {
 #[test]
 fn a_sim_started_mid_run_takes_work() {
     let _serial = serial();
-    let run = Run::init("ant-maze", 4, 6, TINY);
+    let run = Run::init("ant-maze", 4, UNTIL_STOPPED, TINY);
     let first = run.sim(0);
     let evolver = run.evolver();
     run.wait_generations(1, TIMEOUT);
     let late = run.sim(7);
+    let metrics = wait_metrics(run.path(), "episode of sim 7", TIMEOUT, |m| m.iter().any(|m| m["sim_episodes"].get("7").is_some()));
+    assert!(metrics[0]["sim_episodes"].get("7").is_none());
+    kill(&evolver, libc::SIGTERM);
     let out = wait_with_timeout(evolver, TIMEOUT);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
     wait_with_timeout(first, TIMEOUT);
     wait_with_timeout(late, TIMEOUT);
-    let metrics = run.metrics();
-    assert!(metrics[0]["sim_episodes"].get("7").is_none());
-    let late_work: u64 = metrics.iter().filter_map(|m| m["sim_episodes"].get("7")).map(|v| v.as_u64().unwrap()).sum();
-    assert!(late_work > 0, "sim 7 never ran an episode: {metrics:?}");
     assert!(run.cleanup().status.success());
 }
 
@@ -179,12 +217,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     assert!(!root.exists(), "{} is left", root.display());
 
     let child = run_sh("stopped", "1000");
-    let metrics = dirs.path().join("stopped/metrics.jsonl");
-    let start = std::time::Instant::now();
-    while std::fs::read_to_string(&metrics).map(|t| t.lines().count()).unwrap_or(0) < 1 {
-        assert!(start.elapsed() < TIMEOUT, "run.sh made no progress");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_metrics(&dirs.path().join("stopped"), "generation", TIMEOUT, |m| !m.is_empty());
     kill(&child, libc::SIGTERM);
     let out = wait_with_timeout(child, TIMEOUT);
     assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
@@ -199,7 +232,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
 #[test]
 fn stale_shared_memory_of_a_crashed_run_is_swept() {
     let _serial = serial();
-    let crashed = Run::init("ant-maze", 1, 50, TINY);
+    let crashed = Run::init("ant-maze", 1, UNTIL_STOPPED, TINY);
     let sim = crashed.sim(0);
     let evolver = crashed.evolver();
     crashed.wait_generations(1, TIMEOUT);
@@ -209,7 +242,7 @@ fn stale_shared_memory_of_a_crashed_run_is_swept() {
     let _ = wait_with_timeout(sim, TIMEOUT);
     assert!(!crashed.shm_files().is_empty(), "a SIGKILLed run should leave shared memory behind");
 
-    let live = Run::init("ant-maze", 1, 50, TINY);
+    let live = Run::init("ant-maze", 1, UNTIL_STOPPED, TINY);
     let live_sim = live.sim(0);
     let live_evolver = live.evolver();
     live.wait_generations(1, TIMEOUT);

@@ -8,7 +8,7 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use common::*;
 use serde_json::Value;
@@ -19,13 +19,9 @@ const TIMEOUT: Duration = Duration::from_secs(180);
 /// Where `sequence` sits in a slab's header (checked against the exported layout).
 const SEQUENCE_FIELD: &str = "header.sequence";
 
-/// TINY's settings, and an improvement step small enough for its population.
+/// The recorded runs kill no sim and count every slab: [`steady`]'s settings.
 fn sets() -> Vec<&'static str> {
-    let mut sets = TINY.to_vec();
-    if !sets.iter().any(|s| s.starts_with("rl.k=")) {
-        sets.push("rl.k=2");
-    }
-    sets
+    steady()
 }
 
 /// A run directory made by `evolver init`, under cargo's tmp dir so that a fixture can outlive a test.
@@ -429,18 +425,28 @@ fn report_prints_a_summary_and_draws_the_figures() {
     }
 }
 
+/// `launch/replay.sh --to-learner` on the fixture, 2 policies of 10 updates each
+/// towards `goal` (default: the maze's): its JSON lines and where it saved them.
+fn learn_offline(f: &Fixture, goal: Option<&str>) -> (Vec<Value>, tempfile::TempDir) {
+    let save = tempfile::tempdir().unwrap();
+    let mut cmd = launch("replay.sh");
+    cmd.arg(&f.recording).args(["--to-learner", "--steps", "10", "--policies", "2", "--device", "cpu", "--save"]).arg(save.path());
+    if let Some(goal) = goal {
+        cmd.args(["--goal", goal]);
+    }
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    (String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect(), save)
+}
+
+fn first_improved(save: &tempfile::TempDir) -> Vec<u8> {
+    std::fs::read(save.path().join("improved-0.f32")).unwrap()
+}
+
 #[test]
 fn learn_offline_trains_from_the_recording() {
     let f = fixture();
-    let save = tempfile::tempdir().unwrap();
-    let out = launch("replay.sh")
-        .arg(&f.recording)
-        .args(["--to-learner", "--steps", "10", "--policies", "2", "--device", "cpu", "--save"])
-        .arg(save.path())
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (lines, save) = learn_offline(f, None);
     assert_eq!(lines[0]["event"], "replay");
     let episodes = GENERATIONS as u64 * POPULATION as u64;
     assert_eq!(lines[0]["episodes"], episodes);
@@ -450,10 +456,17 @@ fn learn_offline_trains_from_the_recording() {
     for l in &improved {
         assert_eq!(l["updates"], 10, "{l}");
         assert!(l["critic_loss"].as_f64().unwrap().is_finite(), "{l}");
-        assert!(l["param_change_l2"].as_f64().unwrap() > 0.0, "training changed nothing: {l}");
         // The goal defaults to the maze's.
         assert_eq!(l["goal"], serde_json::json!([0.0, 16.0]), "{l}");
     }
+    // The training is a function of the recording, the seed and the goal: the same
+    // again gives the same policy, another goal another. (That DDPG learns to reach
+    // its goal is shown on a point mass, in learner/src/ddpg.rs.)
+    let (_, again) = learn_offline(f, None);
+    assert!(first_improved(&again) == first_improved(&save), "the same training twice gave two policies");
+    let (other, elsewhere) = learn_offline(f, Some("-16,0"));
+    assert_eq!(other[1]["goal"], serde_json::json!([-16.0, 0.0]), "{}", other[1]);
+    assert!(first_improved(&elsewhere) != first_improved(&save), "the goal did not steer the training");
     assert_eq!(lines.last().unwrap()["event"], "done");
     // The improved policies are files sim-pool evaluates.
     let csv = save.path().join("rollout.csv");
@@ -472,43 +485,36 @@ fn learn_offline_trains_from_the_recording() {
 fn a_killed_recorder_leaves_a_recoverable_file() {
     let _serial = serial();
     let run = tempfile::tempdir().unwrap();
-    init_run(run.path(), 13, 5);
+    init_run(run.path(), 13, UNTIL_STOPPED);
     // Short chunks, so that some have ended when the recorder dies.
     let recorder = start_recorder(run.path(), &["--chunk-seconds", "0.5"]);
     let sim = sim(run.path(), 0);
     let evolver = spawn("evolver", &["run"], run.path());
     let recording = run.path().join("recording.mcap");
     // Once the file holds a generation's slabs in finished chunks, kill -9 the recorder.
-    let start = Instant::now();
-    let seen = loop {
-        assert!(start.elapsed() < TIMEOUT, "the recorder finished no chunk with slabs");
-        std::thread::sleep(Duration::from_millis(200));
-        let out = replay(&[s(&recording), "--check"]);
-        if out.status.success() {
-            let n = last_json(&out)["slabs"].as_u64().unwrap();
-            if n >= POPULATION as u64 {
-                break n;
-            }
-        }
-    };
+    let seen = wait_recorded_slabs(&recording, POPULATION as u64, TIMEOUT);
     kill(&recorder, libc::SIGKILL);
     wait_with_timeout(recorder, TIMEOUT);
-    // The run goes on without its recorder.
-    let out = wait_with_timeout(evolver, TIMEOUT);
-    assert!(out.status.success(), "{}", stderr(&out));
+    // The run goes on without its recorder, a whole generation more.
+    let after_kill = metrics_of(run.path()).len();
+    let metrics = wait_metrics(run.path(), "generation after the kill", TIMEOUT, |m| m.len() > after_kill + 1);
+    kill(&evolver, libc::SIGTERM);
+    assert_eq!(wait_with_timeout(evolver, TIMEOUT).status.code(), Some(130));
     wait_with_timeout(sim, TIMEOUT);
     cleanup(run.path());
 
     let out = replay(&[s(&recording), "--check"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let report = last_json(&out);
-    let file_bytes = std::fs::metadata(&recording).unwrap().len();
+    let bytes = std::fs::read(&recording).unwrap();
     assert_eq!(report["complete"], false, "{report}");
     assert!(report["slabs"].as_u64().unwrap() >= seen, "{report}");
-    assert!(report["slabs"].as_u64().unwrap() < 5 * POPULATION as u64, "the recorder died before the run ended: {report}");
+    let episodes = metrics.last().unwrap()["episodes"].as_u64().unwrap();
+    assert!(report["slabs"].as_u64().unwrap() < episodes, "{episodes} episodes ran, all recorded: the recorder outlived them? {report}");
     assert!(report["chunks"].as_u64().unwrap() >= 2, "{report}");
-    assert_eq!(report["file_bytes"], file_bytes);
-    assert_eq!(report["recovered_bytes"].as_u64().unwrap() + report["lost_bytes"].as_u64().unwrap(), file_bytes, "{report}");
+    assert_eq!(report["file_bytes"], bytes.len());
+    // Recovered: exactly the whole records the file holds, by a walk of its framing.
+    assert_eq!(report["recovered_bytes"].as_u64(), Some(mcap_whole_records_end(&bytes) as u64), "{report}");
     let text = stderr(&out);
     assert!(text.contains("not closed") && text.contains("recovered") && text.contains("lost"), "{text}");
     // The other tools read it as far as it goes, and say so.
@@ -592,11 +598,7 @@ fn report_on_a_resumed_run_reads_all_its_recordings_each_episode_once() {
     let sim0 = sim(dir.path(), 0);
     let evolver = spawn("evolver", &["run"], dir.path());
     let metrics = dir.path().join("metrics.jsonl");
-    let start = Instant::now();
-    while std::fs::read_to_string(&metrics).unwrap_or_default().lines().count() < 2 {
-        assert!(start.elapsed() < TIMEOUT, "no two generations");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_metrics(dir.path(), "two generations", TIMEOUT, |m| m.len() >= 2);
     kill(&evolver, libc::SIGTERM);
     assert_eq!(wait_with_timeout(evolver, TIMEOUT).status.code(), Some(130));
     wait_with_timeout(sim0, TIMEOUT);

@@ -74,6 +74,8 @@ fn a_second_evolver_on_a_live_run_is_refused() {
     let sim = run.sim(0);
     let evolver = run.evolver();
     run.wait_generations(1, TIMEOUT);
+    // Stopped, it is still the run's live owner, and the run stays where it is.
+    kill(&evolver, libc::SIGSTOP);
     // run.sh refuses before it starts sims that would join the live run.
     let again = wait_with_timeout(run_sh(&["--resume", run.path().to_str().unwrap(), "--sims", "1", "--no-record"], run.path()), TIMEOUT);
     assert_eq!(again.status.code(), Some(2), "{}", stderr(&again));
@@ -89,8 +91,6 @@ fn a_second_evolver_on_a_live_run_is_refused() {
     kill(&sim, libc::SIGKILL);
     let _ = wait_with_timeout(evolver, TIMEOUT);
     let _ = wait_with_timeout(sim, TIMEOUT);
-    let written = run.metrics().len();
-    assert!(written < 4, "the run ended before the kill");
 
     let sim = run.sim(0);
     let out = wait_with_timeout(run.resumed_evolver(), TIMEOUT);

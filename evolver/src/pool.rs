@@ -73,6 +73,9 @@ pub struct PoolTotals {
     pub lost_slabs: u64,
     /// Slabs `replay --republish` published into the run (not results of its jobs).
     pub replayed_slabs: u64,
+    /// Slabs of another run (its `run_id`) that reached this run's topic: never
+    /// results. Runs side by side have their own namespaces, so any is a leak.
+    pub foreign_slabs: u64,
     /// Slabs whose header failed its check (out-of-range fields, non-finite numbers).
     pub bad_slabs: u64,
     /// Policies with non-finite weights, never sent to a sim.
@@ -189,6 +192,13 @@ impl SimPool {
         while let Some(sample) = self.slabs.receive().map_err(|e| anyhow::anyhow!("receive slabs: {e:?}"))? {
             let h = &sample.payload().header;
             if h.run_id != run_id {
+                if self.totals.foreign_slabs == 0 {
+                    eprintln!(
+                        "evolver: a slab of run {:08x} (job {}, from sim {}) reached run {run_id:08x}: slabs of another run are counted (foreign_slabs) and ignored",
+                        h.run_id, h.job_id, h.sim_id
+                    );
+                }
+                self.totals.foreign_slabs += 1;
                 continue;
             }
             if JobKind::from_u32(h.job_kind) == Some(JobKind::Replayed) {

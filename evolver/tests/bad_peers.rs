@@ -1,7 +1,7 @@
 //! The real `evolver run` process facing misbehaving peers over real iceoryx2 shared
-//! memory: this test plays a sim that sends broken slabs and a learner that answers
-//! with non-finite weights. The evolver must count and refuse them, keep them out of
-//! the archive, and finish its run.
+//! memory: this test plays a sim that sends broken slabs and slabs of another run,
+//! and a learner that answers with non-finite weights. The evolver must count and
+//! refuse them, keep them out of the archive, and finish its run.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -47,6 +47,13 @@ fn spoil(job_id: u64, slab: &mut TrajectorySlab) {
 }
 const SPOILED: u64 = 3;
 
+/// Jobs whose slab the fake sim sends first under another run's id, with a BC no
+/// real slab has: the evolver must neither take it for the job's result nor count it
+/// in the sim's sequence.
+const FOREIGN_BEFORE: [u64; 2] = [3, 9];
+const FOREIGN_BC: [f32; 2] = [999.0, -999.0];
+const FOREIGN_SEQUENCE: u64 = 1 << 40;
+
 struct FakeSim {
     link: WorkerLink,
     jobs: Sub<EvalJob>,
@@ -71,6 +78,20 @@ impl FakeSim {
             let job = *job.payload();
             if job.sim_id != 0 {
                 continue;
+            }
+            if FOREIGN_BEFORE.contains(&job.job_id) {
+                send_in_place(&self.slabs, |slab: &mut TrajectorySlab| {
+                    let h = &mut slab.header;
+                    h.run_id = job.run_id ^ 1;
+                    h.job_id = job.job_id;
+                    h.sequence = FOREIGN_SEQUENCE;
+                    h.job_kind = job.job_kind;
+                    h.env = job.env;
+                    h.steps = EPISODE_STEPS as u32;
+                    h.final_bc = FOREIGN_BC;
+                    h.goal_distance = 1.0;
+                })
+                .unwrap();
             }
             let sequence = self.sequence;
             send_in_place(&self.slabs, |slab: &mut TrajectorySlab| {
@@ -187,11 +208,20 @@ fn broken_slabs_and_non_finite_learner_results_are_counted_and_kept_out() {
     assert_eq!(learner.answered, generations as u64 * k);
     assert!(m.iter().all(|g| g["replaced"] == 0 && g["rl_step"].as_str().unwrap().contains("refused")), "{m:?}");
     assert_eq!(last["reissued_jobs"], 0);
+    assert_eq!(last["lost_slabs"], 0, "a foreign slab's sequence counted as the sim's: {last}");
     // Archive: every valid population BC, none of the spoiled.
     let archive = std::fs::read_to_string(dir.path().join("archive.csv")).unwrap();
     let rows: Vec<&str> = archive.lines().skip(1).collect();
     assert_eq!(rows.len() as u64, generations as u64 * POPULATION - SPOILED, "{archive}");
     assert!(rows.iter().all(|r| !r.contains("NaN") && !r.contains("inf")), "{archive}");
+    // The jobs answered under another run's id first have their own slab's BC.
+    let foreign_row = format!("{},{},", FOREIGN_BC[0], FOREIGN_BC[1]);
+    assert!(!rows.iter().any(|r| r.starts_with(&foreign_row)), "a slab of another run was taken for a result: {archive}");
+    for job in FOREIGN_BEFORE {
+        assert!(rows.iter().any(|r| r.starts_with(&format!("{},{},", job as f32, 0.5 * job as f32))), "no BC of job {job}: {archive}");
+    }
+    // Seen and counted, said once (the evolver's metrics do not carry the count yet).
+    assert_eq!(log.matches("slabs of another run are counted (foreign_slabs) and ignored").count(), 1, "{log}");
     // One line per misbehaving sender, not one per message.
     assert_eq!(log.matches("refused a slab from sim 0").count(), 1, "{log}");
     assert_eq!(log.matches("refused a learn result from learner 0").count(), 1, "{log}");

@@ -267,6 +267,12 @@ mod tests {
     const EPISODES: usize = 100;
     /// Improvements of M updates per goal: 400 updates in all.
     const ROUNDS: usize = 4;
+    /// Steps of a rollout: enough for an actor heading for a goal to close much of
+    /// the ~7 between the arena and the test's goals (the trained one closes 2 to 4).
+    const ROLLOUT_STEPS: usize = 60;
+    /// How much nearer a goal the trained actor's rollouts end than the untrained
+    /// one's, on average.
+    const ROLLOUT_GAIN: f64 = 1.0;
     /// Initial genes are scaled by this so 30 tanh(.) starts unsaturated. A
     /// N(0, 0.3^2) policy sits at ±30 on every output, where tanh's gradient
     /// vanishes and DDPG cannot turn it (observed: its cosine does not move).
@@ -305,6 +311,25 @@ mod tests {
         sum / states.len() as f64
     }
 
+    /// Mean distance to `goal` at the end of the policy's rollouts in the point mass
+    /// (s'[0..2] = s[0..2] + POINT_GAIN a[0..2], the other inputs held), one from
+    /// each start.
+    fn mean_final_distance(policy: &[f32], starts: &[[f32; OBS_DIM]], goal: [f32; 2]) -> f64 {
+        let policy = Policy::from_params(policy.to_vec()).unwrap();
+        let mut sum = 0.0;
+        for start in starts {
+            let mut s = *start;
+            let mut a = [0.0; ACT_DIM];
+            for _ in 0..ROLLOUT_STEPS {
+                policy.act(&s, &mut a);
+                s[0] += POINT_GAIN * a[0];
+                s[1] += POINT_GAIN * a[1];
+            }
+            sum += f64::from((s[0] - goal[0]).hypot(s[1] - goal[1]));
+        }
+        sum / starts.len() as f64
+    }
+
     fn point_mass_learner(config: DdpgConfig, seed: u64) -> Ddpg {
         tch::set_num_threads(1);
         let mut ddpg = Ddpg::new(config, Device::Cpu, seed).unwrap();
@@ -329,8 +354,8 @@ mod tests {
     }
 
     /// Runs ROUNDS improvements from `policy` towards `goal`; returns the cosine
-    /// before and after and the first and last rounds' critic losses.
-    fn improve_towards(ddpg: &mut Ddpg, policy: &[f32], goal: [f32; 2], held_out: &[[f32; OBS_DIM]]) -> (f64, f64, f64, f64) {
+    /// before and after, the first and last rounds' critic losses and the policy.
+    fn improve_towards(ddpg: &mut Ddpg, policy: &[f32], goal: [f32; 2], held_out: &[[f32; OBS_DIM]]) -> (f64, f64, f64, f64, Vec<f32>) {
         let start = mean_cosine_to_goal(policy, held_out, goal);
         let mut policy = policy.to_vec();
         let mut losses = Vec::new();
@@ -343,7 +368,7 @@ mod tests {
         }
         let end = mean_cosine_to_goal(&policy, held_out, goal);
         eprintln!("goal {goal:?}: cosine {start:.3} -> {end:.3}, critic loss {losses:.3?}");
-        (start, end, losses[0], losses[ROUNDS - 1])
+        (start, end, losses[0], losses[ROUNDS - 1], policy)
     }
 
     #[test]
@@ -362,16 +387,26 @@ mod tests {
         // Goals beyond the arena: from every held-out state "towards the goal" is
         // one broad direction, which the actor can learn in a few hundred updates.
         let goal_a = [6.0, -3.0];
-        let (start, end, first_loss, last_loss) = improve_towards(&mut ddpg, &initial, goal_a, &held_out);
+        let (start, end, first_loss, last_loss, trained) = improve_towards(&mut ddpg, &initial, goal_a, &held_out);
         assert!(end > 0.5 && end > start + 0.3, "goal {goal_a:?}: cosine {start:.3} -> {end:.3}");
         assert!(last_loss < 0.5 * first_loss, "critic loss {first_loss} -> {last_loss}");
+        assert_rollouts_nearer(&initial, &trained, &held_out, goal_a);
 
         // The opposite goal, same critic: only the goal input and the rewards
         // recomputed from it can turn the same initial policy the other way.
         let goal_b = [-6.0, 3.0];
-        let (start, end, _, _) = improve_towards(&mut ddpg, &initial, goal_b, &held_out);
+        let (start, end, _, _, trained) = improve_towards(&mut ddpg, &initial, goal_b, &held_out);
         assert!(end > 0.5 && end > start + 0.3, "goal {goal_b:?}: cosine {start:.3} -> {end:.3}");
+        assert_rollouts_nearer(&initial, &trained, &held_out, goal_b);
         eprintln!("{:?}", t.elapsed());
+    }
+
+    /// The trained actor, driving the point mass, ends nearer the goal than the
+    /// untrained one by ROLLOUT_GAIN on average.
+    fn assert_rollouts_nearer(untrained: &[f32], trained: &[f32], starts: &[[f32; OBS_DIM]], goal: [f32; 2]) {
+        let (before, after) = (mean_final_distance(untrained, starts, goal), mean_final_distance(trained, starts, goal));
+        eprintln!("goal {goal:?}: rollouts end {before:.3} -> {after:.3} from it");
+        assert!(after < before - ROLLOUT_GAIN, "goal {goal:?}: the trained actor's rollouts end {after:.3} from it, the untrained one's {before:.3}");
     }
 
     #[test]

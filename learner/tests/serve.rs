@@ -26,6 +26,9 @@ const PEER_TIMEOUT_MS: u64 = 1000;
 const LEARNER: u32 = 7;
 /// The run's M: the most DDPG steps a job may ask for.
 const MAX_STEPS: u32 = 1500;
+/// Heartbeats a learner sends while it trains MAX_STEPS updates: seconds of work
+/// on CPU, at a beat every HEARTBEAT_MS.
+const MIN_BEATS_IN_LONG_JOB: usize = 3;
 
 /// Each test starts learner processes that load libtorch; on 2 cores, one at a time.
 fn serial() -> MutexGuard<'static, ()> {
@@ -43,8 +46,8 @@ struct FakeEvolver {
     last_control: Instant,
     /// Whether run-control heartbeats go out.
     speaking: bool,
-    /// Heartbeats of learner LEARNER, with when they arrived.
-    beats: Vec<(Instant, Heartbeat)>,
+    /// Heartbeats of learner LEARNER, in the order they arrived.
+    beats: Vec<Heartbeat>,
     results: Vec<Box<LearnResult>>,
     slab_sequence: u64,
 }
@@ -136,7 +139,7 @@ impl FakeEvolver {
         while let Some(s) = ports.heartbeats.receive().unwrap() {
             let b = *s.payload();
             if b.run_id == self.run.0 && b.role == Role::Learner as u32 && b.worker_id == LEARNER {
-                self.beats.push((Instant::now(), b));
+                self.beats.push(b);
             }
         }
         while let Some(s) = ports.results.receive().unwrap() {
@@ -154,15 +157,8 @@ impl FakeEvolver {
         }
     }
 
-    fn pump_for(&mut self, d: Duration) {
-        let start = Instant::now();
-        while start.elapsed() < d {
-            self.pump();
-        }
-    }
-
     fn last_beat(&self) -> Heartbeat {
-        self.beats.last().expect("a heartbeat").1
+        *self.beats.last().expect("a heartbeat")
     }
 
     /// A job to train on the episodes of job ids below `through`.
@@ -297,24 +293,24 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
 
     // A long job: heartbeats keep coming and slabs keep flowing in while it trains.
     let p4 = random_policy(4);
-    fake.send_job(4, LEARNER, &p4, 1500, 4);
+    fake.send_job(4, LEARNER, &p4, MAX_STEPS, 4);
     fake.pump_until("job 4 taken", STARTUP, |f| f.last_beat().jobs_received == 5);
-    fake.pump_for(Duration::from_millis(300));
+    // The heartbeat after the one that shows job 4 taken comes from inside its
+    // training (the learner beats between chunks of updates).
+    let taken = fake.beats.len();
+    fake.pump_until("a heartbeat from inside job 4", STARTUP, |f| f.beats.len() > taken);
+    assert_eq!(fake.last_beat().jobs_done, 3, "job 4 ended within a heartbeat: too quick to show slabs taken mid-job");
     let during = fake.beats.len();
     fake.publish_slab(&mut rng);
     fake.publish_slab(&mut rng);
-    fake.pump_until("job 4 done", STARTUP, |f| f.result(4).is_some() && f.beats.iter().any(|(_, b)| b.jobs_done == 4));
+    fake.pump_until("job 4 done", STARTUP, |f| f.result(4).is_some() && f.beats.iter().any(|b| b.jobs_done == 4));
     let r4 = *fake.result(4).unwrap();
-    let arrived = fake.beats.iter().find(|(_, b)| b.jobs_done == 4).map(|(t, _)| *t).expect("heartbeat after job 4");
-    let in_job: Vec<(Instant, Heartbeat)> = fake.beats[during..].iter().copied().filter(|(t, _)| *t < arrived).collect();
-    assert!(in_job.iter().any(|(_, b)| b.work_units == replay + 2 * EPISODE_STEPS as u64 && b.jobs_done == 3), "no slab taken mid-job: {in_job:?}");
-    let gaps = fake.beats.windows(2).map(|w| w[1].0 - w[0].0).max().unwrap();
-    assert!(gaps < Duration::from_millis(PEER_TIMEOUT_MS / 2), "longest silence between heartbeats {gaps:?}");
+    let in_job: Vec<&Heartbeat> = fake.beats[during..].iter().take_while(|b| b.jobs_done == 3).collect();
+    assert!(in_job.iter().any(|b| b.work_units == replay + 2 * EPISODE_STEPS as u64), "no slab taken mid-job: {in_job:?}");
+    // Beats all through the job, not only between jobs: more than the one that took it.
+    let beats_in_job = fake.beats[taken - 1..].iter().take_while(|b| b.jobs_done == 3).count();
+    assert!(beats_in_job >= MIN_BEATS_IN_LONG_JOB, "{beats_in_job} heartbeats while job 4 trained");
     assert_eq!(r4.replay_size, replay, "the job trained from what it had when it began");
-
-    // Nothing more comes: the re-sent job 2 was dropped, job 9 was not ours.
-    fake.pump_for(Duration::from_millis(500));
-    assert_eq!(fake.results.len(), 4, "{:?}", fake.results.iter().map(|r| r.job_id).collect::<Vec<_>>());
     let b = fake.last_beat();
     assert_eq!((b.jobs_received, b.jobs_done, b.lost_samples, b.leaving), (5, 4, 0, 0));
     assert_eq!(b.work_units, 6 * EPISODE_STEPS as u64);
@@ -325,6 +321,8 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
     let out = finish(learner, &mut fake, STARTUP);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(fake.last_beat().leaving, 1, "no leaving heartbeat");
+    // All it ever answered: the re-sent job 2 was dropped, job 9 was not ours.
+    assert_eq!(fake.results.iter().map(|r| r.job_id).collect::<Vec<_>>(), [1, 2, 3, 4]);
     let s = summary(&out);
     assert_eq!(s["exit"], "run-over", "{s}");
     assert_eq!(s["run_id"], fake.run.hex());
@@ -348,7 +346,7 @@ fn refuses_bad_slabs_and_jobs_and_goes_on_without_episodes_that_never_come() {
     fake.publish_slab(&mut rng);
     fake.publish_slab_with(&mut rng, |s| s.header.steps = EPISODE_STEPS as u32 + 1);
     fake.publish_slab_with(&mut rng, |s| s.obs[7][3] = f32::NAN);
-    fake.pump_until("2 slabs held", STARTUP, |f| f.beats.last().is_some_and(|(_, b)| b.work_units == 2 * EPISODE_STEPS as u64));
+    fake.pump_until("2 slabs held", STARTUP, |f| f.beats.last().is_some_and(|b| b.work_units == 2 * EPISODE_STEPS as u64));
 
     let mut nan_policy = random_policy(1);
     nan_policy[17] = f32::NAN;
@@ -361,13 +359,13 @@ fn refuses_bad_slabs_and_jobs_and_goes_on_without_episodes_that_never_come() {
     let r = *fake.result(3).unwrap();
     assert_eq!(r.replay_size, 2 * EPISODE_STEPS as u64);
     assert!(r.params.iter().all(|v| v.is_finite()) && bits(&r.params) != bits(&p));
-    fake.pump_for(Duration::from_millis(300));
-    assert_eq!(fake.results.len(), 1, "a refused job was answered");
 
     fake.status.state = RunState::Finished as u32;
     fake.last_control = Instant::now() - Duration::from_secs(1);
     let out = finish(learner, &mut fake, STARTUP);
     assert!(out.status.success(), "{}", stderr(&out));
+    // All it ever answered.
+    assert_eq!(fake.results.len(), 1, "a refused job was answered");
     let s = summary(&out);
     assert_eq!((s["bad_slabs"].as_u64(), s["bad_jobs"].as_u64(), s["missing_episodes"].as_u64()), (Some(2), Some(2), Some(2)), "{s}");
     assert_eq!((s["slabs"].as_u64(), s["jobs_done"].as_u64(), s["transitions"].as_u64()), (Some(2), Some(1), Some(2 * EPISODE_STEPS as u64)), "{s}");
@@ -403,9 +401,15 @@ fn stops_with_an_error_when_the_evolver_falls_silent() {
     let mut fake = FakeEvolver::new();
     let learner = fake.learner(LEARNER);
     fake.pump_until("first heartbeat", STARTUP, |f| !f.beats.is_empty());
-    // Control sent before the learner's subscriber connected never reaches it; a few
-    // more heartbeats make sure it has heard the evolver (else its startup grace applies).
-    fake.pump_for(Duration::from_millis(5 * HEARTBEAT_MS));
+    // Control sent before the learner's subscriber connected never reaches it (and its
+    // startup grace, not the peer timeout, would apply). The subscriber is there
+    // before its first heartbeat, so the next control reaches it; the learner reads
+    // control at the top of each pass of its loop, and a pass sends at most one
+    // heartbeat, so its second heartbeat after that control comes after the read.
+    let next_control = fake.status.sequence + 1;
+    fake.pump_until("a control heartbeat", STARTUP, |f| f.status.sequence >= next_control);
+    let beats = fake.beats.len();
+    fake.pump_until("two learner heartbeats after it", STARTUP, |f| f.beats.len() >= beats + 2);
     fake.speaking = false;
     let silent_since = Instant::now();
     let out = finish(learner, &mut fake, STARTUP);

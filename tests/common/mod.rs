@@ -87,6 +87,20 @@ pub struct Run {
 /// Settings that keep a test run small and quick to notice a dead sim.
 pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "rl.k=3", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
 
+/// A peer timeout no stall of a loaded machine reaches.
+pub const STEADY_PEER_TIMEOUT: &str = "transport.peer_timeout_ms=60000";
+
+/// TINY with [`STEADY_PEER_TIMEOUT`], for runs that kill no worker and count slabs
+/// or jobs exactly: under TINY's 1 s, a sim stalled that long is taken for dead and
+/// its job runs twice.
+pub fn steady() -> Vec<&'static str> {
+    TINY.iter().map(|s| if s.starts_with("transport.peer_timeout_ms=") { STEADY_PEER_TIMEOUT } else { s }).collect()
+}
+
+/// `run.generations` of a run a test stops itself (SIGTERM) once it has seen what it
+/// waits for: how many generations that takes depends on the machine.
+pub const UNTIL_STOPPED: u32 = 100_000;
+
 impl Run {
     /// An NS-GA run that goes on for all its generations.
     pub fn init(env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
@@ -144,11 +158,7 @@ impl Run {
     }
 
     pub fn metrics(&self) -> Vec<serde_json::Value> {
-        std::fs::read_to_string(self.path().join("metrics.jsonl"))
-            .unwrap_or_default()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect()
+        metrics_of(self.path())
     }
 
     pub fn archive(&self) -> String {
@@ -157,11 +167,7 @@ impl Run {
 
     /// Waits until metrics.jsonl has at least `n` lines.
     pub fn wait_generations(&self, n: usize, timeout: Duration) {
-        let start = Instant::now();
-        while self.metrics().len() < n {
-            assert!(start.elapsed() < timeout, "no {n} generations within {timeout:?}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        wait_metrics(self.path(), &format!("{n} generations"), timeout, |m| m.len() >= n);
     }
 
     pub fn cleanup(&self) -> Output {
@@ -178,6 +184,73 @@ impl Run {
             .filter(|n| n.starts_with(&prefix))
             .collect()
     }
+}
+
+/// A run directory's metrics.jsonl lines (none before the first generation).
+pub fn metrics_of(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// How often the wait_* helpers look again.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Waits until the run's metrics lines satisfy `done`; returns them.
+pub fn wait_metrics(run_dir: &Path, what: &str, timeout: Duration, mut done: impl FnMut(&[serde_json::Value]) -> bool) -> Vec<serde_json::Value> {
+    let start = Instant::now();
+    loop {
+        let metrics = metrics_of(run_dir);
+        if done(&metrics) {
+            return metrics;
+        }
+        assert!(start.elapsed() < timeout, "no {what} in {} within {timeout:?}: {metrics:?}", run_dir.join("metrics.jsonl").display());
+        std::thread::sleep(POLL);
+    }
+}
+
+/// Slabs `replay --check` finds in a recording (one being written too: what its
+/// finished chunks hold); None while it is not readable yet.
+pub fn recorded_slabs(recording: &Path) -> Option<u64> {
+    let out = Command::new(bin("replay")).arg(recording).arg("--check").output().unwrap();
+    out.status.success().then(|| last_json_line(&out)["slabs"].as_u64().expect("slabs in the report"))
+}
+
+/// Waits until a recording's finished chunks hold at least `n` slabs; returns how many.
+pub fn wait_recorded_slabs(recording: &Path, n: u64, timeout: Duration) -> u64 {
+    let start = Instant::now();
+    loop {
+        match recorded_slabs(recording) {
+            Some(seen) if seen >= n => return seen,
+            seen => assert!(start.elapsed() < timeout, "{} holds {seen:?} slabs, not {n}, after {timeout:?}", recording.display()),
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+/// MCAP's framing: a record is an opcode, a little-endian u64 length and its body.
+pub const MCAP_RECORD_PREFIX: usize = 9;
+pub const MCAP_MAGIC_LEN: usize = 8;
+pub const MCAP_OP_DATA_END: u8 = 0x0f;
+
+/// A recording's whole top-level records before its DataEnd, walked from the
+/// magic: (offset, opcode, body length). The walk stops at a record that does not
+/// fit in the file, where a killed writer stopped.
+pub fn mcap_records(bytes: &[u8]) -> Vec<(usize, u8, u64)> {
+    let mut records = Vec::new();
+    let mut at = MCAP_MAGIC_LEN;
+    while at + MCAP_RECORD_PREFIX <= bytes.len() && bytes[at] != MCAP_OP_DATA_END {
+        let len = u64::from_le_bytes(bytes[at + 1..at + MCAP_RECORD_PREFIX].try_into().unwrap());
+        if len > (bytes.len() - at - MCAP_RECORD_PREFIX) as u64 {
+            break;
+        }
+        records.push((at, bytes[at], len));
+        at += MCAP_RECORD_PREFIX + len as usize;
+    }
+    records
+}
+
+/// Where the last of [`mcap_records`] ends: all a cut or unclosed recording holds whole.
+pub fn mcap_whole_records_end(bytes: &[u8]) -> usize {
+    mcap_records(bytes).last().map_or(MCAP_MAGIC_LEN, |&(at, _, len)| at + MCAP_RECORD_PREFIX + len as usize)
 }
 
 /// Waits for a child with a timeout; kills it on timeout.
