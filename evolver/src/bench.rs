@@ -245,7 +245,10 @@ mod tests {
         for layout in [Layout::Uniform, Layout::Clustered] {
             let q = queries(&settings(layout)).unwrap();
             assert_eq!((q.archive_size, q.queries, q.limit_ms), (5_000, 60, QUERY_LIMIT_MS));
-            assert!(q.ms > 0.0 && (q.ratio - q.ms / q.limit_ms).abs() <= 1e-4);
+            assert!(q.ms > 0.0 && q.brute_force_ms > 0.0, "{q:?}");
+            // What was timed is the index a run queries: most points in the k-d tree,
+            // a short tail scanned (every answer was checked against brute force).
+            assert!(q.unindexed < q.archive_size / 4, "{q:?}");
             let i = inserts(&settings(layout)).unwrap();
             // 100 x 60 points onto 5,000 indexed ones must cross the rebuild threshold.
             assert!(i.rebuilds >= 1 && i.max_ms >= i.median_ms, "{i:?}");

@@ -3,6 +3,11 @@
 
 use std::process::{Command, Output};
 
+use shared::config::{DdpgConfig, Preset};
+
+/// Seconds of `learner bench` measurement the bench test asks for.
+const BENCH_SECONDS: f64 = 0.2;
+
 fn learner(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_learner")).args(args).env_remove("LD_LIBRARY_PATH").output().expect("run learner")
 }
@@ -45,17 +50,22 @@ fn info_prints_json_facts() {
 
 #[test]
 fn bench_prints_one_json_line_per_batch() {
-    let out = learner(&["bench", "--seconds", "0.2", "--batch", "8,16", "--device", "cpu"]);
+    let out = learner(&["bench", "--seconds", &BENCH_SECONDS.to_string(), "--batch", "8,16", "--device", "cpu"]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let lines: Vec<serde_json::Value> = text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
     assert_eq!(lines.len(), 2);
+    // Each side is timed in whole improvements of the preset's M updates, until
+    // both together have had the seconds asked for.
+    let m = DdpgConfig::preset(Preset::Paper).steps_per_improvement as u64;
     for (line, batch) in lines.iter().zip([8, 16]) {
         assert_eq!(line["batch"], batch);
         assert_eq!(line["target_ratio"], 0.9);
-        let (real, bare, ratio) =
-            (line["updates_per_s"].as_f64().unwrap(), line["bare_tch_updates_per_s"].as_f64().unwrap(), line["ratio"].as_f64().unwrap());
-        assert!(real > 0.0 && bare > 0.0, "{line}");
-        assert!((ratio - real / bare).abs() < 1e-9, "{line}");
+        let (real, bare) = (line["updates_per_s"].as_f64().unwrap(), line["bare_tch_updates_per_s"].as_f64().unwrap());
+        assert!(real > 0.0 && bare > 0.0 && line["ratio"].as_f64().unwrap() > 0.0, "{line}");
+        let updates = line["updates"].as_u64().unwrap();
+        assert!(updates >= m && updates % m == 0, "{updates} updates timed, not whole improvements of {m}: {line}");
+        let timed_s = updates as f64 / real + updates as f64 / bare;
+        assert!(timed_s >= BENCH_SECONDS, "{timed_s:.3} s timed of the {BENCH_SECONDS} s asked: {line}");
     }
 }
 

@@ -1678,11 +1678,13 @@ mod tests {
         // Straight onto the file, as the recorder's bytes are once a chunk ends.
         let file = File::create(&path).unwrap();
         let mut w = RecordingWriter::new(file, &info(), options).unwrap();
-        for i in 0..7 {
+        for i in 0..6 {
             w.write_slab(&slab(i), i).unwrap();
         }
-        // 6 slabs are in three finished chunks; the 7th is in an open one. Leaving
-        // without finish (no Drop either) is what SIGKILL does.
+        // 6 slabs are in three finished chunks, all on the file; the 7th goes into an
+        // open one. Leaving without finish (no Drop either) is what SIGKILL does.
+        let finished = std::fs::metadata(&path).unwrap().len();
+        w.write_slab(&slab(6), 6).unwrap();
         std::mem::forget(w);
         let rec = Recording::open(&path).unwrap();
         assert!(!rec.is_complete());
@@ -1690,7 +1692,8 @@ mod tests {
         assert_eq!((report.slabs, report.messages, report.chunks), (6, 6, 4), "{report}");
         let len = std::fs::metadata(&path).unwrap().len();
         assert_eq!(report.file_bytes, len);
-        assert!(report.lost_bytes > 0 && report.recovered_bytes + report.lost_bytes == len, "{report}");
+        assert_eq!(report.recovered_bytes, finished, "{report}");
+        assert!(report.lost_bytes > 0, "{report}");
         let text = report.to_string();
         assert!(text.contains("not closed") && text.contains("6 slabs") && text.contains("lost"), "{text}");
         for (i, s) in rec.slabs().enumerate() {
@@ -1698,17 +1701,33 @@ mod tests {
         }
     }
 
+    /// Where each top-level record of a closed recording's data section ends, by a
+    /// walk of its framing (opcode, u64 length, body) from the magic to its DataEnd.
+    fn data_record_ends(bytes: &[u8]) -> Vec<usize> {
+        let mut ends = Vec::new();
+        let mut at = mcap::MAGIC.len();
+        while bytes[at] != op::DATA_END {
+            at += RECORD_PREFIX + le_u64(bytes, at + 1) as usize;
+            ends.push(at);
+        }
+        ends
+    }
+
     #[test]
     fn a_file_cut_anywhere_reads_up_to_its_last_whole_chunk() {
         let bytes = write_sample(Compression::Lz4);
         let full = Recording::from_bytes(bytes.clone(), "full.mcap").unwrap().check().unwrap();
+        let ends = data_record_ends(&bytes);
         let mut last_slabs = 0;
         // Cut at many points, from inside the header to inside the summary.
         for cut in (8..bytes.len()).step_by(bytes.len() / 97) {
             let rec = Recording::from_bytes(bytes[..cut].to_vec(), "cut.mcap").unwrap();
             assert!(!rec.is_complete());
             let report = rec.check().unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
-            assert!(report.slabs <= full.slabs && report.recovered_bytes + report.lost_bytes == cut as u64, "{report}");
+            assert!(report.slabs <= full.slabs, "{report}");
+            // Recovered: up to the end of the last record the cut left whole.
+            let whole = ends.iter().copied().filter(|&end| end <= cut).max().unwrap_or(mcap::MAGIC.len());
+            assert_eq!(report.recovered_bytes, whole as u64, "cut at {cut}: {report}");
             // A longer prefix never recovers less.
             assert!(report.slabs >= last_slabs, "cut at {cut}: {report}");
             last_slabs = report.slabs;
