@@ -138,6 +138,16 @@ fn a_hang_up_checkpoints_the_run_and_resume_completes_it() {
     // No periodic checkpoint before the end: the one there is the hang-up's.
     tiny_sets(&mut cmd, &["run.checkpoint_every=1000"]);
     // Its own process group, as a terminal's job is: the hang-up goes to all of it.
+    // And a hang-up's default action, as in a terminal, whatever this test was
+    // started under (nohup's ignored SIGHUP stays ignored across exec, and the
+    // processes of the run keep an ignored one ignored).
+    // SAFETY: signal(2) is async-signal-safe, all a pre_exec hook may call.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGHUP, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     let child = cmd.process_group(0).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let group = child.id() as i32;
     wait_line(&run_dir, "generation 1", |m| m["generation"] == 1);

@@ -76,7 +76,7 @@ fn attached_learner_shares_jobs_and_a_killed_one_does_not_hang_the_run() {
     }
     wait_with_timeout(first, TIMEOUT);
     // The attached learner leaves on its own when the run ends.
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let deadline = std::time::Instant::now() + TIMEOUT;
     while unsafe { libc::kill(pid, 0) } == 0 {
         assert!(std::time::Instant::now() < deadline, "attached learner {pid} did not leave");
         std::thread::sleep(Duration::from_millis(50));

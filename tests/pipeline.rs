@@ -232,7 +232,9 @@ fn run_sh_leaves_nothing_in_shared_memory() {
 #[test]
 fn stale_shared_memory_of_a_crashed_run_is_swept() {
     let _serial = serial();
-    let crashed = Run::init("ant-maze", 1, UNTIL_STOPPED, TINY);
+    // This user's other sessions sweep their user root too: this test's is its own.
+    let runtime_dir = tempfile::tempdir().unwrap();
+    let crashed = Run::init_rooted_in(runtime_dir.path(), "ant-maze", 1, UNTIL_STOPPED, TINY);
     let sim = crashed.sim(0);
     let evolver = crashed.evolver();
     crashed.wait_generations(1, TIMEOUT);
@@ -242,12 +244,12 @@ fn stale_shared_memory_of_a_crashed_run_is_swept() {
     let _ = wait_with_timeout(sim, TIMEOUT);
     assert!(!crashed.shm_files().is_empty(), "a SIGKILLed run should leave shared memory behind");
 
-    let live = Run::init("ant-maze", 1, UNTIL_STOPPED, TINY);
+    let live = Run::init_rooted_in(runtime_dir.path(), "ant-maze", 1, UNTIL_STOPPED, TINY);
     let live_sim = live.sim(0);
     let live_evolver = live.evolver();
     live.wait_generations(1, TIMEOUT);
 
-    let out = Command::new(bin("evolver")).args(["cleanup", "--stale"]).output().unwrap();
+    let out = Command::new(bin("evolver")).args(["cleanup", "--stale"]).env(RUNTIME_DIR_VAR, runtime_dir.path()).output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stderr(&out).contains(&crashed.id), "{}", stderr(&out));
     assert!(crashed.shm_files().is_empty(), "{:?}", crashed.shm_files());

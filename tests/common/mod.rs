@@ -97,6 +97,9 @@ pub fn steady() -> Vec<&'static str> {
     TINY.iter().map(|s| if s.starts_with("transport.peer_timeout_ms=") { STEADY_PEER_TIMEOUT } else { s }).collect()
 }
 
+/// Where the run transport puts this user's root (see ARCHITECTURE.md, Processes).
+pub const RUNTIME_DIR_VAR: &str = "XDG_RUNTIME_DIR";
+
 /// `run.generations` of a run a test stops itself (SIGTERM) once it has seen what it
 /// waits for: how many generations that takes depends on the machine.
 pub const UNTIL_STOPPED: u32 = 100_000;
@@ -108,8 +111,22 @@ impl Run {
     }
 
     pub fn init_algo(env: &str, algo: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        Run::init_with(env, algo, seed, generations, sets, None)
+    }
+
+    /// An NS-GA run rooted under `runtime_dir` (as `$XDG_RUNTIME_DIR`, a private
+    /// directory): in a user root of its own, which no stale-run sweep of another
+    /// session of this user (run.sh's start-up) reaches.
+    pub fn init_rooted_in(runtime_dir: &Path, env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        Run::init_with(env, "ns-ga", seed, generations, sets, Some(runtime_dir))
+    }
+
+    fn init_with(env: &str, algo: &str, seed: u64, generations: u32, sets: &[&str], runtime_dir: Option<&Path>) -> Run {
         let dir = tempfile::tempdir().unwrap();
         let mut cmd = Command::new(bin("evolver"));
+        if let Some(runtime_dir) = runtime_dir {
+            cmd.env(RUNTIME_DIR_VAR, runtime_dir);
+        }
         cmd.args(["init", "--run-dir"]).arg(dir.path()).args(["--env", env, "--algo", algo, "--no-stop-at-goal"]);
         cmd.args(["--seed", &seed.to_string(), "--generations", &generations.to_string()]);
         for s in sets {
