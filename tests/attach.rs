@@ -6,7 +6,6 @@
 mod common;
 
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -56,7 +55,7 @@ fn a_learner_attached_with_the_script_warms_up_from_the_recording_and_does_the_i
         assert!(m["rl_step"].as_str().unwrap().contains("no learner attached"), "{m}");
     }
 
-    let attach = Command::new(repo_root().join("launch/attach-learner.sh")).arg(run.path()).args(["--device", "cpu"]).output().unwrap();
+    let attach = launch("attach-learner.sh").arg(run.path()).args(["--device", "cpu"]).output().unwrap();
     assert!(attach.status.success(), "attach: {}", stderr(&attach));
     // The lowest id without a log: the run has none of its own.
     assert!(stderr(&attach).contains("learner 0 (pid"), "{}", stderr(&attach));

@@ -4,7 +4,6 @@
 
 mod common;
 
-use std::process::Command;
 use std::time::Duration;
 
 use common::*;
@@ -15,7 +14,8 @@ const EPISODE_STEPS: u64 = 500;
 #[test]
 fn a_learner_takes_every_episode_of_a_run_and_leaves_when_it_ends() {
     let _serial = serial();
-    let run = Run::init("ant-maze", 9, 3, TINY);
+    // Exact counts: no sim may be taken for dead and run a job twice.
+    let run = Run::init("ant-maze", 9, 3, &steady());
     let learner = run.learner(0);
     // Subscribed before the first episode is published, it must see every one.
     wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);
@@ -53,8 +53,7 @@ fn a_learner_takes_every_episode_of_a_run_and_leaves_when_it_ends() {
 #[test]
 fn attach_learner_refuses_what_is_not_a_running_run() {
     let _serial = serial();
-    let script = repo_root().join("launch/attach-learner.sh");
-    let attach = |args: &[&str]| Command::new(&script).args(args).output().unwrap();
+    let attach = |args: &[&str]| launch("attach-learner.sh").args(args).output().unwrap();
 
     let out = attach(&["--help"]);
     assert!(out.status.success() && String::from_utf8_lossy(&out.stdout).contains("--learner-id"));

@@ -7,7 +7,7 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Duration;
 
 use common::*;
@@ -202,7 +202,7 @@ fn authors_code_preset_counts_its_episodes_bounds_its_genes_and_records() {
 
     // The recording holds every episode and every generation's evaluated population.
     let out_dir = tempfile::tempdir().unwrap();
-    let out = Command::new(repo_root().join("launch/replay.sh"))
+    let out = launch("replay.sh")
         .arg(run.path())
         .args(["--report", "--out"])
         .arg(out_dir.path())

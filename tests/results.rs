@@ -6,7 +6,7 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::Duration;
 
 use common::*;
@@ -17,7 +17,7 @@ const SETS: &[&str] = &["ga.population=4", "ga.elites=1", "rl.k=2", "transport.p
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
 fn results_sh(args: &[&Path]) -> Output {
-    Command::new(repo_root().join("launch/results.sh")).args(args).output().unwrap()
+    launch("results.sh").args(args).output().unwrap()
 }
 
 /// A finished run of `generations`, with no learner (an NS-RL one runs as NS-GA).

@@ -5,20 +5,67 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
-/// Release binaries sit next to the directory holding this test binary (target/release/deps).
+/// A workspace binary, from [`bin_dir`].
 pub fn bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("test binary path");
-    let dir = exe.parent().and_then(Path::parent).expect("target dir");
-    let path = dir.join(name);
-    assert!(path.exists(), "{} not built: run `cargo build --release --workspace` (launch/test.sh does)", path.display());
+    let path = bin_dir().join(name);
+    assert!(path.exists(), "{} is not one of the workspace's binaries", path.display());
     path
+}
+
+/// Where the workspace's binaries are, built the first time a test of this test binary
+/// asks, so that no test runs a stale build: `cargo build --workspace --bins` with
+/// the cargo, profile and target directory this test binary was built with. (The
+/// root package has no binaries, so `cargo test --test NAME` alone would not build
+/// them.) Test binaries run at once queue on cargo's own lock.
+pub fn bin_dir() -> &'static Path {
+    static BUILT: OnceLock<PathBuf> = OnceLock::new();
+    BUILT.get_or_init(build_workspace_bins)
+}
+
+fn build_workspace_bins() -> PathBuf {
+    // This test binary is TARGET_DIR/PROFILE_DIR/deps/NAME-HASH.
+    let exe = std::env::current_exe().expect("test binary path");
+    let profile_dir = exe.parent().and_then(Path::parent).expect("the profile's directory").to_path_buf();
+    let target_dir = profile_dir.parent().expect("the target directory");
+    let dir_name = profile_dir.file_name().and_then(|n| n.to_str()).expect("a profile directory name");
+    // Cargo puts the dev profile in `debug`; every other profile in a directory of its name.
+    let profile = if dir_name == "debug" { "dev" } else { dir_name };
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = Command::new(&cargo)
+        .args(["build", "--workspace", "--bins", "--quiet", "--profile", profile])
+        .env("CARGO_TARGET_DIR", target_dir)
+        .current_dir(repo_root())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", cargo.to_string_lossy()));
+    assert!(out.status.success(), "building the binaries these tests run failed (cargo build --workspace --bins --profile {profile}):\n{}", stderr(&out));
+    profile_dir
 }
 
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Where the launch/ scripts take their binaries from.
+const SCRIPTS_BIN_DIR: &str = "target/release";
+
+/// `launch/SCRIPT`, with setup skipped (its build is [`bin_dir`]'s). The scripts run
+/// the binaries in ROOT/target/release: built anywhere else (CARGO_TARGET_DIR,
+/// another profile), the tests would run stale ones through them, so that is refused.
+pub fn launch(script: &str) -> Command {
+    let scripts_run = repo_root().join(SCRIPTS_BIN_DIR);
+    let same = |a: &Path, b: &Path| a.canonicalize().ok().is_some_and(|a| b.canonicalize().is_ok_and(|b| a == b));
+    assert!(
+        same(bin_dir(), &scripts_run),
+        "launch/{script} runs the binaries in {}, but these tests were built in {}: run them with --release and the default target directory (launch/test.sh does)",
+        scripts_run.display(),
+        bin_dir().display()
+    );
+    let mut cmd = Command::new(repo_root().join("launch").join(script));
+    cmd.env("NSRL_SKIP_SETUP", "1");
+    cmd
 }
 
 /// Process-level tests each start several processes; on a 2-core machine they run one at a time.
@@ -40,6 +87,23 @@ pub struct Run {
 /// Settings that keep a test run small and quick to notice a dead sim.
 pub const TINY: &[&str] = &["ga.population=8", "ga.elites=2", "rl.k=3", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
 
+/// A peer timeout no stall of a loaded machine reaches.
+pub const STEADY_PEER_TIMEOUT: &str = "transport.peer_timeout_ms=60000";
+
+/// TINY with [`STEADY_PEER_TIMEOUT`], for runs that kill no worker and count slabs
+/// or jobs exactly: under TINY's 1 s, a sim stalled that long is taken for dead and
+/// its job runs twice.
+pub fn steady() -> Vec<&'static str> {
+    TINY.iter().map(|s| if s.starts_with("transport.peer_timeout_ms=") { STEADY_PEER_TIMEOUT } else { s }).collect()
+}
+
+/// Where the run transport puts this user's root (see ARCHITECTURE.md, Processes).
+pub const RUNTIME_DIR_VAR: &str = "XDG_RUNTIME_DIR";
+
+/// `run.generations` of a run a test stops itself (SIGTERM) once it has seen what it
+/// waits for: how many generations that takes depends on the machine.
+pub const UNTIL_STOPPED: u32 = 100_000;
+
 impl Run {
     /// An NS-GA run that goes on for all its generations.
     pub fn init(env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
@@ -47,8 +111,22 @@ impl Run {
     }
 
     pub fn init_algo(env: &str, algo: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        Run::init_with(env, algo, seed, generations, sets, None)
+    }
+
+    /// An NS-GA run rooted under `runtime_dir` (as `$XDG_RUNTIME_DIR`, a private
+    /// directory): in a user root of its own, which no stale-run sweep of another
+    /// session of this user (run.sh's start-up) reaches.
+    pub fn init_rooted_in(runtime_dir: &Path, env: &str, seed: u64, generations: u32, sets: &[&str]) -> Run {
+        Run::init_with(env, "ns-ga", seed, generations, sets, Some(runtime_dir))
+    }
+
+    fn init_with(env: &str, algo: &str, seed: u64, generations: u32, sets: &[&str], runtime_dir: Option<&Path>) -> Run {
         let dir = tempfile::tempdir().unwrap();
         let mut cmd = Command::new(bin("evolver"));
+        if let Some(runtime_dir) = runtime_dir {
+            cmd.env(RUNTIME_DIR_VAR, runtime_dir);
+        }
         cmd.args(["init", "--run-dir"]).arg(dir.path()).args(["--env", env, "--algo", algo, "--no-stop-at-goal"]);
         cmd.args(["--seed", &seed.to_string(), "--generations", &generations.to_string()]);
         for s in sets {
@@ -97,11 +175,7 @@ impl Run {
     }
 
     pub fn metrics(&self) -> Vec<serde_json::Value> {
-        std::fs::read_to_string(self.path().join("metrics.jsonl"))
-            .unwrap_or_default()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect()
+        metrics_of(self.path())
     }
 
     pub fn archive(&self) -> String {
@@ -110,11 +184,7 @@ impl Run {
 
     /// Waits until metrics.jsonl has at least `n` lines.
     pub fn wait_generations(&self, n: usize, timeout: Duration) {
-        let start = Instant::now();
-        while self.metrics().len() < n {
-            assert!(start.elapsed() < timeout, "no {n} generations within {timeout:?}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        wait_metrics(self.path(), &format!("{n} generations"), timeout, |m| m.len() >= n);
     }
 
     pub fn cleanup(&self) -> Output {
@@ -131,6 +201,73 @@ impl Run {
             .filter(|n| n.starts_with(&prefix))
             .collect()
     }
+}
+
+/// A run directory's metrics.jsonl lines (none before the first generation).
+pub fn metrics_of(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// How often the wait_* helpers look again.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Waits until the run's metrics lines satisfy `done`; returns them.
+pub fn wait_metrics(run_dir: &Path, what: &str, timeout: Duration, mut done: impl FnMut(&[serde_json::Value]) -> bool) -> Vec<serde_json::Value> {
+    let start = Instant::now();
+    loop {
+        let metrics = metrics_of(run_dir);
+        if done(&metrics) {
+            return metrics;
+        }
+        assert!(start.elapsed() < timeout, "no {what} in {} within {timeout:?}: {metrics:?}", run_dir.join("metrics.jsonl").display());
+        std::thread::sleep(POLL);
+    }
+}
+
+/// Slabs `replay --check` finds in a recording (one being written too: what its
+/// finished chunks hold); None while it is not readable yet.
+pub fn recorded_slabs(recording: &Path) -> Option<u64> {
+    let out = Command::new(bin("replay")).arg(recording).arg("--check").output().unwrap();
+    out.status.success().then(|| last_json_line(&out)["slabs"].as_u64().expect("slabs in the report"))
+}
+
+/// Waits until a recording's finished chunks hold at least `n` slabs; returns how many.
+pub fn wait_recorded_slabs(recording: &Path, n: u64, timeout: Duration) -> u64 {
+    let start = Instant::now();
+    loop {
+        match recorded_slabs(recording) {
+            Some(seen) if seen >= n => return seen,
+            seen => assert!(start.elapsed() < timeout, "{} holds {seen:?} slabs, not {n}, after {timeout:?}", recording.display()),
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+/// MCAP's framing: a record is an opcode, a little-endian u64 length and its body.
+pub const MCAP_RECORD_PREFIX: usize = 9;
+pub const MCAP_MAGIC_LEN: usize = 8;
+pub const MCAP_OP_DATA_END: u8 = 0x0f;
+
+/// A recording's whole top-level records before its DataEnd, walked from the
+/// magic: (offset, opcode, body length). The walk stops at a record that does not
+/// fit in the file, where a killed writer stopped.
+pub fn mcap_records(bytes: &[u8]) -> Vec<(usize, u8, u64)> {
+    let mut records = Vec::new();
+    let mut at = MCAP_MAGIC_LEN;
+    while at + MCAP_RECORD_PREFIX <= bytes.len() && bytes[at] != MCAP_OP_DATA_END {
+        let len = u64::from_le_bytes(bytes[at + 1..at + MCAP_RECORD_PREFIX].try_into().unwrap());
+        if len > (bytes.len() - at - MCAP_RECORD_PREFIX) as u64 {
+            break;
+        }
+        records.push((at, bytes[at], len));
+        at += MCAP_RECORD_PREFIX + len as usize;
+    }
+    records
+}
+
+/// Where the last of [`mcap_records`] ends: all a cut or unclosed recording holds whole.
+pub fn mcap_whole_records_end(bytes: &[u8]) -> usize {
+    mcap_records(bytes).last().map_or(MCAP_MAGIC_LEN, |&(at, _, len)| at + MCAP_RECORD_PREFIX + len as usize)
 }
 
 /// Waits for a child with a timeout; kills it on timeout.
@@ -260,7 +397,7 @@ impl ShRun {
     /// (not `--resume`) gets `--run-dir` this run's directory. Stdout and stderr are
     /// the caller's to set.
     pub fn command(&self, args: &[&str]) -> Command {
-        let mut cmd = Command::new(repo_root().join("launch/run.sh"));
+        let mut cmd = launch("run.sh");
         cmd.args(args);
         if args.first() != Some(&"--resume") {
             cmd.arg("--run-dir").arg(&self.dir);
@@ -327,11 +464,6 @@ impl ShRun {
         assert!(out.status.success(), "{}", stderr(&out));
         assert!(stderr(&out).contains("removed 0 leftover file(s)"), "run.sh left shared memory: {}", stderr(&out));
     }
-}
-
-/// metrics.jsonl of a run directory, a JSON value a line (none before the first generation).
-pub fn metrics_of(run_dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
 /// The `generation` of each metrics line.
