@@ -22,7 +22,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use shared::config::NoveltyConfig;
+use shared::config::{NoveltyConfig, NoveltyDistance};
 
 /// Final torso (x, y).
 pub type Bc = [f64; 2];
@@ -113,6 +113,13 @@ impl Archive {
     /// Mean distance from `bc` to its K nearest archive points (all of them when the
     /// archive has fewer than K; 0 when it is empty). NaN for a non-finite `bc`.
     pub fn novelty(&self, bc: Bc) -> f64 {
+        self.novelty_with(bc, NoveltyDistance::Euclidean)
+    }
+
+    /// [`Archive::novelty`] with the mean taken over `distance`: the K nearest are the
+    /// same points either way (squaring keeps the order); NS-ES's `authors-code`
+    /// averages their squared distances (docs/reference.md#baselines).
+    pub fn novelty_with(&self, bc: Bc, distance: NoveltyDistance) -> f64 {
         if self.entries.is_empty() {
             return 0.0;
         }
@@ -121,7 +128,10 @@ impl Archive {
         for e in &self.entries[self.tree.len()..] {
             nearest.offer(dist2(bc, e.bc));
         }
-        nearest.mean_distance()
+        match distance {
+            NoveltyDistance::Euclidean => nearest.mean_distance(),
+            NoveltyDistance::Squared => nearest.mean_squared_distance(),
+        }
     }
 
     /// Novelty of each BC against the archive as it is now (none of `bcs` counts).
@@ -197,6 +207,11 @@ impl Nearest {
     /// built differently, scores exactly as the uninterrupted one.
     fn mean_distance(&self) -> f64 {
         self.d2.iter().map(|d| d.sqrt()).sum::<f64>() / self.d2.len() as f64
+    }
+
+    /// As [`Nearest::mean_distance`], of the squared distances.
+    fn mean_squared_distance(&self) -> f64 {
+        self.d2.iter().sum::<f64>() / self.d2.len() as f64
     }
 }
 
@@ -371,6 +386,47 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The authors' ns_es.py: sort all squared distances, mean of the first K.
+    fn brute_force_squared(points: &[Bc], q: Bc, k: usize) -> f64 {
+        if points.is_empty() {
+            return 0.0;
+        }
+        let mut d: Vec<f64> = points.iter().map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).collect();
+        d.sort_by(f64::total_cmp);
+        let n = k.min(d.len());
+        d[..n].iter().sum::<f64>() / n as f64
+    }
+
+    #[test]
+    fn squared_novelty_matches_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        for n in [0, 1, 14, 15, 16, 600, 3_000] {
+            for layout in 0..3 {
+                let points = match layout {
+                    0 => uniform(&mut rng, n),
+                    1 => clustered(&mut rng, n),
+                    _ => duplicates(&mut rng, n),
+                };
+                let mut a = archive(15);
+                for (g, c) in points.chunks(100).enumerate() {
+                    a.add_all(g as u32, &c.iter().map(|&bc| (bc, Origin::EsPerturbation)).collect::<Vec<_>>()).unwrap();
+                }
+                let mut queries = uniform(&mut rng, 20);
+                queries.extend(points.iter().take(5).copied());
+                for q in queries {
+                    let (got, want) = (a.novelty_with(q, NoveltyDistance::Squared), brute_force_squared(&points, q, 15));
+                    assert!((got - want).abs() <= 1e-9 * want.max(1.0), "n={n} q={q:?}: {got} vs {want}");
+                    assert_eq!(a.novelty_with(q, NoveltyDistance::Euclidean), a.novelty(q));
+                }
+            }
+        }
+        // By hand: points at distance 3 and 4 with K = 2: (9 + 16) / 2, not (3 + 4) / 2.
+        let mut a = archive(2);
+        a.add_all(0, &[([3.0, 0.0], Origin::Initial), ([0.0, 4.0], Origin::Initial), ([10.0, 10.0], Origin::Initial)]).unwrap();
+        assert_eq!(a.novelty_with([0.0, 0.0], NoveltyDistance::Squared), 12.5);
+        assert_eq!(a.novelty([0.0, 0.0]), 3.5);
     }
 
     #[test]

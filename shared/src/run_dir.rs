@@ -132,6 +132,8 @@ pub struct RlMetrics {
 }
 
 /// NS-ES's generation: the parent picked from the meta-population and its update.
+/// Its novelty (here and in `best_novelty`/`mean_novelty`, the perturbations') is in
+/// the run's `es.distance`: squared distances under `authors-code`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EsMetrics {
     /// Index of the meta-population member picked as this generation's parent.

@@ -115,8 +115,9 @@ struct Partial {
 
 /// Puts populations back together from their members.
 struct Populations {
-    /// The run's `ga.population`: the evolver publishes each generation's population,
-    /// improved policies in their originals' places, so no generation has more.
+    /// The run's population size (`RunConfig::population_size`): the evolver publishes
+    /// each generation's population (NS-RL's improved policies in their originals'
+    /// places, NS-ES's meta-population), so no generation has more.
     max_population: u32,
     open: BTreeMap<(u64, u32), Partial>,
     gaps: SequenceGaps<u64>,
@@ -311,12 +312,10 @@ impl Recorder {
         let later_recording = recording::run_recordings(run_dir)?.iter().any(|p| *p != path);
         let resumed_at = if later_recording && run_dir.join(CHECKPOINT_FILE).exists() { Some(LoadedCheckpoint::load(run_dir)?.progress.generation) } else { None };
         let writer = RecordingWriter::create(&path, &RunInfo::from_config(&cfg), options)?;
-        let record_populations = cfg.ga.population <= MAX_POPULATION_MEMBERS;
+        let population_size = cfg.population_size();
+        let record_populations = population_size <= MAX_POPULATION_MEMBERS;
         if !record_populations {
-            eprintln!(
-                "recorder: ga.population = {} is more than a recording's population holds ({MAX_POPULATION_MEMBERS}): populations are not recorded",
-                cfg.ga.population
-            );
+            eprintln!("recorder: a population of {population_size} is more than a recording's population holds ({MAX_POPULATION_MEMBERS}): populations are not recorded");
         }
         eprintln!(
             "recorder: recording run {} to {} ({}, chunks of {} KiB or {} s)",
@@ -337,7 +336,7 @@ impl Recorder {
             path,
             metrics: MetricsTail::new(run_dir, resumed_at),
             slab_gaps: SequenceGaps::default(),
-            populations: Populations::new(u32::try_from(cfg.ga.population).unwrap_or(u32::MAX)),
+            populations: Populations::new(u32::try_from(population_size).unwrap_or(u32::MAX)),
             bad_slabs: Refusals::default(),
             bad_members: Refusals::default(),
             transitions: 0,

@@ -487,7 +487,11 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
         let why = if c.summaries == 0 {
             "the recording has no generation summaries".to_string()
         } else {
-            format!("k_novelty_before/k_novelty_after are null in all {} summaries (no improvement step ran: an ns-ga run?)", c.summaries)
+            let cause = match c.info.as_ref().map(|i| i.algo.as_str()) {
+                Some(algo) if algo != Algo::NsRl.as_str() => format!("an {algo} run has no improvement step; Fig. 4 is NS-RL's"),
+                _ => "no improvement step ran".to_string(),
+            };
+            format!("k_novelty_before/k_novelty_after are null in all {} summaries ({cause})", c.summaries)
         };
         skipped.push(format!("k novelty figure (Fig. 4): {why}"));
     } else {

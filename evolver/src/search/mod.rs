@@ -18,6 +18,7 @@
 //! [`run`] (ARCHITECTURE.md lists the files).
 
 pub mod es;
+pub mod ns_es;
 pub mod ns_ga;
 pub mod ns_rl;
 
@@ -74,7 +75,8 @@ pub fn run(search: &mut Search, checkpoint: Option<&LoadedCheckpoint>, mut befor
     match search.cfg.run.algo {
         Algo::NsGa => search.run_method::<ns_ga::NsGa>(checkpoint, before_first),
         Algo::NsRl => search.run_method::<ns_rl::NsRl>(checkpoint, before_first),
-        Algo::NsEs | Algo::NsLc => anyhow::bail!("{} is not implemented yet", search.cfg.run.algo),
+        Algo::NsEs => search.run_method::<ns_es::NsEs>(checkpoint, before_first),
+        Algo::NsLc => anyhow::bail!("{} is not implemented yet", search.cfg.run.algo),
     }
 }
 

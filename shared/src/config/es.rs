@@ -132,13 +132,33 @@ impl EsConfig {
 
     /// Every episode of one generation: the 2n perturbations, one of the updated
     /// parent (its BC joins the archive, or is the member's stored BC), and under
-    /// [`MetaNovelty::ReEvaluate`] one per member to pick the next parent.
+    /// [`MetaNovelty::ReEvaluate`] one per member to pick the parent.
     pub fn episodes_per_generation(&self) -> usize {
-        let reevaluated = match self.meta_novelty {
+        self.perturbations() + 1 + self.reevaluations()
+    }
+
+    /// Episodes a generation spends measuring the meta-population before the pick.
+    fn reevaluations(&self) -> usize {
+        match self.meta_novelty {
             MetaNovelty::ReEvaluate => self.meta_population,
             MetaNovelty::StoredBc => 0,
-        };
-        self.perturbations() + 1 + reevaluated
+        }
+    }
+
+    /// Generation 0's episodes beyond [`EsConfig::episodes_per_generation`]: it
+    /// evaluates the initial meta-population once (M episodes, their BCs join the
+    /// archive); under [`MetaNovelty::ReEvaluate`] those are that generation's
+    /// re-evaluations, so nothing more.
+    pub fn first_generation_extra(&self) -> usize {
+        self.meta_population - self.reevaluations()
+    }
+
+    /// Every episode of a run's first `generations` generations.
+    pub fn episodes_in(&self, generations: u64) -> u64 {
+        if generations == 0 {
+            return 0;
+        }
+        self.first_generation_extra() as u64 + generations * self.episodes_per_generation() as u64
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
@@ -229,6 +249,10 @@ mod tests {
         assert_eq!((paper.perturbations(), paper.episodes_per_generation()), (100, 100 + 1 + 5));
         let code = EsConfig::for_preset(Preset::AuthorsCode);
         assert_eq!((code.perturbations(), code.episodes_per_generation()), (100, 100 + 1));
+        // Generation 0 also evaluates the initial meta-population: the re-evaluation
+        // of that generation under `paper`, M more under `authors-code`.
+        assert_eq!((paper.episodes_in(0), paper.episodes_in(1), paper.episodes_in(10)), (0, 106, 1_060));
+        assert_eq!((code.episodes_in(0), code.episodes_in(1), code.episodes_in(10)), (0, 3 + 101, 3 + 1_010));
     }
 
     #[test]

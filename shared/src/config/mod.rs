@@ -196,6 +196,12 @@ impl RunConfig {
         }
     }
 
+    /// The most policies a generation publishes as its population (what the recorder
+    /// takes): NS-ES's meta-population, every other method's GA population.
+    pub fn population_size(&self) -> usize {
+        self.es.as_ref().map_or(self.ga.population, |es| es.meta_population)
+    }
+
     /// A method's own section, present exactly when the run is of that method.
     fn method_sections(&self) -> Vec<(&'static str, Algo, Option<&dyn Section>)> {
         vec![("es", Algo::NsEs, self.es.as_ref().map(|s| s as &dyn Section))]
