@@ -16,7 +16,7 @@ const TIMEOUT: Duration = Duration::from_secs(180);
 const EXIT_BAD_INPUT: i32 = 2;
 const POPULATION: usize = 6;
 const NOVELTY_K: usize = 3;
-/// rl.k must not exceed the population (its default, 10, would).
+/// rl.k is NS-RL's, which NS-GA (its ablation) takes too: set, it must reach config.toml.
 const SETS: &[&str] = &["ga.population=6", "novelty.k=3", "rl.k=3"];
 /// Novelty in archive.csv is written in full; recomputed here from the BCs written
 /// beside it, in the same f64 arithmetic, up to the order of the sum.
@@ -94,7 +94,7 @@ fn bad_set_values_are_refused_on_one_line_before_any_process_starts() {
         (&["ga.population=1"], "ga.population = 1 is out of range: 2..=10000"),
         (&["novelty.k=0"], "novelty.k = 0 is out of range"),
         (&["run.stop_at_goal=3"], "run.stop_at_goal"),
-        (&["ga.population=6"], "rl.k = 10 cannot exceed ga.population = 6"),
+        (&["es.sigma=0.1"], "[es] holds settings of ns-es only, and this run is ns-ga"),
         (&["run.preset=authors-code"], "--preset"),
     ];
     for (sets, says) in cases {

@@ -275,12 +275,13 @@ impl RunConfig {
     /// The most individuals one generation publishes as its population (what the
     /// recorder must take), with the key that sets it: NS-LC publishes the
     /// individuals it evaluates, `lc.population` in generation 0 and `lc.offspring`
-    /// after it; the GA's methods their `ga.population`.
+    /// after it; NS-ES its meta-population; the GA's methods their `ga.population`.
     pub fn published_population(&self) -> (&'static str, usize) {
-        match &self.lc {
-            Some(lc) if lc.offspring > lc.population => ("lc.offspring", lc.offspring),
-            Some(lc) => ("lc.population", lc.population),
-            None => ("ga.population", self.ga.population),
+        match (&self.lc, &self.es) {
+            (Some(lc), _) if lc.offspring > lc.population => ("lc.offspring", lc.offspring),
+            (Some(lc), _) => ("lc.population", lc.population),
+            (None, Some(es)) => ("es.meta_population", es.meta_population),
+            (None, None) => ("ga.population", self.ga.population),
         }
     }
 
