@@ -162,12 +162,18 @@ fn replay_exits_2_on_bad_input_and_1_when_writing_fails() {
 }
 
 /// A metrics.jsonl line with what `results` reads.
+/// A whole metrics.jsonl line, as the evolver writes one (shared::run_dir).
 fn metrics_line(generation: u32) -> String {
-    format!(
-        "{{\"generation\":{generation},\"episodes\":{},\"wall_s\":{}.0,\"best_goal_distance\":10.0,\"reached\":false,\"learner_s\":0.0,\"sims\":1}}",
-        8 * (generation + 1),
-        generation + 1
-    )
+    serde_json::to_string(&shared::run_dir::GenerationMetrics {
+        generation,
+        episodes: 8 * u64::from(generation + 1),
+        wall_s: f64::from(generation + 1),
+        best_goal_distance: 10.0,
+        sims: 1,
+        method: shared::run_dir::GaMetrics {},
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 #[test]

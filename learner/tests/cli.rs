@@ -50,7 +50,8 @@ fn info_prints_json_facts() {
 
 #[test]
 fn bench_prints_one_json_line_per_batch() {
-    let out = learner(&["bench", "--seconds", &BENCH_SECONDS.to_string(), "--batch", "8,16", "--device", "cpu"]);
+    // One round over a small replay: the round's rates are the whole line's.
+    let out = learner(&["bench", "--seconds", &BENCH_SECONDS.to_string(), "--batch", "8,16", "--replay", "10000", "--rounds", "1", "--device", "cpu"]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let lines: Vec<serde_json::Value> = text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
     assert_eq!(lines.len(), 2);
@@ -60,8 +61,10 @@ fn bench_prints_one_json_line_per_batch() {
     for (line, batch) in lines.iter().zip([8, 16]) {
         assert_eq!(line["batch"], batch);
         assert_eq!(line["target_ratio"], 0.9);
-        let (real, bare) = (line["updates_per_s"].as_f64().unwrap(), line["bare_tch_updates_per_s"].as_f64().unwrap());
-        assert!(real > 0.0 && bare > 0.0 && line["ratio"].as_f64().unwrap() > 0.0, "{line}");
+        assert_eq!(line["replay_transitions"], 10_000);
+        let (real, bare) = (line["updates_per_s"]["median"].as_f64().unwrap(), line["bare_tch_updates_per_s"]["median"].as_f64().unwrap());
+        assert!(real > 0.0 && bare > 0.0 && line["ratio"]["median"].as_f64().unwrap() > 0.0, "{line}");
+        assert_eq!(line["updates_per_s"]["min"], line["updates_per_s"]["max"], "one round: {line}");
         let updates = line["updates"].as_u64().unwrap();
         assert!(updates >= m && updates % m == 0, "{updates} updates timed, not whole improvements of {m}: {line}");
         let timed_s = updates as f64 / real + updates as f64 / bare;
