@@ -150,9 +150,12 @@ fn a_run_stopped_with_sigint_and_resumed_equals_the_uninterrupted_run() {
     let _serial = serial();
     // authors-code: the members' stored BCs choose the first parent after the resume,
     // and two members make a parent picked again go on from its Adam state.
-    const GENERATIONS: u64 = 5;
+    // A generation takes about a second: enough of them after the second that the
+    // SIGINT lands before the run ends, however fast or loaded the machine.
+    const GENERATIONS: u64 = 12;
     let sets = ["es.pairs=5", "es.meta_population=2", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
-    let args = [run_args("authors-code", "2", "5", "9", &sets), vec!["--no-record"]].concat();
+    let generations = GENERATIONS.to_string();
+    let args = [run_args("authors-code", "2", &generations, "9", &sets), vec!["--no-record"]].concat();
     let twin = ShRun::new();
     let (code, log) = twin.run(&args, "run.sh.log", TIMEOUT);
     assert_eq!(code, Some(0), "twin: {log}");
