@@ -167,7 +167,7 @@ fn paper_preset_repeats_with_any_sims_and_across_a_stop_and_spreads() {
     let args = lc_args("paper", PAPER_OFFSPRING, PAPER_GENERATIONS, 1, seed, &["--no-record"]);
     let child = stopped.spawn(&refs(&args), "run.sh.log");
     stopped.wait_metrics("two generations", TIMEOUT, |m| m.len() >= STOP_AFTER);
-    kill(&child, libc::SIGINT);
+    interrupt_in_this_generation(&child, stopped.path());
     let out = wait_with_timeout(child, TIMEOUT);
     assert_eq!(out.status.code(), Some(INTERRUPTED_STATUS), "{}", stopped.log("run.sh.log"));
     stopped.assert_gone();

@@ -55,16 +55,6 @@ fn past_checkpoint(run_dir: &Path) -> Option<(u64, u64)> {
     (generation >= CHECKPOINT_EVERY && written > lines && written < GENERATIONS).then_some((generation, lines))
 }
 
-/// The run's evolver, by the pid in RUN_DIR/evolver.lock (checked to be an evolver
-/// on this run directory before anything is sent to it).
-fn evolver_pid(run_dir: &Path) -> i32 {
-    let pid: i32 = std::fs::read_to_string(run_dir.join("evolver.lock")).unwrap().trim().parse().unwrap();
-    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-    let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
-    assert!(cmdline.contains("evolver run") && cmdline.contains(run_dir.to_str().unwrap()), "pid {pid} is not the run's evolver: {cmdline}");
-    pid
-}
-
 fn signal(pid: i32, sig: i32) {
     // SAFETY: plain kill(2) on the evolver this test's run.sh started.
     assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");

@@ -493,3 +493,25 @@ pub fn warmed_slabs(log: &str) -> Option<u64> {
 pub fn process_runs(pid: i32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| stat.rsplit(") ").next().is_some_and(|rest| !rest.starts_with('Z')))
 }
+
+/// The run's evolver, by the pid in RUN_DIR/evolver.lock (checked to be an evolver
+/// on this run directory before anything is sent to it).
+pub fn evolver_pid(run_dir: &Path) -> i32 {
+    let pid: i32 = std::fs::read_to_string(run_dir.join("evolver.lock")).unwrap().trim().parse().unwrap();
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+    let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+    assert!(cmdline.contains("evolver run") && cmdline.contains(run_dir.to_str().unwrap()), "pid {pid} is not the run's evolver: {cmdline}");
+    pid
+}
+
+/// Ctrl-C to a run.sh while its evolver is held still (SIGSTOP, then SIGCONT once
+/// run.sh has the SIGINT): the run stops in the generation it was in when the test
+/// looked, however short the generations are.
+pub fn interrupt_in_this_generation(run_sh: &Child, run_dir: &Path) {
+    let evolver = evolver_pid(run_dir);
+    // SAFETY: plain kill(2) on the evolver this test's run.sh started.
+    assert_eq!(unsafe { libc::kill(evolver, libc::SIGSTOP) }, 0);
+    kill(run_sh, libc::SIGINT);
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(evolver, libc::SIGCONT) }, 0);
+}
