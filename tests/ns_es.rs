@@ -150,9 +150,7 @@ fn a_run_stopped_with_sigint_and_resumed_equals_the_uninterrupted_run() {
     let _serial = serial();
     // authors-code: the members' stored BCs choose the first parent after the resume,
     // and two members make a parent picked again go on from its Adam state.
-    // A generation takes about a second: enough of them after the second that the
-    // SIGINT lands before the run ends, however fast or loaded the machine.
-    const GENERATIONS: u64 = 12;
+    const GENERATIONS: u64 = 5;
     let sets = ["es.pairs=5", "es.meta_population=2", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100"];
     let generations = GENERATIONS.to_string();
     let args = [run_args("authors-code", "2", &generations, "9", &sets), vec!["--no-record"]].concat();
@@ -163,7 +161,9 @@ fn a_run_stopped_with_sigint_and_resumed_equals_the_uninterrupted_run() {
     let run = ShRun::new();
     let child = run.spawn(&args, "run.sh.log");
     run.wait_metrics("2 generations", TIMEOUT, |m| m.len() >= 2);
-    kill(&child, libc::SIGINT);
+    // A generation takes about a second: the evolver is held while run.sh gets the
+    // SIGINT, so it stops in the generation the test saw.
+    interrupt_in_this_generation(&child, run.path());
     let out = wait_with_timeout(child, TIMEOUT);
     assert_eq!(out.status.code(), Some(EXIT_INTERRUPTED), "{}", run.log("run.sh.log"));
     run.assert_gone();
