@@ -320,7 +320,7 @@ mod tests {
 
     #[test]
     fn improved_policies_see_the_generation_and_the_improved_before_them() {
-        let cfg = shared::config::NoveltyConfig { k: 1, ..shared::config::NoveltyConfig::for_preset(shared::config::Preset::Paper) };
+        let cfg = shared::config::NoveltyConfig { k: 1 };
         let mut archive = Archive::new(&cfg).unwrap();
         archive.add([0.0, 0.0], 0, Origin::Initial).unwrap();
         // The generation's population sits at x = 10 (one of them invalid, at x = 3).
