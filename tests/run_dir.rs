@@ -52,7 +52,8 @@ fn ctrl_c_in_generation_0_then_resume_completes() {
     let child = run_sh(&tiny_run_args("2"), &run_dir);
     // The evolver's first line: it has joined the run and its signal handling is in place.
     wait_for_text(&run_dir.join("logs/evolver.log"), "ns-ga", TIMEOUT);
-    kill(&child, libc::SIGINT);
+    // Held while run.sh takes the SIGINT: generation 0 (a second or two) cannot end first.
+    interrupt_in_this_generation(&child, &run_dir);
     let out = wait_with_timeout(child, TIMEOUT);
     assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
     assert!(metrics_lines(&run_dir).is_empty(), "generation 0 finished before the interrupt: the test interrupted nothing");
