@@ -65,6 +65,18 @@ pub fn launch(script: &str) -> Command {
     );
     let mut cmd = Command::new(repo_root().join("launch").join(script));
     cmd.env("NSRL_SKIP_SETUP", "1");
+    // The stop signals' default actions, as a terminal's shell gives them, whatever
+    // these tests run under: a background job or nohup starts them ignored, bash
+    // cannot trap a signal ignored on entry, and the script would never stop its run.
+    // SAFETY: signal(2) is async-signal-safe, all a pre_exec hook may call.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+            for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+                libc::signal(sig, libc::SIG_DFL);
+            }
+            Ok(())
+        });
+    }
     cmd
 }
 
