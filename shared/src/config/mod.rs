@@ -87,11 +87,6 @@ impl Algo {
     pub fn may_set_sections_of(self, owner: Algo) -> bool {
         owner == self || (self == Algo::NsGa && owner == Algo::NsRl)
     }
-
-    /// Whether the method improves policies with learners (launch/run.sh starts them).
-    pub fn uses_learners(self) -> bool {
-        self == Algo::NsRl
-    }
 }
 
 impl std::fmt::Display for Algo {
