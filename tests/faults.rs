@@ -31,10 +31,6 @@ fn wait_line(run_dir: &Path, what: &str, done: impl Fn(&serde_json::Value) -> bo
     wait_metrics(run_dir, &format!("a line with {what}"), TIMEOUT, |m| m.iter().any(&done));
 }
 
-fn signal(pid: i32, sig: i32) {
-    // SAFETY: plain kill(2) on a process (group) this test started.
-    assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");
-}
 
 #[test]
 fn a_sim_restarted_under_a_dead_ones_id_gets_its_jobs_and_the_run_completes() {

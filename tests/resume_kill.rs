@@ -55,10 +55,6 @@ fn past_checkpoint(run_dir: &Path) -> Option<(u64, u64)> {
     (generation >= CHECKPOINT_EVERY && written > lines && written < GENERATIONS).then_some((generation, lines))
 }
 
-fn signal(pid: i32, sig: i32) {
-    // SAFETY: plain kill(2) on the evolver this test's run.sh started.
-    assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");
-}
 
 /// Waits until metrics.jsonl holds a line past a periodic checkpoint, then kills the
 /// evolver with SIGKILL. It is stopped (SIGSTOP) first and the files looked at again,

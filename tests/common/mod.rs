@@ -521,9 +521,13 @@ pub fn evolver_pid(run_dir: &Path) -> i32 {
 /// looked, however short the generations are.
 pub fn interrupt_in_this_generation(run_sh: &Child, run_dir: &Path) {
     let evolver = evolver_pid(run_dir);
-    // SAFETY: plain kill(2) on the evolver this test's run.sh started.
-    assert_eq!(unsafe { libc::kill(evolver, libc::SIGSTOP) }, 0);
+    signal(evolver, libc::SIGSTOP);
     kill(run_sh, libc::SIGINT);
-    // SAFETY: as above.
-    assert_eq!(unsafe { libc::kill(evolver, libc::SIGCONT) }, 0);
+    signal(evolver, libc::SIGCONT);
+}
+
+/// kill(2) of a process (or, negative, a process group) a test started.
+pub fn signal(pid: i32, sig: i32) {
+    // SAFETY: plain kill(2); no memory is involved.
+    assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");
 }
