@@ -153,18 +153,23 @@ on_signal() {
 # the evolver checkpoints, everyone leaves, shared memory is cleaned.
 trap on_signal INT TERM HUP
 
+# Logs are appended, so a resumed run keeps what its earlier sessions logged; each
+# session's part starts with a line that says when and how it started.
+session_line="== run.sh: $([ -n "$resume" ] && echo resumed || echo started) run $run_id at $(date -u +%Y-%m-%dT%H:%M:%SZ) =="
+log_of() { printf '%s\n' "$session_line" >>"$run_dir/logs/$1.log"; printf '%s' "$run_dir/logs/$1.log"; }
+
 for ((i = 0; i < sims; i++)); do
-  "$bin/sim-pool" serve --run-dir "$run_dir" --sim-id "$i" >"$run_dir/logs/sim-$i.log" 2>&1 &
+  "$bin/sim-pool" serve --run-dir "$run_dir" --sim-id "$i" >>"$(log_of "sim-$i")" 2>&1 &
   pids+=($!)
 done
 if [ "$algo" = ns-rl ]; then
   for ((i = 0; i < learners; i++)); do
-    "$bin/learner" serve --run-dir "$run_dir" --learner-id "$i" >"$run_dir/logs/learner-$i.log" 2>&1 &
+    "$bin/learner" serve --run-dir "$run_dir" --learner-id "$i" >>"$(log_of "learner-$i")" 2>&1 &
     pids+=($!)
   done
 fi
 if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
-  "$bin/recorder" --run-dir "$run_dir" >"$run_dir/logs/recorder.log" 2>&1 &
+  "$bin/recorder" --run-dir "$run_dir" >>"$(log_of recorder)" 2>&1 &
   pids+=($!)
 fi
 
@@ -178,7 +183,7 @@ fi
 expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)")
 [ "$record" = 1 ] && [ -x "$bin/recorder" ] && expect+=(--expect-recorder)
 "$bin/evolver" run --run-dir "$run_dir" $resume_flag "${expect[@]}" \
-  2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$run_dir/logs/evolver.log" >&2 2>/dev/null) \
+  2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$(log_of evolver)" >&2 2>/dev/null) \
   >"$run_dir/result.json" &
 evolver_pid=$!
 status=0

@@ -497,7 +497,8 @@ pub fn learner_summary(log: &str) -> Option<serde_json::Value> {
 /// The slabs a learner's log says it warmed its replay with from the recordings
 /// ("warmed the replay from N recording(s): S slabs, T transitions").
 pub fn warmed_slabs(log: &str) -> Option<u64> {
-    log.split("warmed the replay from ").nth(1)?.split(": ").nth(1)?.split(' ').next()?.parse().ok()
+    // The last session's: run.sh appends each session to the same log.
+    log.rsplit_once("warmed the replay from ")?.1.split(": ").nth(1)?.split(' ').next()?.parse().ok()
 }
 
 /// Whether process `pid` runs: it exists and is no zombie (an orphan that ended may
