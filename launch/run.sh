@@ -158,9 +158,10 @@ trap on_signal INT TERM HUP
 session_line="== run.sh: $([ -n "$resume" ] && echo resumed || echo started) run $run_id at $(date -u +%Y-%m-%dT%H:%M:%SZ) =="
 log_of() { printf '%s\n' "$session_line" >>"$run_dir/logs/$1.log"; printf '%s' "$run_dir/logs/$1.log"; }
 
+sim_pids=()
 for ((i = 0; i < sims; i++)); do
   "$bin/sim-pool" serve --run-dir "$run_dir" --sim-id "$i" >>"$(log_of "sim-$i")" 2>&1 &
-  pids+=($!)
+  pids+=($!) sim_pids+=($!)
 done
 if [ "$algo" = ns-rl ]; then
   for ((i = 0; i < learners; i++)); do
@@ -186,11 +187,38 @@ expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)"
   2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$(log_of evolver)" >&2 2>/dev/null) \
   >"$run_dir/result.json" &
 evolver_pid=$!
-status=0
-wait "$evolver_pid" || status=$?
-# A signal interrupts `wait`: wait again for the evolver to finish cleanly.
-while kill -0 "$evolver_pid" 2>/dev/null; do wait "$evolver_pid" || status=$?; done
+# Wait for the evolver. A sim of ours that fails on its own (an exit status below
+# 128: a config it refuses, a library that does not load) is said with its log's last
+# line; once every sim started here has failed so and none is left, nothing can be
+# evaluated and the run stops with status 1, its checkpoint kept for --resume. A sim
+# ended by a signal (kill -9) is not such a failure: attach-sim.sh may replace it.
+status= failed_sims=0 sims_failed_run=0
+live_sims=(${sim_pids[@]+"${sim_pids[@]}"})
+while [ -z "$status" ]; do
+  done_pid=
+  wait -n -p done_pid "$evolver_pid" ${live_sims[@]+"${live_sims[@]}"} && code=0 || code=$?
+  if [ -z "$done_pid" ]; then
+    # A trapped signal interrupted the wait: go on waiting unless the evolver ended.
+    kill -0 "$evolver_pid" 2>/dev/null || { wait "$evolver_pid" && status=0 || status=$?; }
+    continue
+  fi
+  [ "$done_pid" = "$evolver_pid" ] && { status=$code; break; }
+  still=()
+  for pid in "${live_sims[@]}"; do [ "$pid" = "$done_pid" ] || still+=("$pid"); done
+  live_sims=(${still[@]+"${still[@]}"})
+  [ "$code" -gt 0 ] && [ "$code" -lt 128 ] || continue
+  failed_sims=$((failed_sims + 1))
+  for ((i = 0; i < sims; i++)); do
+    [ "${sim_pids[$i]}" = "$done_pid" ] && say "run.sh: sim $i exited with status $code: $(tail -n 1 "$run_dir/logs/sim-$i.log" 2>/dev/null)"
+  done
+  if [ "$failed_sims" = "$sims" ] && [ "$stopping" = 0 ]; then
+    say "run.sh: every sim started here failed (logs in $run_dir/logs/); stopping the run"
+    sims_failed_run=1
+    on_signal
+  fi
+done
 stop_all
+[ "$sims_failed_run" = 1 ] && status=1
 if [ "$status" = 0 ]; then
   say "run $run_id done: $(cat "$run_dir/result.json")"
   [ "$record" = 1 ] && say "  figures: launch/replay.sh $run_dir --report"

@@ -205,3 +205,43 @@ fn attach_sim_adds_a_sim_to_a_live_run() {
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     assert!(run.cleanup().status.success());
 }
+
+/// The MuJoCo library sim-pool loads, as its dynamic section names it (e.g.
+/// `libmujoco.so.3.17.0`).
+fn mujoco_soname() -> String {
+    let out = Command::new("ldd").arg(bin_dir().join("sim-pool")).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let name = text.split_whitespace().find(|w| w.starts_with("libmujoco.so")).unwrap_or_else(|| panic!("sim-pool names no libmujoco: {text}"));
+    name.to_owned()
+}
+
+#[test]
+fn sims_that_cannot_start_stop_the_run_with_status_1_and_resume_completes_it() {
+    let _serial = serial();
+    let run = ShRun::new();
+    // A MuJoCo library that does not load, ahead of sim-pool's run path: only the sims
+    // link MuJoCo, so the evolver and recorder start and every sim fails at once.
+    let broken = tempfile::tempdir().unwrap();
+    std::fs::write(broken.path().join(mujoco_soname()), b"not a library").unwrap();
+    let generations = 2;
+    let generations_arg = generations.to_string();
+    let mut args = vec!["ant-maze", "--algo", "ns-ga", "--sims", "2", "--seed", "3", "--generations", &generations_arg];
+    for s in TINY {
+        args.extend(["--set", s]);
+    }
+    let stderr_log = std::fs::File::create(run.parent().join("broken.log")).unwrap();
+    let child = run.command(&args).env("LD_LIBRARY_PATH", broken.path()).stdout(Stdio::null()).stderr(stderr_log).spawn().unwrap();
+    let out = wait_with_timeout(child, TIMEOUT);
+    let said = run.log("broken.log");
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    for sim in 0..2 {
+        assert!(said.contains(&format!("run.sh: sim {sim} exited with status 127: ")), "{said}");
+    }
+    assert!(said.contains("every sim started here failed"), "{said}");
+    assert!(run.metrics().is_empty(), "a generation ran without sims: {:?}", run.metrics());
+    // What the run wrote is kept: once the sims can start, it resumes and completes.
+    assert!(run.path().join("checkpoint.json").exists(), "{said}");
+    let (code, said) = run.run(&["--resume", run.path_str(), "--sims", "2"], "resume.log", TIMEOUT);
+    assert_eq!(code, Some(0), "{said}");
+    assert_complete(run.path(), &run.metrics(), generations);
+}
