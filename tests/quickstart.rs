@@ -123,6 +123,8 @@ fn python(code_or_args: &[&str]) -> serde_json::Value {
     let out_file = tempfile::NamedTempFile::new().unwrap();
     let child = Command::new(loader_python())
         .args(code_or_args)
+        // No launch/__pycache__ left in the checkout by importing load_run.
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .current_dir(repo_root())
         .stdout(out_file.reopen().unwrap())
         .stderr(Stdio::piped())
