@@ -115,7 +115,7 @@ check_python() {
   local minor=${version%.*}
   [[ "$version" == *.*.* ]] || minor=$version
   if ! version_at_least "$minor" "$PYTHON_MIN" || ! version_at_least "$PYTHON_MAX" "$minor"; then
-    refuse "$python is Python $version; torch $TORCH_VERSION and the loader's packages have wheels for CPython $PYTHON_MIN to $PYTHON_MAX only: $install"
+    refuse "$python is Python $version; set-up needs CPython $PYTHON_MIN to $PYTHON_MAX (torch $TORCH_VERSION has no wheels past $PYTHON_MAX, the loader's numpy and pandas none before $PYTHON_MIN): $install"
   fi
   read -r impl machine libc libc_version < <("$python" -c 'import sys, platform; print(sys.implementation.name, platform.machine(), *(platform.libc_ver() if any(platform.libc_ver()) else ("none", "0")))') \
     || refuse "$python cannot run a one-line script: $install"
@@ -123,7 +123,7 @@ check_python() {
   [[ " $WHEEL_MACHINES " == *" $machine "* ]] \
     || refuse "torch $TORCH_VERSION has Linux wheels for $WHEEL_MACHINES only, and this machine is $machine"
   [ "$libc" = glibc ] && version_at_least "$libc_version" "$GLIBC_MIN" \
-    || refuse "torch $TORCH_VERSION's wheels need glibc >= $GLIBC_MIN, and this system has $libc $libc_version: use a Linux distribution with glibc >= $GLIBC_MIN (Debian 10+, Ubuntu 18.10+, RHEL 8+)"
+    || refuse "torch $TORCH_VERSION's wheels need glibc >= $GLIBC_MIN, and this system has $libc $libc_version: use a Linux distribution with glibc >= $GLIBC_MIN (Debian 10+, Ubuntu 20.04+, RHEL 8+)"
   "$python" -m pip --version >/dev/null 2>&1 \
     || refuse "pip not found for $python (Python $version): install it (Debian/Ubuntu: apt-get install python3-pip; elsewhere: $python -m ensurepip --upgrade)"
   "$python" -c 'import venv, ensurepip' >/dev/null 2>&1 \

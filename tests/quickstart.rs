@@ -62,6 +62,8 @@ fn quick_start() -> &'static QuickStart {
         let mut png = None;
         for words in &lines {
             let (program, args) = words.split_first().unwrap();
+            // Each line works in the run directory, which the test moves to a temporary one.
+            assert!(args.iter().any(|a| a.contains(README_RUN_DIR)), "a quick-start line outside {README_RUN_DIR}: {words:?}");
             let mut args: Vec<String> = args.iter().map(|a| here(a)).collect();
             if program == OPEN_COMMAND {
                 png = Some(PathBuf::from(&args[0]));
@@ -230,7 +232,7 @@ fn the_python_loader_reads_what_the_rust_side_wrote() {
     }
     let bytes = std::fs::read(q.run_dir.join("recording.mcap")).unwrap();
     // Into the middle of the last chunk: the slabs of the chunks before it are whole.
-    let (at, _, len) = *common::mcap_records(&bytes).iter().filter(|r| r.1 == MCAP_OP_CHUNK).next_back().expect("a chunk");
+    let (at, _, len) = *common::mcap_records(&bytes).iter().rfind(|r| r.1 == MCAP_OP_CHUNK).expect("a chunk");
     std::fs::write(cut.path().join("recording.mcap"), &bytes[..at + common::MCAP_RECORD_PREFIX + len as usize / 2]).unwrap();
     let recovered = common::recorded_slabs(&cut.path().join("recording.mcap")).expect("the Rust reader reads a cut recording");
     let cut_summary = python(&["launch/load_run.py", cut.path().to_str().unwrap(), "--json"]);
