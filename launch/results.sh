@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's Table 1 and Fig. 5 from run directories (target/release/results).
+# The paper's Table 1, Fig. 5 and Figs. 6-8 from run directories (target/release/results).
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -11,16 +11,26 @@ usage: launch/results.sh RUN [RUN ...] [--out DIR]
 
 RUN          a run directory (runs/NAME), or a folder of them (runs/): its
              subfolders that hold a config.toml are taken
---out DIR    where results.md, results.json and episodes_to_goal_ENV.png go
-             (default: results/)
+--out DIR    where results.md, results.json, episodes_to_goal_ENV.png and
+             archive_ENV.png go (default: results/)
 
 Prints Table 1 as Markdown: per env, method and preset, how many runs reached the
 goal and their mean episodes (generations) and wall seconds to it, beside the
 paper's; then a row per run (outcome, generations, episodes, wall seconds, best
-goal distance, sims, the RL step's share of the time). Fig. 5 is a box over each
+goal distance, sims, the RL step's share of the time); then a section per env
+with its figures and the median run of each group. Fig. 5 is a box over each
 group's runs that reached the goal, every run as a dot (one that did not, at the
-episodes it ran), the paper's mean as a cross. A run counts up to the generation
-that first reached the goal; a run still going is read as far as it has gone.
+episodes it ran), the paper's mean as a cross. Figs. 6-8 (archive_ENV.png) have a
+row per method and preset (the preset named where a method has several): its
+median run's archive (archive.csv) over the maze after 20, 40, 60, 80 and 100% of
+that run's generations, the generations shown in each panel's title.
+
+The median run of a group: its runs ranked, those that reached the goal by
+episodes to it, then those that did not (worse than any that did) by best goal
+distance; ties by seed; the middle one, the lower middle one for an even count.
+A run counts up to the generation that first reached the goal (or to its limit);
+a run still going is read as far as it has gone. results.json names each group's
+median run (median_run) and every figure, with what each archive row shows.
 USAGE
 }
 

@@ -164,86 +164,225 @@ impl Legend {
     }
 }
 
-/// Figs. 6-8: the archive's BCs over the maze, as they stood after `upto` generations.
-pub fn draw_archive(path: &Path, spec: &EnvSpec, points: &[ArchivePoint], upto: u32, generations: u32, pct: u32, title: &str) -> anyhow::Result<()> {
-    const SIZE: (u32, u32) = (760, 820);
-    let walls = spec.walls();
-    // The maze's extent: the grid of cells, whatever the layout.
+/// The shares of a run's generations at which Figs. 6-8 show its archive (§V.D).
+pub const ARCHIVE_SHARES_PCT: [u32; 5] = [20, 40, 60, 80, 100];
+
+/// How many generations `pct`% of a run's `generations` are: the first
+/// ceil(pct% of them), at least one.
+pub fn generations_at_share(generations: u32, pct: u32) -> u32 {
+    let upto = (u64::from(generations) * u64::from(pct)).div_ceil(100).max(1);
+    u32::try_from(upto).unwrap_or(u32::MAX)
+}
+
+/// The archive as it stood after `upto` generations: the BCs of generations before it.
+pub fn shown_after(points: &[ArchivePoint], upto: u32) -> Vec<&ArchivePoint> {
+    points.iter().filter(|p| p.generation < upto).collect()
+}
+
+/// Where a maze is drawn: its whole grid of cells (whatever the layout) with square
+/// cells, fitted into the `side` x `side` square at (left, top), centred across it.
+fn maze_frame(spec: &EnvSpec, (left, top): (i32, i32), side: f64) -> Frame {
     let (rows, cols) = (spec.layout.rows(), spec.layout.cols());
     let [x_lo, y_lo] = spec.cell_center(0, 0);
     let [x_hi, y_hi] = spec.cell_center(rows - 1, cols - 1);
     let half = spec.cell_size / 2.0;
-    let (xr, yr) = ((x_lo - half, x_hi + half), (y_lo - half, y_hi + half));
-    let shown: Vec<&ArchivePoint> = points.iter().filter(|p| p.generation < upto).collect();
-    let improved = shown.iter().filter(|p| p.improved).count();
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        // Square cells: the plot's pixel box follows the maze's aspect ratio.
-        // The plot fits a 660-pixel square whatever the maze's shape (Ant-Fall is 6 x 4).
-        let (left, top, side) = (70i32, 80i32, 660.0);
-        let scale = (side / (xr.1 - xr.0)).min(side / (yr.1 - yr.0));
-        let plot_w = ((xr.1 - xr.0) * scale).round() as i32;
-        let plot_h = ((yr.1 - yr.0) * scale).round() as i32;
-        let to_px = |x: f64, y: f64| (left + ((x - xr.0) * scale).round() as i32, top + plot_h - ((y - yr.0) * scale).round() as i32);
-        let plot = root.clone().shrink((left, top), (plot_w as u32, plot_h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(xr.0..xr.1, yr.0..yr.1).map_err(plot_err)?;
-        // Cell grid lines, light.
-        let grid: Vec<f64> = (0..=cols).map(|j| xr.0 + j as f64 * spec.cell_size).collect();
-        for gx in &grid {
-            chart.draw_series(std::iter::once(PathElement::new(vec![(*gx, yr.0), (*gx, yr.1)], GRID))).map_err(plot_err)?;
-        }
-        for i in 0..=rows {
-            let gy = yr.0 + i as f64 * spec.cell_size;
-            chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, gy), (xr.1, gy)], GRID))).map_err(plot_err)?;
-        }
-        let footprint = |c: [f64; 3], h: [f64; 3]| [(c[0] - h[0], c[1] - h[1]), (c[0] + h[0], c[1] + h[1])];
-        chart
-            .draw_series(walls.iter().map(|w| Rectangle::new(footprint(w.geom.center, w.geom.half), WALL.filled())))
-            .map_err(plot_err)?;
-        chart
-            .draw_series(spec.chasms().into_iter().map(|c| Rectangle::new([(c[0] - half, c[1] - half), (c[0] + half, c[1] + half)], CHASM.filled())))
-            .map_err(plot_err)?;
-        chart
-            .draw_series(spec.movable_blocks().into_iter().map(|(b, _)| Rectangle::new(footprint(b.geom.center, b.geom.half), BLOCK.stroke_width(3))))
-            .map_err(plot_err)?;
-        // The goal and its success radius (drawn in data units, so a polygon).
-        let ring: Vec<(f64, f64)> = (0..=72)
-            .map(|k| {
-                let a = k as f64 * std::f64::consts::TAU / 72.0;
-                (spec.goal[0] + spec.success_threshold * a.cos(), spec.goal[1] + spec.success_threshold * a.sin())
-            })
-            .collect();
-        chart.draw_series(std::iter::once(PathElement::new(ring, GOAL.stroke_width(2)))).map_err(plot_err)?;
-        // Population first, improved on top: they are fewer.
-        for (want_improved, color) in [(false, POPULATION), (true, IMPROVED)] {
-            chart
-                .draw_series(shown.iter().filter(|p| p.improved == want_improved).map(|p| Circle::new((p.xy[0], p.xy[1]), 2, color.filled())))
-                .map_err(plot_err)?;
-        }
-        chart.draw_series(std::iter::once(Cross::new((spec.goal[0], spec.goal[1]), 6, GOAL.stroke_width(3)))).map_err(plot_err)?;
-        chart.draw_series(std::iter::once(TriangleMarker::new((0.0, 0.0), 7, INK.filled()))).map_err(plot_err)?;
+    let (x, y) = ((x_lo - half, x_hi + half), (y_lo - half, y_hi + half));
+    let scale = (side / (x.1 - x.0)).min(side / (y.1 - y.0));
+    let w = ((x.1 - x.0) * scale).round() as i32;
+    let h = ((y.1 - y.0) * scale).round() as i32;
+    Frame { left: left + (side as i32 - w) / 2, top, w, h, x, y }
+}
 
-        axes(&root, to_px, xr, yr, ("torso x", "torso y"), XTicks::Numbers)?;
+/// One maze with archive BCs over it (Figs. 6-8), in `frame`: the cell grid, walls,
+/// chasms, movable blocks, the goal's success ring, the goal and the start, and the
+/// BCs over them (improved ones on top). The single-run figure and the grid both draw this.
+fn draw_maze_panel(root: &Area, frame: Frame, spec: &EnvSpec, shown: &[&ArchivePoint]) -> anyhow::Result<()> {
+    let (xr, yr) = (frame.x, frame.y);
+    let half = spec.cell_size / 2.0;
+    let mut chart = frame.plain_chart(root)?;
+    // Cell grid lines, light.
+    for j in 0..=spec.layout.cols() {
+        let gx = xr.0 + j as f64 * spec.cell_size;
+        chart.draw_series(std::iter::once(PathElement::new(vec![(gx, yr.0), (gx, yr.1)], GRID))).map_err(plot_err)?;
+    }
+    for i in 0..=spec.layout.rows() {
+        let gy = yr.0 + i as f64 * spec.cell_size;
+        chart.draw_series(std::iter::once(PathElement::new(vec![(xr.0, gy), (xr.1, gy)], GRID))).map_err(plot_err)?;
+    }
+    let footprint = |c: [f64; 3], h: [f64; 3]| [(c[0] - h[0], c[1] - h[1]), (c[0] + h[0], c[1] + h[1])];
+    chart
+        .draw_series(spec.walls().iter().map(|w| Rectangle::new(footprint(w.geom.center, w.geom.half), WALL.filled())))
+        .map_err(plot_err)?;
+    chart
+        .draw_series(spec.chasms().into_iter().map(|c| Rectangle::new([(c[0] - half, c[1] - half), (c[0] + half, c[1] + half)], CHASM.filled())))
+        .map_err(plot_err)?;
+    chart
+        .draw_series(spec.movable_blocks().into_iter().map(|(b, _)| Rectangle::new(footprint(b.geom.center, b.geom.half), BLOCK.stroke_width(3))))
+        .map_err(plot_err)?;
+    // The goal and its success radius (drawn in data units, so a polygon).
+    let ring: Vec<(f64, f64)> = (0..=GOAL_RING_SEGMENTS)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / GOAL_RING_SEGMENTS as f64;
+            (spec.goal[0] + spec.success_threshold * a.cos(), spec.goal[1] + spec.success_threshold * a.sin())
+        })
+        .collect();
+    chart.draw_series(std::iter::once(PathElement::new(ring, GOAL.stroke_width(2)))).map_err(plot_err)?;
+    chart.draw_series(std::iter::once(Cross::new((spec.goal[0], spec.goal[1]), 6, GOAL.stroke_width(3)))).map_err(plot_err)?;
+    chart.draw_series(std::iter::once(TriangleMarker::new((0.0, 0.0), 7, INK.filled()))).map_err(plot_err)?;
+    // The BCs over everything, so that none hides under the start or the goal; the
+    // population first, improved on top: they are fewer.
+    for (want_improved, color) in [(false, POPULATION), (true, IMPROVED)] {
+        chart
+            .draw_series(shown.iter().filter(|p| p.improved == want_improved).map(|p| Circle::new((p.xy[0], p.xy[1]), 2, color.filled())))
+            .map_err(plot_err)?;
+    }
+    Ok(())
+}
+
+/// Points of the circle drawn for the goal's success radius.
+const GOAL_RING_SEGMENTS: usize = 72;
+
+/// The legend of a maze figure: the BCs' colours and what of the maze `spec` has.
+fn maze_legend(root: &Area, legend: &mut Legend, spec: &EnvSpec) -> anyhow::Result<()> {
+    legend.add(root, POPULATION, "population")?;
+    legend.add(root, IMPROVED, "improved (RL)")?;
+    legend.add(root, WALL, "wall")?;
+    if !spec.chasms().is_empty() {
+        legend.add(root, CHASM, "chasm")?;
+    }
+    if !spec.movable_blocks().is_empty() {
+        legend.add(root, BLOCK, "movable block")?;
+    }
+    legend.add(root, GOAL, &format!("goal, success within {}", label(spec.success_threshold)))
+}
+
+/// Text at the scale of a figure's head line: double where it fits in `room` pixels.
+fn head_scale(s: &str, room: i32) -> i32 {
+    if text_width(s, 2) <= room {
+        2
+    } else {
+        1
+    }
+}
+
+/// Figs. 6-8 for one run: the archive's BCs over the maze, as they stood after
+/// `upto` of its `generations` (`pct`%).
+pub fn draw_archive(path: &Path, spec: &EnvSpec, points: &[ArchivePoint], upto: u32, generations: u32, pct: u32, title: &str) -> anyhow::Result<()> {
+    const SIZE: (u32, u32) = (760, 820);
+    // The plot fits a 660-pixel square whatever the maze's shape (Ant-Fall is 6 x 4).
+    const LEFT: i32 = 70;
+    let frame = maze_frame(spec, (LEFT, 80), 660.0);
+    let shown = shown_after(points, upto);
+    let improved = shown.iter().filter(|p| p.improved).count();
+    render(path, SIZE, |root| {
+        draw_maze_panel(root, frame, spec, &shown)?;
+        axes(root, |x, y| frame.to_px(x, y), frame.x, frame.y, ("torso x", "torso y"), XTicks::Numbers)?;
         let head = format!("Archive at generation {upto} of {generations} ({pct}%)");
-        text(&root, &head, (left, 14), if text_width(&head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
+        text(root, &head, (LEFT, 14), head_scale(&head, SIZE.0 as i32 - LEFT), INK)?;
         let sub = format!("{title}: {} BCs ({} population, {} improved), final torso x, y", shown.len(), shown.len() - improved, improved);
-        text(&root, &sub, (left, 40), 1, INK)?;
-        let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + plot_h + 44) };
-        legend.add(&root, POPULATION, "population")?;
-        legend.add(&root, IMPROVED, "improved (RL)")?;
-        legend.add(&root, WALL, "wall")?;
-        if !spec.chasms().is_empty() {
-            legend.add(&root, CHASM, "chasm")?;
+        text(root, &sub, (LEFT, 40), 1, INK)?;
+        let mut legend = Legend { left: LEFT, right: SIZE.0 as i32 - 10, at: (LEFT, frame.top + frame.h + 44) };
+        maze_legend(root, &mut legend, spec)
+    })
+}
+
+/// One row of the archive grid (Figs. 6-8 across methods): one run's archive.
+#[derive(Clone, Debug)]
+pub struct ArchiveRow {
+    /// Lines of text left of the row (method, preset, which run).
+    pub label: Vec<String>,
+    pub spec: EnvSpec,
+    pub points: Vec<ArchivePoint>,
+    /// The run's generations up to where it stopped: the shares are of these.
+    pub generations: u32,
+}
+
+/// A rectangle of an image in pixels: `width` x `height` from (left, top).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PixelBox {
+    pub left: i32,
+    pub top: i32,
+    pub width: i32,
+    pub height: i32,
+}
+
+// The archive grid's layout, in pixels: room for the head lines, the row labels,
+// each panel's title above its maze, and the legend.
+const GRID_HEAD_H: i32 = 60;
+const GRID_LABEL_W: i32 = 130;
+const GRID_PANEL_SIDE: i32 = 220;
+const GRID_PANEL_GAP: i32 = 14;
+const GRID_TITLE_H: i32 = 16;
+const GRID_ROW_GAP: i32 = 14;
+const GRID_LEGEND_H: i32 = 50;
+const GRID_MARGIN: i32 = 16;
+/// Line height of the row labels.
+const GRID_LABEL_LINE: i32 = 12;
+
+/// Width and height of the archive grid of `rows` rows.
+pub fn archive_grid_size(rows: usize) -> (u32, u32) {
+    let panels = ARCHIVE_SHARES_PCT.len() as i32;
+    let w = GRID_LABEL_W + panels * GRID_PANEL_SIDE + (panels - 1) * GRID_PANEL_GAP + GRID_MARGIN;
+    let h = GRID_HEAD_H + rows as i32 * (GRID_TITLE_H + GRID_PANEL_SIDE + GRID_ROW_GAP) + GRID_LEGEND_H;
+    (w as u32, h as u32)
+}
+
+/// Top-left corner of the cell of the grid's panel `col` in row `row` (its title above it).
+fn grid_cell(row: usize, col: usize) -> (i32, i32) {
+    (GRID_LABEL_W + col as i32 * (GRID_PANEL_SIDE + GRID_PANEL_GAP), GRID_HEAD_H + row as i32 * (GRID_TITLE_H + GRID_PANEL_SIDE + GRID_ROW_GAP))
+}
+
+fn grid_frame(spec: &EnvSpec, row: usize, col: usize) -> Frame {
+    let (left, top) = grid_cell(row, col);
+    maze_frame(spec, (left, top + GRID_TITLE_H), GRID_PANEL_SIDE as f64)
+}
+
+/// Where the maze of panel `col` (a share of [`ARCHIVE_SHARES_PCT`]) of row `row`
+/// is drawn in the archive grid.
+pub fn archive_grid_panel(spec: &EnvSpec, row: usize, col: usize) -> PixelBox {
+    let f = grid_frame(spec, row, col);
+    PixelBox { left: f.left, top: f.top, width: f.w, height: f.h }
+}
+
+/// Figs. 6-8 across runs: a row per run, its archive over the maze after each share of
+/// [`ARCHIVE_SHARES_PCT`] of its generations, the generations shown in each panel's title.
+pub fn draw_archive_grid(path: &Path, rows: &[ArchiveRow], title: &str) -> anyhow::Result<()> {
+    anyhow::ensure!(!rows.is_empty(), "no runs to plot");
+    let size = archive_grid_size(rows.len());
+    render(path, size, |root| {
+        let head = "Archive at 20/40/60/80/100% of each run's generations";
+        text(root, head, (GRID_MARGIN, 14), head_scale(head, size.0 as i32 - GRID_MARGIN), INK)?;
+        text(root, title, (GRID_MARGIN, 40), 1, INK)?;
+        for (r, row) in rows.iter().enumerate() {
+            for (c, &pct) in ARCHIVE_SHARES_PCT.iter().enumerate() {
+                let upto = generations_at_share(row.generations, pct);
+                let frame = grid_frame(&row.spec, r, c);
+                draw_maze_panel(root, frame, &row.spec, &shown_after(&row.points, upto))?;
+                root.draw(&Rectangle::new([(frame.left, frame.top), (frame.left + frame.w, frame.top + frame.h)], INK.stroke_width(1))).map_err(plot_err)?;
+                let (left, top) = grid_cell(r, c);
+                text(root, &format!("generation {upto} ({pct}%)"), (left, top + 2), 1, INK)?;
+            }
+            let (_, top) = grid_cell(r, 0);
+            for (i, l) in row.label.iter().enumerate() {
+                text(root, l, (GRID_MARGIN, top + GRID_TITLE_H + i as i32 * GRID_LABEL_LINE), 1, INK)?;
+            }
         }
-        if !spec.movable_blocks().is_empty() {
-            legend.add(&root, BLOCK, "movable block")?;
-        }
-        legend.add(&root, GOAL, &format!("goal, success within {}", label(spec.success_threshold)))?;
+        let top = size.1 as i32 - GRID_LEGEND_H + 16;
+        let mut legend = Legend { left: GRID_MARGIN, right: size.0 as i32 - 10, at: (GRID_MARGIN, top) };
+        maze_legend(root, &mut legend, &rows[0].spec)
+    })
+}
+
+/// Draws a figure of `size` on white with `draw` and writes it to `path` as a PNG.
+fn render(path: &Path, size: (u32, u32), draw: impl FnOnce(&Area) -> anyhow::Result<()>) -> anyhow::Result<()> {
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        draw(&root)?;
         root.present().map_err(plot_err)?;
     }
-    save_png(path, &buf, SIZE)
+    save_png(path, &buf, size)
 }
 
 /// A chart's plotting box in pixels of the image and the data ranges it shows.
@@ -266,10 +405,15 @@ impl Frame {
         (px, py)
     }
 
+    /// The chart over the box, in data units.
+    fn plain_chart<'a>(&self, root: &Area<'a>) -> anyhow::Result<Chart<'a>> {
+        let plot = root.clone().shrink((self.left, self.top), (self.w as u32, self.h as u32));
+        ChartBuilder::on(&plot).build_cartesian_2d(self.x.0..self.x.1, self.y.0..self.y.1).map_err(plot_err)
+    }
+
     /// The chart over the box, with light horizontal lines at the y ticks.
     fn chart<'a>(&self, root: &Area<'a>) -> anyhow::Result<Chart<'a>> {
-        let plot = root.clone().shrink((self.left, self.top), (self.w as u32, self.h as u32));
-        let mut chart = ChartBuilder::on(&plot).build_cartesian_2d(self.x.0..self.x.1, self.y.0..self.y.1).map_err(plot_err)?;
+        let mut chart = self.plain_chart(root)?;
         for t in ticks(self.y.0, self.y.1, 8.0) {
             chart.draw_series(std::iter::once(PathElement::new(vec![(self.x.0, t), (self.x.1, t)], GRID))).map_err(plot_err)?;
         }
@@ -285,33 +429,28 @@ pub fn draw_k_novelty(path: &Path, k: &[(u32, f64, f64)], title: &str) -> anyhow
     let v_hi = k.iter().map(|p| p.1.max(p.2)).fold(0.0f64, f64::max);
     let v_hi = if v_hi > 0.0 { v_hi * 1.08 } else { 1.0 };
     let (xr, yr) = ((g_lo, g_hi), (0.0, v_hi));
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
+    render(path, SIZE, |root| {
         let frame = Frame { left: 80, top: 70, w: 790, h: 400, x: xr, y: yr };
         let (left, top, h) = (frame.left, frame.top, frame.h);
         let to_px = |x: f64, y: f64| frame.to_px(x, y);
-        let mut chart = frame.chart(&root)?;
+        let mut chart = frame.chart(root)?;
         for (pick, color) in [(0usize, POPULATION), (1, IMPROVED)] {
             let series: Vec<(f64, f64)> = k.iter().map(|p| (p.0 as f64, if pick == 0 { p.1 } else { p.2 })).collect();
             chart.draw_series(LineSeries::new(series.clone(), color.stroke_width(2))).map_err(plot_err)?;
             chart.draw_series(series.into_iter().map(|xy| Circle::new(xy, 3, color.filled()))).map_err(plot_err)?;
         }
-        axes(&root, to_px, xr, yr, ("generation", "mean novelty"), XTicks::Integers)?;
+        axes(root, to_px, xr, yr, ("generation", "mean novelty"), XTicks::Integers)?;
         let head = "Novelty of the k improved policies";
-        text(&root, head, (left, 14), if text_width(head, 2) <= SIZE.0 as i32 - left { 2 } else { 1 }, INK)?;
+        text(root, head, (left, 14), head_scale(head, SIZE.0 as i32 - left), INK)?;
         let gain = k.iter().filter(|p| p.2 > p.1).count();
         let sub = format!("{title}: mean over the k; after > before in {gain} of {} generations", k.len());
-        text(&root, &sub, (left, 40), 1, INK)?;
+        text(root, &sub, (left, 40), 1, INK)?;
         let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + h + 44) };
-        legend.add(&root, POPULATION, "before improvement")?;
-        legend.add(&root, IMPROVED, "after improvement")?;
-        root.present().map_err(plot_err)?;
-    }
-    save_png(path, &buf, SIZE)
+        legend.add(root, POPULATION, "before improvement")?;
+        legend.add(root, IMPROVED, "after improvement")?;
+        Ok(())
+    })
 }
-
 
 /// Fig. 5's colours: a run that reached the goal, one that did not (drawn at the
 /// episodes it ran, a lower bound), and the paper's mean.
@@ -348,14 +487,11 @@ pub fn draw_episodes_to_goal(path: &Path, boxes: &[EpisodesBox], title: &str) ->
     let all = boxes.iter().flat_map(|b| b.reached.iter().chain(&b.not_reached).chain(&b.paper_mean));
     let v_hi = all.copied().fold(0.0f64, f64::max);
     let (xr, yr) = ((0.5, boxes.len() as f64 + 0.5), (0.0, if v_hi > 0.0 { v_hi * 1.1 } else { 1.0 }));
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
+    render(path, SIZE, |root| {
         let frame = Frame { left: 80, top: 70, w: 790, h: 380, x: xr, y: yr };
         let (left, top, h) = (frame.left, frame.top, frame.h);
         let to_px = |x: f64, y: f64| frame.to_px(x, y);
-        let mut chart = frame.chart(&root)?;
+        let mut chart = frame.chart(root)?;
         for (i, b) in boxes.iter().enumerate() {
             let x = i as f64 + 1.0;
             let mut sorted = b.reached.clone();
@@ -382,21 +518,20 @@ pub fn draw_episodes_to_goal(path: &Path, boxes: &[EpisodesBox], title: &str) ->
             }
             let (px, _) = to_px(x, yr.0);
             for (row, l) in b.label.iter().enumerate() {
-                text(&root, l, (px - text_width(l, 1) / 2, top + h + 12 + row as i32 * 12), 1, INK)?;
+                text(root, l, (px - text_width(l, 1) / 2, top + h + 12 + row as i32 * 12), 1, INK)?;
             }
         }
-        axes(&root, to_px, xr, yr, ("", "episodes"), XTicks::None)?;
+        axes(root, to_px, xr, yr, ("", "episodes"), XTicks::None)?;
         let head = "Episodes to goal";
-        text(&root, head, (left, 14), 2, INK)?;
-        text(&root, title, (left, 40), 1, INK)?;
+        text(root, head, (left, 14), 2, INK)?;
+        text(root, title, (left, 40), 1, INK)?;
         let rows = boxes.iter().map(|b| b.label.len()).max().unwrap_or(0) as i32;
         let mut legend = Legend { left, right: SIZE.0 as i32 - 10, at: (left, top + h + 24 + rows * 12) };
-        legend.add(&root, RUN_REACHED, "run that reached the goal")?;
-        legend.add(&root, RUN_NOT_REACHED, "run that did not (episodes it ran)")?;
-        legend.add(&root, PAPER_MEAN, "paper's mean (Table 1)")?;
-        root.present().map_err(plot_err)?;
-    }
-    save_png(path, &buf, SIZE)
+        legend.add(root, RUN_REACHED, "run that reached the goal")?;
+        legend.add(root, RUN_NOT_REACHED, "run that did not (episodes it ran)")?;
+        legend.add(root, PAPER_MEAN, "paper's mean (Table 1)")?;
+        Ok(())
+    })
 }
 
 /// Width, height and RGB pixels of a PNG written here (for checking figures).
@@ -413,6 +548,22 @@ pub fn read_png(path: &Path) -> anyhow::Result<(u32, u32, Vec<u8>)> {
 /// How many pixels have exactly this colour.
 pub fn pixels_of(pixels: &[u8], color: RGBColor) -> usize {
     pixels.chunks_exact(3).filter(|p| *p == [color.0, color.1, color.2]).count()
+}
+
+/// How many pixels of `region` have exactly this colour, in RGB `pixels` of an image
+/// `width` pixels wide.
+pub fn pixels_of_within(pixels: &[u8], width: u32, region: PixelBox, color: RGBColor) -> usize {
+    let row_len = width as usize * 3;
+    pixels
+        .chunks_exact(row_len)
+        .skip(region.top.max(0) as usize)
+        .take(region.height.max(0) as usize)
+        .map(|row| {
+            let from = region.left.max(0) as usize * 3;
+            let to = (from + region.width.max(0) as usize * 3).min(row_len);
+            pixels_of(&row[from.min(to)..to], color)
+        })
+        .sum()
 }
 
 #[cfg(test)]
@@ -437,6 +588,77 @@ mod tests {
         assert_eq!(quantile(&v, 1.0), 16.0);
         assert_eq!(quantile(&[7.0], 0.3), 7.0);
     }
+
+    #[test]
+    fn shares_of_generations_round_up_to_whole_generations() {
+        let at = |g| ARCHIVE_SHARES_PCT.map(|pct| generations_at_share(g, pct));
+        assert_eq!(at(10), [2, 4, 6, 8, 10]);
+        assert_eq!(at(4), [1, 2, 3, 4, 4]);
+        assert_eq!(at(2), [1, 1, 2, 2, 2]);
+        assert_eq!(at(1), [1; 5]);
+        // A run with no finished generation still shows its first.
+        assert_eq!(at(0), [1; 5]);
+        assert_eq!(at(u32::MAX)[4], u32::MAX);
+    }
+
+    /// `n` BCs of `generations` generations (as even a share as they divide into),
+    /// 2 units apart in two lines below the start: far from the start's and the
+    /// goal's markers and from each other, so each is a whole dot of its own.
+    fn spread_points(n: usize, generations: u32, improved_every: Option<usize>) -> Vec<ArchivePoint> {
+        (0..n)
+            .map(|i| ArchivePoint {
+                xy: [-10.0 + 2.0 * (i % 18) as f64, -10.0 + 2.0 * (i / 18) as f64],
+                generation: (i * generations as usize / n) as u32,
+                improved: improved_every.is_some_and(|k| i % k == k - 1),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_archive_grid_shows_each_rows_run_at_each_share_of_its_own_generations() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("grid.png");
+        let spec = shared::env::EnvName::AntMaze.spec();
+        let row = |label: &str, points, generations| ArchiveRow { label: vec![label.to_string()], spec: spec.clone(), points, generations };
+        let rows = [
+            // 2 BCs a generation for 10 generations.
+            row("ten", spread_points(20, 10, None), 10),
+            // 2 a generation for 5, every second one improved.
+            row("five", spread_points(10, 5, Some(2)), 5),
+            row("one", spread_points(1, 1, None), 1),
+        ];
+        draw_archive_grid(&path, &rows, "test").unwrap();
+        let (w, h, px) = read_png(&path).unwrap();
+        assert_eq!((w, h), archive_grid_size(3));
+        assert_eq!((w, h), (1302, 860));
+        let count = |r: usize, c: usize, color| pixels_of_within(&px, w, archive_grid_panel(&spec, r, c), color);
+        // One BC's dot, from the row that has one in every panel.
+        let dot = count(2, 0, POPULATION);
+        assert!(dot > 4, "{dot}");
+        for c in 0..ARCHIVE_SHARES_PCT.len() {
+            assert_eq!(count(2, c, POPULATION), dot);
+            // 20% of 10 generations is 2: 4 BCs, then 8, 12, 16, 20.
+            assert_eq!(count(0, c, POPULATION), dot * 4 * (c + 1), "panel {c}");
+            assert_eq!(count(0, c, IMPROVED), 0);
+            // 20% of 5 is 1: one population BC and one improved, then 2 of each, ...
+            assert_eq!((count(1, c, POPULATION), count(1, c, IMPROVED)), (dot * (c + 1), dot * (c + 1)), "panel {c}");
+            // The maze under them: Ant-Maze is 18 wall cells of 25.
+            for r in 0..3 {
+                let b = archive_grid_panel(&spec, r, c);
+                assert!(count(r, c, WALL) > (b.width * b.height) as usize / 2, "row {r} panel {c}: {}", count(r, c, WALL));
+            }
+        }
+        // Every dot lies in its panel: outside them is only the legend's swatch.
+        let in_panels: usize = (0..3).flat_map(|r| (0..5).map(move |c| (r, c))).map(|(r, c)| count(r, c, POPULATION)).sum();
+        assert_eq!(pixels_of(&px, POPULATION) - in_panels, LEGEND_SWATCH);
+        // Panels are side by side and rows one under the other, none overlapping.
+        let (a, b, below) = (archive_grid_panel(&spec, 0, 0), archive_grid_panel(&spec, 0, 1), archive_grid_panel(&spec, 1, 0));
+        assert!(a.left + a.width < b.left && a.top + a.height < below.top, "{a:?} {b:?} {below:?}");
+        assert!(draw_archive_grid(&path, &[], "t").is_err());
+    }
+
+    /// A legend entry's swatch: 10 x 10 pixels.
+    const LEGEND_SWATCH: usize = 100;
 
     #[test]
     fn episodes_to_goal_draws_boxes_runs_and_the_papers_means() {

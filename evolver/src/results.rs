@@ -1,7 +1,10 @@
-//! The paper's Table 1 and Fig. 5 from run directories: what each run took to reach
-//! the goal (episodes, generations, wall seconds, from its metrics.jsonl), the
-//! means per env, method and preset, and the paper's figures beside them.
+//! The paper's Table 1, Fig. 5 and Figs. 6-8 from run directories: what each run took
+//! to reach the goal (episodes, generations, wall seconds, from its metrics.jsonl),
+//! the means per env, method and preset, and the paper's figures beside them; each
+//! group's median run ([`median_run`]) and its archive (archive.csv) at shares of its
+//! generations.
 
+use std::cmp::Ordering;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -10,9 +13,11 @@ use anyhow::Context;
 use serde::Serialize;
 use shared::cli::{bad_input, OrBadInput};
 use shared::config::{Algo, RunConfig, CONFIG_FILE};
-use shared::env::EnvName;
+use shared::env::{EnvName, EnvSpec};
 
-use crate::figures::EpisodesBox;
+use crate::figures::{generations_at_share, shown_after, ArchivePoint, ArchiveRow, EpisodesBox, ARCHIVE_SHARES_PCT};
+use crate::novelty::Origin;
+use crate::run_dir::read_archive;
 use shared::run_dir::{AnyGenerationMetrics, METRICS_FILE};
 
 /// One cell of the paper's Table 1 (means of 5 runs, population 50).
@@ -76,6 +81,9 @@ pub struct RunOutcome {
     /// and not JSON: what a crash or a full disk leaves) and so left out.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub torn_line: Option<usize>,
+    /// The run's env as its config has it (its success radius), for its figures.
+    #[serde(skip)]
+    pub spec: EnvSpec,
 }
 
 impl RunOutcome {
@@ -128,6 +136,7 @@ impl RunOutcome {
             sims,
             rl_step_share: (algo == Algo::NsRl && last.wall_s > 0.0).then(|| learner_s / last.wall_s),
             torn_line,
+            spec: cfg.run.env_spec(),
         })
     }
 
@@ -135,6 +144,39 @@ impl RunOutcome {
     pub fn finished(&self) -> bool {
         self.reached || self.generations >= self.generation_limit
     }
+
+    /// How the run ended, in a few words.
+    pub fn outcome(&self) -> &'static str {
+        if self.reached {
+            "reached"
+        } else if self.finished() {
+            "not reached"
+        } else {
+            "not reached yet"
+        }
+    }
+}
+
+/// Orders a group's runs for its median, best first (docs/reference.md#median-run):
+/// the runs that reached the goal by episodes to it, then those that did not (or not
+/// yet) by best goal distance, as worse than any that reached; ties by seed, then by
+/// run directory.
+fn rank(a: &RunOutcome, b: &RunOutcome) -> Ordering {
+    let by_outcome = match (a.reached, b.reached) {
+        (true, true) => a.episodes.cmp(&b.episodes),
+        (false, false) => a.best_goal_distance.total_cmp(&b.best_goal_distance),
+        (true, false) => Ordering::Less,
+        (false, true) => Ordering::Greater,
+    };
+    by_outcome.then(a.seed.cmp(&b.seed)).then_with(|| a.dir.cmp(&b.dir))
+}
+
+/// The median run of a group (docs/reference.md#median-run): the middle one of its
+/// runs in [`rank`]'s order, the lower of the two middle ones for an even count.
+pub fn median_run<'a>(runs: &[&'a RunOutcome]) -> Option<&'a RunOutcome> {
+    let mut ranked = runs.to_vec();
+    ranked.sort_by(|a, b| rank(a, b));
+    ranked.get(ranked.len().saturating_sub(1) / 2).copied()
 }
 
 /// The run directories among `paths`: each is a run directory (it has a
@@ -171,6 +213,8 @@ pub struct Group {
     pub mean_generations: Option<f64>,
     pub mean_wall_s: Option<f64>,
     pub paper: Option<PaperResult>,
+    /// The run directory of the group's [`median_run`]: the one Figs. 6-8 show.
+    pub median_run: PathBuf,
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
@@ -198,6 +242,7 @@ pub fn group(runs: &[RunOutcome]) -> Vec<(Group, Vec<&RunOutcome>)> {
                 mean_generations: mean(reached.iter().map(|r| r.generations as f64)),
                 mean_wall_s: mean(reached.iter().map(|r| r.wall_s)),
                 paper: paper_result(env, algo),
+                median_run: median_run(&members).expect("a group has runs").dir.clone(),
             };
             (g, members)
         })
@@ -216,6 +261,119 @@ pub fn episode_boxes(groups: &[(Group, Vec<&RunOutcome>)], env: EnvName) -> Vec<
             paper_mean: g.paper.map(|p| p.episodes),
         })
         .collect()
+}
+
+/// One panel of a row of Figs. 6-8: the archive after `generations` generations,
+/// `pct`% of the run's, holding `bcs` BCs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ArchivePanel {
+    pub pct: u32,
+    pub generations: u32,
+    pub bcs: usize,
+}
+
+/// One row of an env's Figs. 6-8: a group and the median run it shows.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ArchiveFigureRow {
+    pub algo: Algo,
+    pub preset: String,
+    /// The text left of the row.
+    pub label: Vec<String>,
+    pub run: PathBuf,
+    pub seed: u64,
+    pub outcome: &'static str,
+    /// The run's generations up to where it stopped: the panels' shares are of these.
+    pub generations: u32,
+    pub panels: Vec<ArchivePanel>,
+}
+
+/// The rows of `env`'s Figs. 6-8, one per group of the env in Table 1's order: each
+/// group's median run's archive (archive.csv, up to where the run stopped). The
+/// label names the preset where the env has several presets of the method.
+pub fn archive_rows(groups: &[(Group, Vec<&RunOutcome>)], env: EnvName) -> anyhow::Result<Vec<(ArchiveRow, ArchiveFigureRow)>> {
+    let of_env: Vec<&(Group, Vec<&RunOutcome>)> = groups.iter().filter(|(g, _)| g.env == env).collect();
+    of_env
+        .iter()
+        .map(|(g, members)| {
+            let run = median_run(members).expect("a group has runs");
+            let points: Vec<ArchivePoint> = read_archive(&run.dir)?
+                .into_iter()
+                .filter(|e| e.generation < run.generations)
+                .map(|e| ArchivePoint { xy: e.bc, generation: e.generation, improved: e.origin == Origin::RlImproved })
+                .collect();
+            let mut label = vec![g.algo.label().to_string()];
+            if of_env.iter().filter(|(other, _)| other.algo == g.algo).count() > 1 {
+                label.push(g.preset.clone());
+            }
+            label.extend([format!("seed {}", run.seed), match run.generations {
+                1 => "1 generation".to_string(),
+                n => format!("{n} generations"),
+            }, run.outcome().to_string()]);
+            let panels = ARCHIVE_SHARES_PCT
+                .iter()
+                .map(|&pct| {
+                    let upto = generations_at_share(run.generations, pct);
+                    ArchivePanel { pct, generations: upto, bcs: shown_after(&points, upto).len() }
+                })
+                .collect();
+            let info = ArchiveFigureRow {
+                algo: g.algo,
+                preset: g.preset.clone(),
+                label: label.clone(),
+                run: run.dir.clone(),
+                seed: run.seed,
+                outcome: run.outcome(),
+                generations: run.generations,
+                panels,
+            };
+            Ok((ArchiveRow { label, spec: run.spec.clone(), points, generations: run.generations }, info))
+        })
+        .collect()
+}
+
+/// One env's figures, as results.json names them and results.md shows them.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EnvFigures {
+    pub env: EnvName,
+    /// Fig. 5.
+    pub episodes_to_goal: PathBuf,
+    /// Figs. 6-8, and what each of its rows shows.
+    pub archive: PathBuf,
+    pub archive_rows: Vec<ArchiveFigureRow>,
+}
+
+/// A `## ENV` section per env for results.md: its Fig. 5, its Figs. 6-8 and the median
+/// run of each of their rows. Figures are linked by file name: they lie beside results.md.
+pub fn figure_sections(figures: &[EnvFigures]) -> String {
+    let name = |p: &Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let mut s = String::new();
+    for f in figures {
+        let _ = write!(
+            s,
+            "\n## {env}\n\nFig. 5, episodes to goal:\n\n![Fig. 5, {env}]({})\n\nFigs. 6-8, the archive of each group's median run after 20/40/60/80/100% of its generations:\n\n![Figs. 6-8, {env}]({})\n\n",
+            name(&f.episodes_to_goal),
+            name(&f.archive),
+            env = f.env,
+        );
+        s.push_str("| row | method | preset | median run | seed | outcome | generations | generations shown (BCs) |\n");
+        s.push_str("|---|---|---|---|---|---|---|---|\n");
+        for (i, r) in f.archive_rows.iter().enumerate() {
+            let shown: Vec<String> = r.panels.iter().map(|p| format!("{} ({})", p.generations, p.bcs)).collect();
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
+                i + 1,
+                r.algo.label(),
+                r.preset,
+                r.run.display(),
+                r.seed,
+                r.outcome,
+                r.generations,
+                shown.join(", ")
+            );
+        }
+    }
+    s
 }
 
 fn or_dash(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
@@ -281,7 +439,9 @@ mod tests {
     use shared::config::RunSection;
 
     /// A run directory with a config and these (generation, reached, sims) lines:
-    /// 50 episodes and 10 s a generation, 1 s of it in the learners.
+    /// 50 episodes and 10 s a generation, 1 s of it in the learners; its archive.csv has
+    /// two BCs a generation, the second improved by RL in an NS-RL run, and those of a
+    /// generation in progress after them.
     fn run_dir(root: &Path, name: &str, algo: Algo, preset: &str, lines: &[(bool, usize)]) -> PathBuf {
         let dir = root.join(name);
         std::fs::create_dir_all(&dir).unwrap();
@@ -313,7 +473,119 @@ mod tests {
             text.push('\n');
         }
         std::fs::write(dir.join(METRICS_FILE), text).unwrap();
+        let second = if algo == Algo::NsRl { "rl-improved" } else { "ga-child" };
+        let mut archive = format!("{}\n", shared::run_dir::ARCHIVE_HEADER);
+        for g in 0..=lines.len() {
+            let _ = writeln!(archive, "{g},0,{g},ga-child,0.5\n{g},1,{g},{second},0.5");
+        }
+        std::fs::write(dir.join(shared::run_dir::ARCHIVE_FILE), archive).unwrap();
         dir
+    }
+
+    /// A run of NS-GA on Ant-Maze as `RunOutcome::read` would give it.
+    fn outcome(seed: u64, reached: bool, episodes: u64, best_goal_distance: f64) -> RunOutcome {
+        RunOutcome {
+            dir: PathBuf::from(format!("runs/seed-{seed}-{episodes}")),
+            env: EnvName::AntMaze,
+            algo: Algo::NsGa,
+            preset: "paper".into(),
+            seed,
+            reached,
+            generations: (episodes / 50) as u32,
+            generation_limit: 1000,
+            episodes,
+            wall_s: 1.0,
+            best_goal_distance,
+            sims: [1, 1],
+            rl_step_share: None,
+            torn_line: None,
+            spec: EnvName::AntMaze.spec(),
+        }
+    }
+
+    /// (seed, episodes) of the median run of these.
+    fn median_of(runs: &[RunOutcome]) -> (u64, u64) {
+        let refs: Vec<&RunOutcome> = runs.iter().collect();
+        let m = median_run(&refs).unwrap();
+        (m.seed, m.episodes)
+    }
+
+    #[test]
+    fn the_median_run_ranks_reached_by_episodes_before_the_rest_by_distance() {
+        // Reached first, by episodes: 300, 500, then the one that did not.
+        assert_eq!(median_of(&[outcome(1, true, 500, 4.0), outcome(2, false, 50, 0.1), outcome(3, true, 300, 3.0)]), (1, 500));
+        // Not reaching is worse than any reaching, whatever the episodes: 900, then 0.1 and 0.2 away.
+        assert_eq!(median_of(&[outcome(1, false, 100, 0.2), outcome(2, true, 900, 4.0), outcome(3, false, 100, 0.1)]), (3, 100));
+        // None reached: by best distance, closest first.
+        assert_eq!(median_of(&[outcome(1, false, 50, 5.0), outcome(2, false, 50, 2.0), outcome(3, false, 50, 9.0)]), (1, 50));
+        // One run is its own median; none has none.
+        assert_eq!(median_of(&[outcome(7, false, 50, 1.0)]), (7, 50));
+        assert!(median_run(&[]).is_none());
+    }
+
+    #[test]
+    fn the_median_run_of_an_even_count_is_the_lower_and_ties_go_by_seed() {
+        assert_eq!(median_of(&[outcome(1, true, 400, 1.0), outcome(2, true, 100, 1.0), outcome(3, true, 300, 1.0), outcome(4, true, 200, 1.0)]), (4, 200));
+        // Reached 100, 200, then not reached 1.0, 3.0 away: the lower middle is 200.
+        assert_eq!(median_of(&[outcome(1, false, 50, 3.0), outcome(2, true, 200, 1.0), outcome(3, false, 50, 1.0), outcome(4, true, 100, 1.0)]), (2, 200));
+        // Of one that reached and one that did not, the one that reached.
+        assert_eq!(median_of(&[outcome(1, false, 50, 0.5), outcome(2, true, 900, 1.0)]), (2, 900));
+        // Equal episodes: by seed, 3, 5, 7, and for two the lower seed.
+        assert_eq!(median_of(&[outcome(7, true, 300, 1.0), outcome(3, true, 300, 2.0), outcome(5, true, 300, 3.0)]), (5, 300));
+        assert_eq!(median_of(&[outcome(7, true, 300, 1.0), outcome(3, true, 300, 2.0)]), (3, 300));
+        assert_eq!(median_of(&[outcome(9, false, 50, 2.0), outcome(4, false, 60, 2.0)]), (4, 60));
+    }
+
+    #[test]
+    fn archive_rows_show_each_groups_median_run_up_to_where_it_stopped() {
+        let root = tempfile::tempdir().unwrap();
+        // NS-GA paper: the one that reached in 1 generation is the lower median of two.
+        let ga_fast = run_dir(root.path(), "ga-a", Algo::NsGa, "paper", &[(true, 1)]);
+        run_dir(root.path(), "ga-b", Algo::NsGa, "paper", &[(false, 1), (true, 1)]);
+        // NS-RL in two presets: one reached in its second generation (its archive goes
+        // on past it), one still going after 3 of its 5.
+        let rl_paper = run_dir(root.path(), "rl-p", Algo::NsRl, "paper", &[(false, 1), (true, 1), (true, 1)]);
+        let rl_authors = run_dir(root.path(), "rl-a", Algo::NsRl, "authors-code", &[(false, 1); 3]);
+        let runs: Vec<RunOutcome> = find_runs(&[root.path().to_path_buf()]).unwrap().iter().map(|d| RunOutcome::read(d).unwrap()).collect();
+        let groups = group(&runs);
+        assert_eq!(groups.iter().map(|(g, _)| g.median_run.clone()).collect::<Vec<_>>(), [ga_fast.clone(), rl_authors.clone(), rl_paper.clone()]);
+        let rows = archive_rows(&groups, EnvName::AntMaze).unwrap();
+        assert!(archive_rows(&groups, EnvName::AntFall).unwrap().is_empty());
+        let labels: Vec<Vec<String>> = rows.iter().map(|(r, _)| r.label.clone()).collect();
+        assert_eq!(
+            labels,
+            [
+                vec!["NS-GA", "seed 1", "1 generation", "reached"],
+                vec!["NS-RL", "authors-code", "seed 1", "3 generations", "not reached yet"],
+                vec!["NS-RL", "paper", "seed 1", "2 generations", "reached"],
+            ]
+        );
+        let (ga, authors, paper) = (&rows[0].1, &rows[1].1, &rows[2].1);
+        assert_eq!((ga.run.as_path(), authors.run.as_path(), paper.run.as_path()), (ga_fast.as_path(), rl_authors.as_path(), rl_paper.as_path()));
+        let shown = |r: &ArchiveFigureRow| r.panels.iter().map(|p| (p.generations, p.bcs)).collect::<Vec<_>>();
+        assert_eq!(shown(ga), [(1, 2); 5]);
+        assert_eq!(shown(authors), [(1, 2), (2, 4), (2, 4), (3, 6), (3, 6)]);
+        assert_eq!(shown(paper), [(1, 2), (1, 2), (2, 4), (2, 4), (2, 4)]);
+        // Only the generations the run counts, the second BC of each improved in NS-RL.
+        let (points, generations) = (&rows[2].0.points, rows[2].0.generations);
+        assert_eq!((points.len(), generations), (4, 2));
+        assert_eq!(points.iter().filter(|p| p.improved).count(), 2);
+        assert!(rows[0].0.points.iter().all(|p| !p.improved));
+
+        let sections = figure_sections(&[EnvFigures {
+            env: EnvName::AntMaze,
+            episodes_to_goal: root.path().join("episodes_to_goal_ant-maze.png"),
+            archive: root.path().join("archive_ant-maze.png"),
+            archive_rows: rows.into_iter().map(|(_, info)| info).collect(),
+        }]);
+        assert!(sections.contains("\n## ant-maze\n"), "{sections}");
+        assert!(sections.contains("![Figs. 6-8, ant-maze](archive_ant-maze.png)") && sections.contains("(episodes_to_goal_ant-maze.png)"), "{sections}");
+        assert!(sections.contains(&format!("| 2 | NS-RL | authors-code | {} | 1 | not reached yet | 3 | 1 (2), 2 (4), 2 (4), 3 (6), 3 (6) |", rl_authors.display())), "{sections}");
+
+        // A median run without its archive is bad input, naming the file.
+        std::fs::remove_file(ga_fast.join(shared::run_dir::ARCHIVE_FILE)).unwrap();
+        let err = archive_rows(&groups, EnvName::AntMaze).unwrap_err();
+        assert!(shared::cli::is_bad_input(&err) && format!("{err:#}").contains("archive.csv"), "{err:#}");
     }
 
     #[test]

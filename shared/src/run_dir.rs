@@ -4,6 +4,10 @@
 //! derived from [`GenerationMetrics`] ([`summary_schema`]), and every reader parses
 //! lines into it instead of naming keys by hand.
 //!
+//! Also the names of what `results` writes from run directories into its output
+//! folder ([`RESULTS_MARKDOWN_FILE`], [`RESULTS_JSON_FILE`], [`episodes_to_goal_figure`],
+//! [`archive_figure`]).
+//!
 //! A metrics line is one flat JSON object: the fields every search method has
 //! ([`GenerationMetrics`]) followed by the method's own ([`RlMetrics`], [`EsMetrics`],
 //! [`LcMetrics`]; NS-GA has none), so `jq .best_goal_distance` works on any run.
@@ -15,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::config::Algo;
+use crate::env::EnvName;
 pub use crate::config::CONFIG_FILE;
 pub use crate::transport::ICEORYX_CONFIG_FILE;
 
@@ -31,6 +36,21 @@ pub const PREVIOUS_CHECKPOINT_FILE: &str = "checkpoint.prev.json";
 pub const UNREADABLE_CHECKPOINT_FILE: &str = "checkpoint.unreadable.json";
 /// Each process's log, as launch/run.sh starts them.
 pub const LOGS_DIR: &str = "logs";
+
+/// `results`' Table 1 (and the figures' sections) and the same as JSON, in its output folder.
+pub const RESULTS_MARKDOWN_FILE: &str = "results.md";
+pub const RESULTS_JSON_FILE: &str = "results.json";
+
+/// `results`' Fig. 5 of one env: episodes to goal, a box per method and preset.
+pub fn episodes_to_goal_figure(env: EnvName) -> String {
+    format!("episodes_to_goal_{env}.png")
+}
+
+/// `results`' Figs. 6-8 of one env: the archive of each method's median run at
+/// 20/40/60/80/100% of its generations.
+pub fn archive_figure(env: EnvName) -> String {
+    format!("archive_{env}.png")
+}
 
 /// The common part of a checkpoint (checkpoint.json): where the run stands. The
 /// evolver's checkpoint adds the archive, the RNG and the search method's own state

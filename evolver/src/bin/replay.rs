@@ -38,7 +38,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{ArgGroup, Parser, ValueEnum};
-use evolver::figures::{draw_archive, draw_k_novelty, ArchivePoint};
+use evolver::figures::{draw_archive, draw_k_novelty, generations_at_share, ArchivePoint, ARCHIVE_SHARES_PCT};
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use shared::cli::{bad_input, OrBadInput};
@@ -474,9 +474,8 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
     if c.points.is_empty() {
         skipped.push("archive figures: the recording has no slab of the search".to_string());
     } else {
-        for pct in [20u32, 40, 60, 80, 100] {
-            // The archive after the first ceil(pct% of G) generations.
-            let upto = (generations * pct).div_ceil(100).max(1);
+        for pct in ARCHIVE_SHARES_PCT {
+            let upto = generations_at_share(generations, pct);
             let file = out.join(format!("archive_{pct:03}pct.png"));
             draw_archive(&file, &spec, &c.points, upto, generations, pct, &title)?;
             figures.push(file.display().to_string());

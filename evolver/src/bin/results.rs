@@ -1,27 +1,39 @@
-//! `results RUN_DIR|FOLDER ... [--out DIR]`: the paper's Table 1 and Fig. 5 from
-//! finished (or stopped) runs. Prints the table (Markdown), and writes into DIR
-//! results.md, results.json (every run and every group) and, per env,
-//! episodes_to_goal_<env>.png (Fig. 5: a box over the runs of each method and
-//! preset that reached the goal, each run as a dot, the paper's mean as a cross).
+//! `results RUN_DIR|FOLDER ... [--out DIR]`: the paper's Table 1, Fig. 5 and Figs. 6-8
+//! from finished (or stopped) runs. Prints the table and the figures' sections
+//! (Markdown), and writes into DIR results.md (the same), results.json (every run,
+//! every group with its median run, every figure and what each archive row shows)
+//! and, per env, episodes_to_goal_<env>.png (Fig. 5: a box over the runs of each
+//! method and preset that reached the goal, each run as a dot, the paper's mean as a
+//! cross) and archive_<env>.png (Figs. 6-8: a row per method and preset, its median
+//! run's archive over the maze after 20/40/60/80/100% of that run's generations).
+//!
+//! The median run of a group (docs/reference.md#median-run): its runs ranked, those
+//! that reached the goal by episodes to it, then those that did not by best goal
+//! distance (worse than any that reached), ties by seed; the middle one, the lower of
+//! the two middle ones for an even count. Its generations are counted up to the goal
+//! or to where it stopped (its limit, or as far as a run still going has gone).
 //!
 //! Exit codes: 2 for bad input (flags, a path that is not a run directory nor holds
-//! any, a run's config.toml or metrics.jsonl missing or malformed), 1 for a failure
-//! while writing the outputs. A metrics.jsonl whose last line is torn (a run killed
-//! while writing it) is read without that line, with a warning.
+//! any, a run's config.toml or metrics.jsonl missing or malformed, a median run's
+//! archive.csv missing or malformed), 1 for a failure while writing the outputs. A
+//! metrics.jsonl whose last line is torn (a run killed while writing it) is read
+//! without that line, with a warning; a last archive.csv row without its newline (a
+//! generation in progress) is left out.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use evolver::figures::draw_episodes_to_goal;
-use evolver::results::{episode_boxes, find_runs, group, markdown, Group, RunOutcome};
+use evolver::figures::{draw_archive_grid, draw_episodes_to_goal};
+use evolver::results::{archive_rows, episode_boxes, figure_sections, find_runs, group, markdown, EnvFigures, Group, RunOutcome};
 use evolver::run_dir::METRICS_FILE;
 use serde::Serialize;
 use shared::env::EnvName;
+use shared::run_dir::{archive_figure, episodes_to_goal_figure, RESULTS_JSON_FILE, RESULTS_MARKDOWN_FILE};
 
 #[derive(Parser, Debug)]
-#[command(name = "results", version, about = "Table 1 and Fig. 5 of the paper from run directories")]
+#[command(name = "results", version, about = "Table 1, Fig. 5 and Figs. 6-8 of the paper from run directories")]
 struct Cli {
     /// Run directories, or folders whose subfolders are run directories (e.g. runs/).
     #[arg(required = true)]
@@ -36,6 +48,7 @@ struct ResultsJson<'a> {
     groups: Vec<&'a Group>,
     runs: &'a [RunOutcome],
     figures: Vec<String>,
+    envs: Vec<EnvFigures>,
 }
 
 fn main() -> ExitCode {
@@ -56,24 +69,33 @@ fn results(cli: &Cli) -> anyhow::Result<()> {
         eprintln!("results: {}: line {line}, the last, is torn (the run stopped while writing it): left out", run.dir.join(METRICS_FILE).display());
     }
     let groups = group(&runs);
-    std::fs::create_dir_all(&cli.out).with_context(|| format!("cannot create {}", cli.out.display()))?;
-    let mut figures = Vec::new();
+    // Every input is read before anything is written: bad input leaves no output.
+    let mut per_env = Vec::new();
     for env in EnvName::ALL {
         let boxes = episode_boxes(&groups, env);
-        if boxes.is_empty() {
-            continue;
+        if !boxes.is_empty() {
+            per_env.push((env, boxes, archive_rows(&groups, env)?));
         }
-        let file = cli.out.join(format!("episodes_to_goal_{env}.png"));
-        let n = boxes.iter().map(|b| b.reached.len() + b.not_reached.len()).sum::<usize>();
-        draw_episodes_to_goal(&file, &boxes, &format!("{env}: {n} run(s), episodes until an episode first reached the goal"))?;
-        figures.push(file.display().to_string());
     }
-    let table = markdown(&groups);
-    print!("{table}");
-    let md = cli.out.join("results.md");
-    std::fs::write(&md, &table).with_context(|| format!("cannot write {}", md.display()))?;
-    let json = ResultsJson { groups: groups.iter().map(|(g, _)| g).collect(), runs: &runs, figures: figures.clone() };
-    let file = cli.out.join("results.json");
+    std::fs::create_dir_all(&cli.out).with_context(|| format!("cannot create {}", cli.out.display()))?;
+    let mut figures = Vec::new();
+    let mut envs = Vec::new();
+    for (env, boxes, rows) in per_env {
+        let episodes_file = cli.out.join(episodes_to_goal_figure(env));
+        let n = boxes.iter().map(|b| b.reached.len() + b.not_reached.len()).sum::<usize>();
+        draw_episodes_to_goal(&episodes_file, &boxes, &format!("{env}: {n} run(s), episodes until an episode first reached the goal"))?;
+        let archive_file = cli.out.join(archive_figure(env));
+        let (drawn, archive_rows): (Vec<_>, Vec<_>) = rows.into_iter().unzip();
+        draw_archive_grid(&archive_file, &drawn, &format!("{env}: the median run of each method and preset; BCs are final torso x, y"))?;
+        figures.extend([&episodes_file, &archive_file].map(|f| f.display().to_string()));
+        envs.push(EnvFigures { env, episodes_to_goal: episodes_file, archive: archive_file, archive_rows });
+    }
+    let text = markdown(&groups) + &figure_sections(&envs);
+    print!("{text}");
+    let md = cli.out.join(RESULTS_MARKDOWN_FILE);
+    std::fs::write(&md, &text).with_context(|| format!("cannot write {}", md.display()))?;
+    let json = ResultsJson { groups: groups.iter().map(|(g, _)| g).collect(), runs: &runs, figures: figures.clone(), envs };
+    let file = cli.out.join(RESULTS_JSON_FILE);
     std::fs::write(&file, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("cannot write {}", file.display()))?;
     for f in figures.iter().chain([&md.display().to_string(), &file.display().to_string()]) {
         eprintln!("wrote {f}");
