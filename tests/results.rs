@@ -139,7 +139,7 @@ fn results_sh_tables_two_runs_as_their_metrics_say_and_refuses_what_is_not_a_run
     // (no learner ran, so all of them the population's colour), more as the run goes on.
     let (w, h, px) = read_png(&archive_figure).unwrap();
     assert_eq!((w, h), archive_grid_size(2));
-    assert_eq!((w, h), (1302, 610));
+    assert_eq!((w, h), (1322, 610));
     let spec = shared::env::EnvName::AntMaze.spec();
     let mut in_panels = 0;
     for row in 0..2 {

@@ -309,7 +309,8 @@ pub struct PixelBox {
 // The archive grid's layout, in pixels: room for the head lines, the row labels,
 // each panel's title above its maze, and the legend.
 const GRID_HEAD_H: i32 = 60;
-const GRID_LABEL_W: i32 = 130;
+// Row labels: the margin and 16 characters of 8 pixels ("1000 generations").
+const GRID_LABEL_W: i32 = 150;
 const GRID_PANEL_SIDE: i32 = 220;
 const GRID_PANEL_GAP: i32 = 14;
 const GRID_TITLE_H: i32 = 16;
@@ -630,7 +631,7 @@ mod tests {
         draw_archive_grid(&path, &rows, "test").unwrap();
         let (w, h, px) = read_png(&path).unwrap();
         assert_eq!((w, h), archive_grid_size(3));
-        assert_eq!((w, h), (1302, 860));
+        assert_eq!((w, h), (1322, 860));
         let count = |r: usize, c: usize, color| pixels_of_within(&px, w, archive_grid_panel(&spec, r, c), color);
         // One BC's dot, from the row that has one in every panel.
         let dot = count(2, 0, POPULATION);
