@@ -74,7 +74,7 @@ fn assert_refused(out: &Output, path: &Path, says: &str) {
 }
 
 #[test]
-fn results_sh_tables_two_runs_as_their_metrics_say_and_refuses_what_is_not_a_run() {
+fn results_sh_tables_and_draws_runs_as_their_own_files_say_and_refuses_what_is_not_a_run() {
     let _serial = serial();
     // Two NS-GA runs make a group with a median to pick.
     let runs = [finished_run("ns-ga", "paper", "3", "2"), finished_run("ns-rl", "authors-code", "4", "3"), finished_run("ns-ga", "paper", "5", "2")];
