@@ -181,6 +181,8 @@ expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)"
   2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$run_dir/logs/evolver.log" >&2 2>/dev/null) \
   >"$run_dir/result.json" &
 evolver_pid=$!
+# A stop that came while the run was starting (before there was an evolver to pass it to).
+if [ "$stopping" = 1 ]; then kill -TERM "$evolver_pid" 2>/dev/null || true; fi
 status=0
 wait "$evolver_pid" || status=$?
 # A signal interrupts `wait`: wait again for the evolver to finish cleanly.

@@ -15,7 +15,8 @@ use evolver::learners::LearnerPool;
 use evolver::search::Search;
 use evolver::pool::SimPool;
 use evolver::run_dir::RunLog;
-use shared::config::{Algo, RunSection};
+use evolver::new_run::{NewRun, DEFAULT_GENERATIONS};
+use shared::config::Algo;
 use shared::env::EnvName;
 use shared::messages::RunState;
 use shared::services::Endpoint;
@@ -164,7 +165,7 @@ struct InitArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Generations at most.
-    #[arg(long, default_value_t = 1000, value_parser = shared::cli::count_u32)]
+    #[arg(long, default_value_t = DEFAULT_GENERATIONS, value_parser = shared::cli::count_u32)]
     generations: u32,
     /// Success when the final distance to the goal is below this.
     #[arg(long, default_value_t = shared::env::DEFAULT_SUCCESS_THRESHOLD, value_parser = shared::cli::positive)]
@@ -205,22 +206,17 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
         Some(hex) => RunId::parse(hex).map_err(|e| shared::cli::bad_input(format!("--run-id: {e}")))?,
         None => RunId::random(),
     };
-    let config = RunConfig::from_preset(
-        RunSection {
-            run_id: run_id.hex(),
-            env: args.env,
-            algo: args.algo,
-            preset: args.preset.name().to_string(),
-            seed: args.seed,
-            generations: args.generations,
-            success_threshold: args.success_threshold,
-            stop_at_goal: !args.no_stop_at_goal,
-            checkpoint_every: 10,
-        },
-        args.preset,
-    );
-    let config = evolver::overrides::apply(&config, &args.overrides)?;
-    config.validate()?;
+    let config = NewRun {
+        env: args.env,
+        algo: args.algo,
+        preset: args.preset,
+        seed: args.seed,
+        generations: args.generations,
+        success_threshold: args.success_threshold,
+        stop_at_goal: !args.no_stop_at_goal,
+        overrides: &args.overrides,
+    }
+    .config(run_id)?;
     let room = [("--sims", args.sims, "transport.max_sims", config.transport.max_sims), ("--learners", args.learners, "transport.max_learners", config.transport.max_learners)];
     for (flag, wanted, key, max) in room {
         if let Some(n) = wanted.filter(|&n| n > max) {

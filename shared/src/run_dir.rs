@@ -31,6 +31,13 @@ pub const PREVIOUS_CHECKPOINT_FILE: &str = "checkpoint.prev.json";
 pub const UNREADABLE_CHECKPOINT_FILE: &str = "checkpoint.unreadable.json";
 /// Each process's log, as launch/run.sh starts them.
 pub const LOGS_DIR: &str = "logs";
+/// In [`LOGS_DIR`]: what launch/run.sh printed, when launch/experiment.sh started it.
+pub const LAUNCH_LOG_FILE: &str = "run.sh.log";
+/// The lock (flock, holding its pid) of the `experiment` process that runs this run
+/// as a cell of a grid: no two experiments on one grid run the same cell. It is held
+/// exclusively for the cell's whole run; readers that only look take it shared, for
+/// an instant.
+pub const EXPERIMENT_LOCK_FILE: &str = "experiment.lock";
 
 /// The common part of a checkpoint (checkpoint.json): where the run stands. The
 /// evolver's checkpoint adds the archive, the RNG and the search method's own state
@@ -54,6 +61,14 @@ pub struct Progress {
     /// Lines of metrics.jsonl and rows of archive.csv that belong to the generations before `generation`.
     pub metrics_lines: usize,
     pub archive_rows: usize,
+}
+
+impl Progress {
+    /// Whether the run has ended: it reached the goal (and `run.stop_at_goal` stops
+    /// it there) or it has run its `run.generations`. A run that has not can be resumed.
+    pub fn finished(&self, run: &crate::config::RunSection) -> bool {
+        (self.reached && run.stop_at_goal) || self.generation >= run.generations
+    }
 }
 
 /// One generation's line in metrics.jsonl: what every method reports, then the
@@ -201,6 +216,41 @@ mod tests {
         assert_eq!(any.episodes, 240);
         assert_eq!(any.method_fields::<RlMetrics>().unwrap(), m.method);
         assert!(any.method_fields::<EsMetrics>().is_err(), "an RL line is no ES line");
+    }
+
+    #[test]
+    fn a_run_is_finished_at_the_goal_or_its_last_generation() {
+        let cfg = crate::config::RunConfig::from_preset(
+            crate::config::RunSection {
+                run_id: "0000abcd".into(),
+                env: crate::env::EnvName::AntMaze,
+                algo: Algo::NsGa,
+                preset: String::new(),
+                seed: 1,
+                generations: 3,
+                success_threshold: 5.0,
+                stop_at_goal: true,
+                checkpoint_every: 10,
+            },
+            crate::config::Preset::Paper,
+        );
+        let at = |generation, reached| Progress {
+            generation,
+            next_policy_id: 0,
+            next_sim_job: 0,
+            next_learn_job: 0,
+            episodes: 0,
+            env_steps: 0,
+            best_goal_distance: f64::INFINITY,
+            reached,
+            wall_s: 0.0,
+            metrics_lines: generation as usize,
+            archive_rows: 0,
+        };
+        let mut run = cfg.run;
+        assert!(!at(2, false).finished(&run) && at(3, false).finished(&run) && at(1, true).finished(&run));
+        run.stop_at_goal = false;
+        assert!(!at(1, true).finished(&run) && at(3, true).finished(&run));
     }
 
     #[test]
