@@ -20,7 +20,8 @@ usage: launch/experiment.sh --envs E1,E2 --algos A1,A2 [--presets P1,P2] --seeds
 --shard I/N       only every N-th cell, starting at cell I (I from 0 to N-1): N
                   machines share one grid; with a Slurm array --array=0-$((N-1)),
                   pass --shard "$SLURM_ARRAY_TASK_ID/N"
---set KEY=VALUE   a config field of every cell (repeatable), as launch/run.sh's
+--set KEY=VALUE   a config field of every cell (repeatable), as launch/run.sh's; a
+                  method's own section ([rl] [ddpg] [es] [lc]) goes to its cells only
 --no-record       cells do not write recording.mcap
 --dry-run         list the cells and their state (to do, running, stopped at
                   generation g, reached the goal, budget spent); run nothing

@@ -240,7 +240,7 @@ fn dry_runs_list_each_cells_state_and_bad_input_is_refused_before_anything_start
         (&format!("{base} --sims 1000"), "more than a run has room for"),
         (&format!("{base} --generations 0"), "--generations"),
         (&format!("{base} --set ga.populaton=10"), "unknown key \"populaton\""),
-        (&format!("{base} --set es.sigma=0.1"), "holds settings of ns-es only"),
+        (&format!("{base} --set es.sigma=0.1"), "no cell of the grid is ns-es"),
         ("--algos ns-ga --seeds 1", "--envs"),
     ] {
         let out = g.command(&args.split_whitespace().collect::<Vec<_>>()).output().unwrap();

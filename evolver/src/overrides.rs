@@ -19,6 +19,12 @@ pub fn apply(config: &RunConfig, assignments: &[String]) -> anyhow::Result<RunCo
     Ok(config)
 }
 
+/// The method whose own section an assignment (`es.sigma=0.1`) or key names, if any.
+pub fn owner_of(assignment: &str) -> Option<Algo> {
+    let section = assignment.split(['.', '=']).next().unwrap_or_default().trim();
+    Algo::ALL.into_iter().find(|a| a.own_sections().contains(&section))
+}
+
 fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> {
     let (path, raw) = assignment
         .split_once('=')
@@ -29,7 +35,7 @@ fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> 
     }
     let section = path.split('.').next().unwrap_or_default();
     let algo = config.run.algo;
-    if let Some(owner) = Algo::ALL.into_iter().find(|a| a.own_sections().contains(&section)).filter(|&owner| !algo.may_set_sections_of(owner)) {
+    if let Some(owner) = owner_of(path).filter(|&owner| !algo.may_set_sections_of(owner)) {
         return Err(bad_input(format!("--set {path}: [{section}] holds settings of {owner} only, and this run is {algo}")));
     }
     let mut value = parse_value(raw);

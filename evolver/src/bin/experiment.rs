@@ -53,7 +53,7 @@ fn experiment(args: &ExperimentArgs) -> anyhow::Result<ExitCode> {
         }
         let dir = runs.join(c.name());
         let state = cell::look(&dir, &config);
-        planned.push(Planned { cell: *c, dir, config, state });
+        planned.push(Planned { cell: *c, dir, overrides: grid.overrides_for(c.algo), config, state });
     }
     let refused: Vec<&Planned> = planned.iter().filter(|p| matches!(p.state, CellState::Refused(_))).collect();
     let of_shard = if shard == Shard::WHOLE { String::new() } else { format!(" (shard {shard} of a grid of {})", all.len()) };
@@ -84,7 +84,7 @@ fn experiment(args: &ExperimentArgs) -> anyhow::Result<ExitCode> {
         Some(path) => path.clone(),
         None => beside_exe(&["..", "..", "launch", "run.sh"])?,
     };
-    let settings = Settings { parallel: args.parallel, sims, record: !args.no_record, overrides: grid.overrides.clone(), run_sh };
+    let settings = Settings { parallel: args.parallel, sims, record: !args.no_record, run_sh };
     say(&format!("grid {}{of_shard}", runs.display()));
     let ending = runner::run(planned, &settings)?;
 

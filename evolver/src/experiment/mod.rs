@@ -28,6 +28,7 @@ use shared::env::EnvName;
 use shared::transport::RunId;
 
 use crate::new_run::{NewRun, DEFAULT_GENERATIONS};
+use crate::overrides;
 
 /// The folder under `--out` that holds the cells' run directories.
 pub const RUNS_DIR: &str = "runs";
@@ -69,7 +70,8 @@ pub struct ExperimentArgs {
     /// Run only shard I of N (I from 0 to N-1): the cells whose number is I modulo N.
     #[arg(long, value_name = "I/N")]
     pub shard: Option<Shard>,
-    /// Any config.toml field of every cell, e.g. --set ga.population=20 (repeatable).
+    /// A config.toml field of every cell, e.g. --set ga.population=20 (repeatable); a
+    /// method's own section ([rl], [ddpg], [es], [lc]) goes to that method's cells only.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Cells do not record their slabs (launch/run.sh --no-record).
@@ -176,14 +178,27 @@ impl Grid {
         if let Some(w) = seeds.windows(2).find(|w| w[0] == w[1]) {
             return Err(bad_input(format!("--seeds: {} is given twice", w[0])));
         }
+        let algos = canonical("--algos", args.algos.clone(), &Algo::ALL)?;
+        // A method's own section goes to that method's cells only, but to some cell.
+        for o in &args.overrides {
+            if let Some(owner) = overrides::owner_of(o).filter(|&owner| !algos.iter().any(|a| a.may_set_sections_of(owner))) {
+                return Err(bad_input(format!("--set {o}: it is a setting of {owner} only, and no cell of the grid is {owner}")));
+            }
+        }
         Ok(Grid {
             envs: canonical("--envs", args.envs.clone(), &EnvName::ALL)?,
-            algos: canonical("--algos", args.algos.clone(), &Algo::ALL)?,
+            algos,
             presets: canonical("--presets", args.presets.clone(), &Preset::ALL)?,
             seeds,
             generations: args.generations,
             overrides: args.overrides.clone(),
         })
+    }
+
+    /// The `--set` assignments a cell of `algo` takes: all but those of another
+    /// method's own section ([`Algo::own_sections`]).
+    pub fn overrides_for(&self, algo: Algo) -> Vec<String> {
+        self.overrides.iter().filter(|o| overrides::owner_of(o).is_none_or(|owner| algo.may_set_sections_of(owner))).cloned().collect()
     }
 
     /// Every cell, numbered in the grid's order (see the module's documentation).
@@ -204,7 +219,7 @@ impl Grid {
     /// The config.toml `launch/run.sh` makes for `cell` (any run id): bad `--set`
     /// values are refused here, naming the cell, before anything starts.
     pub fn config(&self, cell: &Cell) -> anyhow::Result<RunConfig> {
-        NewRun::launched(cell.env, cell.algo, cell.preset, cell.seed, self.generations, &self.overrides)
+        NewRun::launched(cell.env, cell.algo, cell.preset, cell.seed, self.generations, &self.overrides_for(cell.algo))
             .config(RunId(0))
             .map_err(|e| bad_input(format!("cell {}: {e:#}", cell.name())))
     }
@@ -307,5 +322,15 @@ mod tests {
         let e = g.config(&g.cells()[1]).unwrap_err();
         assert!(shared::cli::is_bad_input(&e), "{e:#}");
         assert_eq!(e.to_string(), "cell ant-maze-ns-rl-paper-s4: rl.k = 10 cannot exceed ga.population = 8", "NS-GA takes it, NS-RL does not");
+
+        // A method's own section reaches its cells only (NS-RL's reaches NS-GA, its ablation).
+        let g = grid("--envs ant-maze --algos ns-ga,ns-lc --seeds 1 --out x --set lc.population=12 --set rl.k=4 --set ga.population=20").unwrap();
+        let [ga, lc] = [0, 1].map(|i| g.config(&g.cells()[i]).unwrap());
+        assert_eq!((ga.lc, ga.rl.k, ga.ga.population), (None, 4, 20));
+        assert_eq!((lc.lc.unwrap().population, lc.ga.population), (12, 20));
+        assert_eq!(g.overrides_for(Algo::NsGa), ["rl.k=4", "ga.population=20"]);
+        let e = grid("--envs ant-maze --algos ns-ga,ns-lc --seeds 1 --out x --set es.sigma=0.1").unwrap_err();
+        assert!(shared::cli::is_bad_input(&e), "{e:#}");
+        assert_eq!(e.to_string(), "--set es.sigma=0.1: it is a setting of ns-es only, and no cell of the grid is ns-es");
     }
 }

@@ -31,8 +31,6 @@ pub struct Settings {
     /// Sims per cell.
     pub sims: usize,
     pub record: bool,
-    /// The grid's `--set` assignments, given to each new cell.
-    pub overrides: Vec<String>,
     /// launch/run.sh.
     pub run_sh: PathBuf,
 }
@@ -42,6 +40,8 @@ pub struct Settings {
 pub struct Planned {
     pub cell: Cell,
     pub dir: PathBuf,
+    /// The `--set` assignments that make it, given to run.sh for a new run.
+    pub overrides: Vec<String>,
     pub config: RunConfig,
     pub state: CellState,
 }
@@ -148,7 +148,7 @@ impl Runner<'_> {
             left += f64::from(p.config.run.generations.saturating_sub(generations)) * per_gen;
         }
         if left == 0.0 {
-            return "nothing left".into();
+            return "no cell left to run".into();
         }
         if rate <= 0.0 || !rate.is_finite() {
             return "ETA once a generation has run".into();
@@ -200,7 +200,7 @@ impl Runner<'_> {
                 command.arg(c.env.as_str()).args(["--algo", c.algo.as_str(), "--preset", c.preset.name()]);
                 command.args(["--seed", &c.seed.to_string(), "--generations", &self.cells[index].config.run.generations.to_string()]);
                 command.arg("--run-dir").arg(&dir);
-                for o in &self.settings.overrides {
+                for o in &self.cells[index].overrides {
                     command.args(["--set", o]);
                 }
                 "new".to_string()
