@@ -187,6 +187,8 @@ expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)"
   2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$(log_of evolver)" >&2 2>/dev/null) \
   >"$run_dir/result.json" &
 evolver_pid=$!
+# A stop that came while the run was starting (before there was an evolver to pass it to).
+if [ "$stopping" = 1 ]; then kill -TERM "$evolver_pid" 2>/dev/null || true; fi
 # Wait for the evolver. A sim of ours that fails on its own (an exit status below
 # 128: a config it refuses, a library that does not load) is said with its log's last
 # line; once every sim started here has failed so and none is left, nothing can be
