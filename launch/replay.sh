@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Use a run's recording (RUN_DIR/recording.mcap, written by the recorder that
-# launch/run.sh starts): report on it, train a learner from it, or publish it into
-# a live run. The work is done by target/release/replay and learn-offline.
+# launch/run.sh starts): report on it, show it in Foxglove, train a learner from it,
+# or publish it into a live run. The work is done by target/release/replay,
+# sim-pool (scene) and learn-offline.
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -13,8 +14,9 @@ usage: launch/replay.sh RECORDING MODE [options]
 
 RECORDING              an nsrl recording, e.g. runs/RUN/recording.mcap (one a killed
                        recorder left is read up to its last finished chunk); for
-                       --report also a run directory: all its recordings as one run
-                       (a resumed run has recording.mcap, recording-1.mcap, ...)
+                       --report and --foxglove also a run directory: all its
+                       recordings as one run (a resumed run has recording.mcap,
+                       recording-1.mcap, ...)
 
 modes:
   --report [--out DIR]   print a summary (episodes, generations, best goal distance,
@@ -25,6 +27,16 @@ modes:
                          metrics.jsonl. DIR defaults to a `report` folder beside
                          RECORDING (inside a run directory); report.json there holds
                          the summary.
+  --foxglove OUT.mcap [--preview PNG]
+                         write the run as a Foxglove scene that the Foxglove app opens
+                         with no extension (Foxglove's own schemas): the maze, every
+                         episode's torso path coloured by origin (blue population, red
+                         improved by RL), each generation's best episode as the whole
+                         ant (MuJoCo's forward kinematics of the recorded qpos), and
+                         the generation summaries for Plot panels. Generation g plays
+                         from g x 60 s, its best episode in real time. Open OUT.mcap
+                         in Foxglove with docs/foxglove-layout.json. --preview also
+                         draws a top-down PNG of the last generation from OUT.mcap.
   --to-learner [...]     train NS-RL's DDPG learner from the recorded episodes and
                          improve policies towards a goal; prints JSON lines. Options:
                          --goal X,Y --policies N --steps M --preset P --max-episodes N
@@ -52,15 +64,29 @@ die() { printf 'replay.sh: %s (see launch/replay.sh --help)\n' "$*" >&2; exit 2;
 case "$1" in -h|--help) usage; exit 0 ;; esac
 recording=$1; shift
 case "$recording" in -*) die "the first argument must be the recording, got '$recording'" ;; esac
-# A run directory stands for all its recordings (--report reads them as one run).
-[ -f "$recording" ] || { [ -d "$recording" ] && [ "${1:-}" = --report ]; } || die "no recording at '$recording' (a run directory is taken by --report only)"
-[ $# -ge 1 ] || die "say what to do: --report, --to-learner, --republish, --check or --export"
+# A run directory stands for all its recordings (--report and --foxglove read them as one run).
+[ -f "$recording" ] || { [ -d "$recording" ] && { [ "${1:-}" = --report ] || [ "${1:-}" = --foxglove ]; }; } \
+  || die "no recording at '$recording' (a run directory is taken by --report and --foxglove only)"
+[ $# -ge 1 ] || die "say what to do: --report, --foxglove, --to-learner, --republish, --check or --export"
 
 need() {
   [ -x "$bin/$1" ] || die "$bin/$1 is not built: run launch/setup.sh (or cargo build --release --workspace --bins)"
 }
 
 case "$1" in
+  --foxglove)
+    shift
+    [ $# -ge 1 ] && [ -n "$1" ] && case "$1" in -*) false ;; esac || die "--foxglove needs the scene file to write, e.g. --foxglove run.mcap"
+    out=$1; shift
+    preview=()
+    while [ $# -gt 0 ]; do
+      case "$1" in
+        --preview) [ $# -ge 2 ] || die "--preview needs a PNG file"; preview=(--preview "$2"); shift 2 ;;
+        *) die "unknown option '$1' for --foxglove (it takes --preview PNG)" ;;
+      esac
+    done
+    need sim-pool
+    exec "$bin/sim-pool" scene --recording "$recording" --out "$out" "${preview[@]}" ;;
   --to-learner)
     shift
     need learn-offline
@@ -69,5 +95,5 @@ case "$1" in
     need replay
     exec "$bin/replay" "$recording" "$@" ;;
   -h|--help) usage; exit 0 ;;
-  *) die "unknown mode '$1'; valid modes: --report, --to-learner, --republish, --check, --export" ;;
+  *) die "unknown mode '$1'; valid modes: --report, --foxglove, --to-learner, --republish, --check, --export" ;;
 esac

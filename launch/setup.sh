@@ -114,3 +114,4 @@ if [ "${NSRL_SKIP_BUILD:-0}" != 1 ]; then
   say "building release binaries"
   (cd "$root" && cargo build --release --workspace --bins --quiet) || die "cargo build failed (see above)"
 fi
+"$root/launch/setup-python.sh" "$root/launch/requirements-foxglove.txt" "$deps/py-foxglove"

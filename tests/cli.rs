@@ -87,7 +87,7 @@ fn help_lists_commands() {
     let out = sim_pool(&["--help"]);
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    for cmd in ["mjcf", "rollout", "bench"] {
+    for cmd in ["mjcf", "rollout", "bench", "scene"] {
         assert!(text.contains(cmd), "{text}");
     }
 }

@@ -7,6 +7,7 @@
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
 //! - [`sequence`]: loss counting from per-publisher sequence numbers.
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
+//! - [`run_episodes`]: which of a run's recorded episodes the run counted.
 //! - [`validate`]: checks of every message where it enters a process.
 //! - [`run_dir`]: the run directory's contract: its files and the metrics line.
 //! - [`json_float`]: floats that survive JSON (checkpoints).
@@ -22,6 +23,7 @@ pub mod json_float;
 pub mod messages;
 pub mod policy;
 pub mod recording;
+pub mod run_episodes;
 pub mod run_dir;
 pub mod sequence;
 pub mod services;

@@ -9,10 +9,10 @@ use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
 use shared::cli::bad_input;
 use shared::config::RunConfig;
 use shared::policy::Policy;
-use sim_pool::{bench, mjcf, rollout, worker};
+use sim_pool::{bench, mjcf, rollout, scene, worker};
 
 #[derive(Parser)]
-#[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark.")]
+#[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark, show a run in Foxglove.")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -31,6 +31,25 @@ enum Command {
     Bench(BenchArgs),
     /// Join a run as one simulator process and evaluate the jobs it is given.
     Serve(ServeArgs),
+    /// Write a run's recordings as a Foxglove scene (MCAP, Foxglove's own schemas):
+    /// the maze, every episode's torso path, each generation's best episode as the
+    /// whole ant, the generation summaries. Prints a JSON line of what it wrote.
+    Scene(SceneArgs),
+}
+
+#[derive(Args)]
+struct SceneArgs {
+    /// A run directory (all its recordings, oldest first: a resumed run has one per
+    /// start) or one recording file; repeat to give a run's files in order.
+    #[arg(long, value_name = "RUN_DIR|FILE", required = true)]
+    recording: Vec<PathBuf>,
+    /// The scene file to write (replaced if it exists).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Also draw a top-down PNG preview from the written scene's messages: the maze,
+    /// the last generation's paths and its best episode's ant at its last step.
+    #[arg(long, value_name = "PNG")]
+    preview: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -138,6 +157,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
             let exit = worker.serve()?;
             eprintln!("sim {sim_id}: {exit:?}, {} job(s) refused", worker.refused_jobs());
+        }
+        Command::Scene(args) => {
+            if let Some(png) = &args.preview {
+                let dir = png.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+                if !dir.is_dir() {
+                    return Err(bad_input(format!("--preview {}: no directory {}", png.display(), dir.display())));
+                }
+            }
+            let files = scene::recording_files(&args.recording)?;
+            let summary = scene::export(&files, &args.out)?;
+            eprintln!(
+                "scene: {}: {} generation(s), {} path(s) ({} population, {} improved), {} best episode(s) as the ant",
+                summary.out, summary.generations, summary.episodes, summary.population_paths, summary.improved_paths, summary.best_episodes
+            );
+            print_line(&summary)?;
+            if let Some(png) = &args.preview {
+                print_line(&scene::preview::draw(&args.out, png)?)?;
+            }
         }
         Command::Bench(args) if args.local => {
             let env = args.env.first().copied().unwrap_or(EnvName::AntMaze);

@@ -57,6 +57,8 @@ pub fn block_name(row: usize, col: usize) -> String {
 }
 
 pub const TORSO_BODY: &str = "torso";
+/// The floor plane's geom.
+pub const FLOOR_GEOM: &str = "floor";
 
 fn vec3(v: [f64; 3]) -> String {
     format!("{} {} {}", v[0], v[1], v[2])
@@ -82,7 +84,7 @@ pub fn model_xml(spec: &EnvSpec) -> String {
     let _ = writeln!(w, r#"    <light directional="true" diffuse="0.8 0.8 0.8" pos="0 0 100" dir="0 0 -1"/>"#);
     let _ = writeln!(
         w,
-        r#"    <geom name="floor" type="plane" conaffinity="1" pos="0 0 0" size="{FLOOR_HALF_SIZE} {FLOOR_HALF_SIZE} {FLOOR_HALF_SIZE}" rgba="0.8 0.9 0.8 1"/>"#
+        r#"    <geom name="{FLOOR_GEOM}" type="plane" conaffinity="1" pos="0 0 0" size="{FLOOR_HALF_SIZE} {FLOOR_HALF_SIZE} {FLOOR_HALF_SIZE}" rgba="0.8 0.9 0.8 1"/>"#
     );
     write_ant(w, spec.torso_start_z());
     write_maze(w, spec);

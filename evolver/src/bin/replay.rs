@@ -29,7 +29,7 @@
 //! directory that is not one or whose run cannot take the recording), 1 for a failure
 //! while running (writing the outputs, the live run's transport).
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -47,6 +47,7 @@ use shared::env::EnvName;
 use shared::messages::{Heartbeat, Role};
 use shared::recording::{self, Channel, Entry, PopulationRecordHeader, Recording, RunInfo};
 use shared::run_dir::{AnyGenerationMetrics, RlMetrics};
+use shared::run_episodes::{self, RunEpisode};
 use shared::services::{send, send_in_place, wake, Endpoint, Wake};
 use shared::slab::{env_from_code, replay_stream_id, JobKind, TrajectorySlab};
 use shared::transport;
@@ -306,17 +307,6 @@ struct Contents {
     max_generation: Option<u32>,
 }
 
-/// The generation of a recording's first slab of the search, if it has one.
-fn first_search_generation(rec: &Recording) -> anyhow::Result<Option<u32>> {
-    for entry in rec.slabs() {
-        let h = entry.or_bad_input()?.slab.header;
-        if matches!(JobKind::from_u32(h.job_kind), Some(JobKind::Population | JobKind::Improved)) {
-            return Ok(Some(h.generation));
-        }
-    }
-    Ok(None)
-}
-
 /// One episode of the search as recorded.
 struct SearchEpisode {
     job_id: u64,
@@ -325,32 +315,31 @@ struct SearchEpisode {
     success: bool,
 }
 
+impl RunEpisode for SearchEpisode {
+    fn job_id(&self) -> u64 {
+        self.job_id
+    }
+    fn generation(&self) -> u32 {
+        self.point.generation
+    }
+}
+
 /// Reads a run's recordings in order, each job's episode once, as the evolver
-/// counted them: a job re-issued to a second sim was recorded twice, and a resumed
-/// run re-runs the generation it was stopped in (each later file replaces the
-/// earlier ones' episodes from its first generation on).
+/// counted them (`shared::run_episodes`).
 fn read_contents(recs: &[Recording]) -> anyhow::Result<Contents> {
     let mut c = Contents { info: recs.first().and_then(Recording::run_info), ..Contents::default() };
     c.env = c.info.as_ref().and_then(|i| i.env.parse::<EnvName>().ok());
-    let mut search: Vec<SearchEpisode> = Vec::new();
-    for (i, rec) in recs.iter().enumerate() {
-        if i > 0 {
-            if let Some(from) = first_search_generation(rec)? {
-                search.retain(|e| e.point.generation < from);
-            }
-        }
+    let mut per_recording = Vec::with_capacity(recs.len());
+    for rec in recs {
+        let mut search = Vec::new();
         read_into(rec, &mut c, &mut search)?;
+        per_recording.push(search);
     }
-    let mut seen = HashSet::new();
-    search.retain(|e| seen.insert(e.job_id));
     // A generation a resumed run ran again has its summary in two recordings: the later counts.
     c.summaries = c.k_novelty.len() as u64;
-    if let Some(&last_summary) = c.k_novelty.keys().next_back() {
-        let before = search.len();
-        search.retain(|e| e.point.generation <= last_summary);
-        c.unfinished_episodes = (before - search.len()) as u64;
-    }
-    for (n, SearchEpisode { point, episode: mut ep, success, .. }) in search.into_iter().enumerate() {
+    let counted = run_episodes::counted(per_recording, c.k_novelty.keys().next_back().copied());
+    c.unfinished_episodes = counted.unfinished;
+    for (n, SearchEpisode { point, episode: mut ep, success, .. }) in counted.episodes.into_iter().enumerate() {
         ep.episode = n as u64 + 1;
         if point.improved {
             c.improved_episodes += 1;
@@ -374,21 +363,20 @@ fn read_into(rec: &Recording, c: &mut Contents, search: &mut Vec<SearchEpisode>)
         match entry.or_bad_input()? {
             Entry::Slab(s) => {
                 let h = s.slab.header;
-                let kind = JobKind::from_u32(h.job_kind);
-                if !matches!(kind, Some(JobKind::Population | JobKind::Improved)) {
+                let Some(kind) = run_episodes::search_kind(h.job_kind) else {
                     c.other_slabs += 1;
                     continue;
-                }
+                };
                 if c.env.is_none() {
                     c.env = env_from_code(h.env);
                 }
-                let improved = kind == Some(JobKind::Improved);
+                let improved = kind == JobKind::Improved;
                 let point = ArchivePoint { xy: [h.final_bc[0] as f64, h.final_bc[1] as f64], generation: h.generation, improved };
                 let ep = Episode {
                     episode: 0,
                     generation: h.generation,
                     policy_id: h.policy_id,
-                    kind: kind.map_or("unknown", JobKind::name),
+                    kind: kind.name(),
                     goal_distance: h.goal_distance,
                     bc: h.final_bc,
                 };
