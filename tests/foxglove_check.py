@@ -93,7 +93,7 @@ def check(args):
     model = mujoco.MjModel.from_xml_path(str(args.mjcf))
     data = mujoco.MjData(model)
     torso = model.body("torso").id
-    in_ant = [model.body_rootid[b] == torso for b in range(model.nbody)]
+    in_ant = [bool(model.body_rootid[b] == torso) for b in range(model.nbody)]
     body_name = [model.body(b).name for b in range(model.nbody)]
 
     report = {"channels": {t: list(c) for t, c in channels.items()}, "decode_disagreements": disagreements, "metadata": scene_meta}
@@ -194,7 +194,7 @@ def check(args):
     report["fk_max_error"] = fk_error
     report["block_start_error"] = block_start_error
     report["bodies"] = model.nbody - 1
-    report["ant_bodies"] = sum(in_ant)
+    report["ant_bodies"] = int(sum(in_ant))
 
     # Generation summaries: the metrics.jsonl lines, at their generation's slot.
     metrics = [json.loads(line) for line in args.metrics.read_text().splitlines() if line.strip()]
@@ -227,7 +227,8 @@ def main():
     p.add_argument("--mjcf", type=pathlib.Path, required=True)
     p.add_argument("--metrics", type=pathlib.Path, required=True)
     p.add_argument("--layout", type=pathlib.Path, required=True)
-    print(json.dumps(check(p.parse_args())))
+    # numpy scalars as plain numbers.
+    print(json.dumps(check(p.parse_args()), default=lambda o: o.item()))
 
 
 if __name__ == "__main__":
