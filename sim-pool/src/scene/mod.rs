@@ -13,7 +13,8 @@
 //! Playback time ([`slot_start`]): generation g's slot starts at g x [`GENERATION_SECONDS`]
 //! s; its paths and summary are logged there, and its best episode plays in real
 //! time from there, step t at t x 0.1 s (the env's control period), so the ant stands
-//! at its last pose for the rest of the slot. Paths live for one slot.
+//! at its last pose for the rest of the slot. Paths live for one slot. Messages are
+//! written in log-time order.
 //!
 //! Episodes are the ones the run counted (`shared::run_episodes`): a run directory's
 //! recordings are read oldest first as one run.

@@ -17,7 +17,7 @@ use plotters::style::Color as _;
 use serde::Serialize;
 
 use super::geometry::{add, rotate};
-use super::{ANT_TOPIC, GENERATION_SECONDS, MAZE_TOPIC, PATHS_TOPIC, TRANSFORMS_TOPIC};
+use super::{ANT_TOPIC, MAZE_TOPIC, PATHS_TOPIC, TRANSFORMS_TOPIC};
 use crate::mjcf::FLOOR_GEOM;
 
 /// Pixels of the longer side of the maze; the image adds a margin.
@@ -151,33 +151,30 @@ where
     T::decode(data).with_context(|| format!("cannot decode a {topic} message"))
 }
 
+/// Reads the scene in file order, which `export` writes in log-time order: the
+/// last paths message is the last generation's, and the frames' poses once every
+/// transform is read are those at the end of its best episode.
 fn pick(bytes: &[u8]) -> anyhow::Result<Picked> {
     let mut maze = None;
     let mut ant = None;
     let mut paths: Option<(u64, SceneUpdate)> = None;
-    let mut tf: Vec<(u64, Vec<u8>)> = Vec::new();
+    let mut frames = BTreeMap::new();
+    let mut ant_at = None;
     for m in mcap::MessageStream::new(bytes)? {
         let m = m?;
         match m.channel.topic.as_str() {
             MAZE_TOPIC => maze = Some(decode::<SceneUpdate>(&m.data, MAZE_TOPIC)?),
             ANT_TOPIC => ant = Some(decode::<SceneUpdate>(&m.data, ANT_TOPIC)?),
-            PATHS_TOPIC if paths.as_ref().is_none_or(|(t, _)| m.log_time >= *t) => paths = Some((m.log_time, decode(&m.data, PATHS_TOPIC)?)),
-            TRANSFORMS_TOPIC => tf.push((m.log_time, m.data.into_owned())),
+            PATHS_TOPIC => paths = Some((m.log_time, decode(&m.data, PATHS_TOPIC)?)),
+            TRANSFORMS_TOPIC => {
+                for f in decode::<FrameTransforms>(&m.data, TRANSFORMS_TOPIC)?.transforms {
+                    let place = Placement::from_pose(Some(&Pose { position: f.translation, orientation: f.rotation }));
+                    frames.insert(f.child_frame_id, place);
+                }
+                ant_at = Some(m.log_time);
+            }
             _ => {}
         }
-    }
-    // The moment shown: the end of the last generation's best episode (the last
-    // transforms inside its slot), else wherever the transforms end.
-    let slot_end = paths.as_ref().map(|(t, _)| t + GENERATION_SECONDS * 1_000_000_000);
-    tf.sort_by_key(|(t, _)| *t);
-    let mut frames = BTreeMap::new();
-    let mut ant_at = None;
-    for (t, data) in tf.iter().filter(|(t, _)| slot_end.is_none_or(|end| *t < end)) {
-        for f in decode::<FrameTransforms>(data, TRANSFORMS_TOPIC)?.transforms {
-            let place = Placement::from_pose(Some(&Pose { position: f.translation, orientation: f.rotation }));
-            frames.insert(f.child_frame_id, place);
-        }
-        ant_at = Some(*t);
     }
     Ok(Picked {
         maze: maze.context("the scene has no maze")?,
@@ -195,8 +192,11 @@ fn rgba(c: Color) -> RGBAColor {
 
 /// Draws the preview of the scene file `scene` into `png`.
 pub fn draw(scene: &Path, png: &Path) -> anyhow::Result<PreviewSummary> {
-    let bytes = std::fs::read(scene).with_context(|| format!("cannot read {}", scene.display()))?;
-    let picked = pick(&bytes)?;
+    let file = File::open(scene).with_context(|| format!("cannot open {}", scene.display()))?;
+    // SAFETY: a read-only map of a file this process has just written and closed;
+    // nothing in nsrl changes a scene file while it is read.
+    let bytes = unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot read {}", scene.display()))?;
+    let picked = pick(&bytes).with_context(|| format!("{}", scene.display()))?;
     let frame_of = |e: &SceneEntity| if e.frame_locked { picked.frames.get(&e.frame_id).copied() } else { Some(Placement::IDENTITY) };
     // Layers, each drawn low to high: the maze, the paths (the best one last), the ant.
     let mut maze = Vec::new();
