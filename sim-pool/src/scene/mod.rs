@@ -165,14 +165,17 @@ struct Run {
 /// Reads every recording once for the episodes' paths and the summaries.
 fn read_run(files: &[PathBuf]) -> anyhow::Result<Run> {
     let recs = files.iter().map(|f| Recording::open(f).or_bad_input()).collect::<anyhow::Result<Vec<_>>>()?;
-    let info = recs.iter().find_map(Recording::run_info);
+    let mut first: Option<(RunInfo, &str)> = None;
     for rec in &recs {
-        if let (Some(a), Some(b)) = (&info, rec.run_info()) {
-            if a.run_id != b.run_id {
-                return Err(bad_input(format!("{} is of run {}, {} of run {}: one run's recordings at a time", files[0].display(), a.run_id, rec.path(), b.run_id)));
+        match (&first, rec.run_info()) {
+            (None, Some(b)) => first = Some((b, rec.path())),
+            (Some((a, path)), Some(b)) if a.run_id != b.run_id => {
+                return Err(bad_input(format!("{path} is of run {}, {} of run {}: one run's recordings at a time", a.run_id, rec.path(), b.run_id)));
             }
+            _ => {}
         }
     }
+    let info = first.map(|(info, _)| info);
     let mut env: Option<EnvName> = info.as_ref().and_then(|i| i.env.parse().ok());
     let mut per_recording = Vec::with_capacity(recs.len());
     let mut summaries = BTreeMap::new();
@@ -385,7 +388,8 @@ fn write_scene<W: Write + Seek>(run: &Run, w: W) -> anyhow::Result<ExportSummary
     let all_bodies = vec![true; names.len()];
     let ant_bodies = k.ant_bodies();
 
-    let opts = mcap::WriteOptions::new().compression(Some(COMPRESSION));
+    // On the writing thread: mcap's default starts a compression worker per core.
+    let opts = mcap::WriteOptions::new().compression(Some(COMPRESSION)).compression_threads(0);
     let mut out = SceneWriter { mcap: opts.create(w)?, channels: BTreeMap::new(), sequence: 0 };
     let mut metadata = BTreeMap::from([
         ("env".to_string(), run.spec.name.to_string()),
@@ -506,7 +510,13 @@ mod tests {
 
     /// (job id, generation, kind, goal distance) of each slab; the summaries' generations.
     fn write_recording(path: &Path, template: &TrajectorySlab, slabs: &[(u64, u32, JobKind, f32)], summaries: &[u32]) {
-        let info = RunInfo { run_id: "0000abcd".into(), env: "ant-maze".into(), algo: "ns-rl".into(), preset: "paper".into(), seed: 1, generations: 3, config_toml: None };
+        write_run_recording(path, RUN_ID, template, slabs, summaries)
+    }
+
+    const RUN_ID: &str = "0000abcd";
+
+    fn write_run_recording(path: &Path, run_id: &str, template: &TrajectorySlab, slabs: &[(u64, u32, JobKind, f32)], summaries: &[u32]) {
+        let info = RunInfo { run_id: run_id.into(), env: "ant-maze".into(), algo: "ns-rl".into(), preset: "paper".into(), seed: 1, generations: 3, config_toml: None };
         let mut w = RecordingWriter::create(path, &info, WriterOptions::default()).unwrap();
         for &(job_id, generation, kind, goal_distance) in slabs {
             let mut s = Box::new(*template);
@@ -597,5 +607,11 @@ mod tests {
             let e = export(std::slice::from_ref(&rec), &out).unwrap_err();
             assert!(shared::cli::is_bad_input(&e), "{e}");
         }
+        // Another run's recording beside it.
+        let other = dir.path().join("other.mcap");
+        write_run_recording(&other, "0000beef", &episode(), &[(0, 0, JobKind::Population, 1.0)], &[0]);
+        let e = export(&[rec, other], &dir.path().join("scene.mcap")).unwrap_err();
+        assert!(shared::cli::is_bad_input(&e) && e.to_string().contains("one run's recordings at a time"), "{e}");
+        assert!(!dir.path().join("scene.mcap").exists(), "nothing is written for bad input");
     }
 }
