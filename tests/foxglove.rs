@@ -36,15 +36,14 @@ const VENV: &str = ".deps/py-foxglove";
 const REQUIREMENTS: &str = "launch/requirements-foxglove.txt";
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
-/// The check's Python, making its venv first where launch/setup.sh has not.
+/// The check's Python. launch/setup.sh makes its venv; the script does nothing
+/// where the venv is already of the requirements, so a test run without setup
+/// gets it too.
 fn python() -> PathBuf {
     let root = repo_root();
-    let python = root.join(VENV).join("bin/python");
-    if !python.exists() {
-        let out = Command::new(root.join("launch/setup-python.sh")).arg(root.join(REQUIREMENTS)).arg(root.join(VENV)).output().unwrap();
-        assert!(out.status.success(), "launch/setup-python.sh: {}", stderr(&out));
-    }
-    python
+    let out = Command::new(root.join("launch/setup-python.sh")).arg(root.join(REQUIREMENTS)).arg(root.join(VENV)).output().unwrap();
+    assert!(out.status.success(), "launch/setup-python.sh: {}", stderr(&out));
+    root.join(VENV).join("bin/python")
 }
 
 fn replay_sh(args: &[&str]) -> Output {
