@@ -18,9 +18,6 @@ const TIMEOUT: Duration = Duration::from_secs(180);
 const EXIT_BAD_INPUT: i32 = 2;
 /// What run.sh exits with when its evolver stopped on SIGINT.
 const EXIT_INTERRUPTED: i32 = 128 + libc::SIGINT;
-/// Fields of a metrics line that measure time, and which sim ran which episode
-/// (also a matter of timing): they differ between any two runs.
-const UNREPEATABLE_FIELDS: [&str; 6] = ["wall_s", "sim_s", "learner_s", "evolver_s", "sims", "sim_episodes"];
 /// A small NS-ES: 5 mirrored pairs around a parent from 3 members.
 const PAIRS: usize = 5;
 const META_POPULATION: usize = 3;
@@ -33,20 +30,11 @@ fn run_args<'a>(preset: &'a str, sims: &'a str, generations: &'a str, seed: &'a 
     args
 }
 
-/// A metrics line without what differs between two runs of one search.
-fn repeatable(m: &serde_json::Value) -> serde_json::Value {
-    let mut m = m.clone();
-    for key in UNREPEATABLE_FIELDS {
-        m.as_object_mut().unwrap().remove(key).unwrap_or_else(|| panic!("no {key} in {m}"));
-    }
-    m
-}
-
 fn assert_same_search(a: &ShRun, b: &ShRun, what: &str) {
     let (ma, mb) = (a.metrics(), b.metrics());
     assert_eq!(ma.len(), mb.len(), "{what}");
     for (g, (x, y)) in ma.iter().zip(&mb).enumerate() {
-        assert_eq!(repeatable(x), repeatable(y), "{what}: metrics of generation {g} differ");
+        assert_eq!(unmeasured(x, &SIM_KEYS), unmeasured(y, &SIM_KEYS), "{what}: metrics of generation {g} differ");
     }
     assert!(a.archive() == b.archive(), "{what}: archive.csv differs:\n{}\n---\n{}", a.archive(), b.archive());
 }

@@ -30,8 +30,6 @@ const AUTHORS_GENERATIONS: u64 = 3;
 const SPREAD: f64 = 1.5;
 /// Ctrl-C once this many generations are in metrics.jsonl.
 const STOP_AFTER: usize = 2;
-/// Fields of a metrics line that measure time, or say which sims ran what.
-const UNREPEATABLE_FIELDS: [&str; 6] = ["wall_s", "sim_s", "learner_s", "evolver_s", "sims", "sim_episodes"];
 /// `lc.variation.gene_bound` of the authors-code preset (ns_lc.py's xl, xu).
 const AUTHORS_GENE_BOUND: f32 = 10_000.0;
 /// The paper preset's genes start N(0, 0.3^2) and move by 0.05 a mutation: after a
@@ -60,15 +58,6 @@ fn expected_episodes(offspring: u64, generations: u64) -> Vec<u64> {
 
 fn episodes_in(metrics: &[serde_json::Value]) -> Vec<u64> {
     metrics.iter().map(|m| m["episodes"].as_u64().unwrap()).collect()
-}
-
-/// A metrics line without what differs between two runs of one seed.
-fn repeatable(m: &serde_json::Value) -> serde_json::Value {
-    let mut m = m.clone();
-    for key in UNREPEATABLE_FIELDS {
-        m.as_object_mut().unwrap().remove(key).unwrap_or_else(|| panic!("no {key} in {m}"));
-    }
-    m
 }
 
 /// archive.csv rows as (x, y, generation).
@@ -159,7 +148,7 @@ fn paper_preset_repeats_with_any_sims_and_across_a_stop_and_spreads() {
     assert_eq!(code, Some(0), "{log}");
     two.assert_gone();
     assert!(two.archive() == one.archive(), "archive.csv differs with 2 sims:\n{}\n---\n{}", two.archive(), one.archive());
-    assert_eq!(two.metrics().iter().map(repeatable).collect::<Vec<_>>(), metrics.iter().map(repeatable).collect::<Vec<_>>());
+    assert_eq!(two.metrics().iter().map(|m| unmeasured(m, &SIM_KEYS)).collect::<Vec<_>>(), metrics.iter().map(|m| unmeasured(m, &SIM_KEYS)).collect::<Vec<_>>());
     assert!(two.metrics().iter().all(|m| m["sim_episodes"].as_object().unwrap().len() == 2), "both sims ran episodes: {:?}", two.metrics());
 
     // Ctrl-C after the second generation, then --resume: the uninterrupted run.
@@ -178,7 +167,7 @@ fn paper_preset_repeats_with_any_sims_and_across_a_stop_and_spreads() {
     assert!(stopped.process_log("evolver.log").contains(&format!("resumed at generation {written}")), "{}", stopped.process_log("evolver.log"));
     stopped.assert_gone();
     assert!(stopped.archive() == one.archive(), "archive.csv differs after the stop:\n{}\n---\n{}", stopped.archive(), one.archive());
-    assert_eq!(stopped.metrics().iter().map(repeatable).collect::<Vec<_>>(), metrics.iter().map(repeatable).collect::<Vec<_>>());
+    assert_eq!(stopped.metrics().iter().map(|m| unmeasured(m, &SIM_KEYS)).collect::<Vec<_>>(), metrics.iter().map(|m| unmeasured(m, &SIM_KEYS)).collect::<Vec<_>>());
 }
 
 #[test]

@@ -20,6 +20,21 @@ fn steady_sets() -> Vec<&'static str> {
     [&steady()[..], RL].concat()
 }
 
+/// Runs `run` to its end on `sims` sims and learner 0, which joins before the evolver
+/// starts so that every generation has its RL step; returns the evolver's output.
+fn run_with_one_learner(run: &Run, sims: u32) -> std::process::Output {
+    let sims: Vec<_> = (0..sims).map(|i| run.sim(i)).collect();
+    let learner = run.learner(0);
+    wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);
+    let out = wait_with_timeout(run.evolver(), TIMEOUT);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for s in sims {
+        wait_with_timeout(s, TIMEOUT);
+    }
+    wait_with_timeout(learner, TIMEOUT);
+    out
+}
+
 fn learner_jobs(m: &serde_json::Value, id: &str) -> u64 {
     m["learner_jobs"].get(id).and_then(|v| v.as_u64()).unwrap_or(0)
 }
@@ -34,7 +49,10 @@ fn without_learners_ns_rl_runs_as_ns_ga_and_says_so() {
     wait_with_timeout(sim, TIMEOUT);
     for m in run.metrics() {
         assert!(m["rl_step"].as_str().unwrap().contains("no learner attached"), "{m}");
-        assert_eq!(m["k_novelty_before"], serde_json::Value::Null);
+        for key in ["k_novelty_before", "critic_loss", "mean_q", "replay_size", "updates_per_s", "learner_busy", "learner_busy_run"] {
+            assert_eq!(m[key], serde_json::Value::Null, "{key}: {m}");
+        }
+        assert!(m["sim_busy"].as_f64().is_some_and(|b| b > 0.0), "{m}");
     }
     assert_eq!(run.metrics().last().unwrap()["episodes"], 16);
     assert!(run.cleanup().status.success());
@@ -181,6 +199,44 @@ fn a_resumed_run_s_learner_continues_with_the_critic_it_had() {
     assert!(run.cleanup().status.success());
 }
 
+/// Every line says how the learner's DDPG went in the generation's jobs and how busy
+/// the sim and the learner were, and when it was written; so does the progress line.
+#[test]
+fn metrics_carry_the_learner_s_diagnostics_and_the_workers_utilisation() {
+    let _serial = serial();
+    let generations = 3;
+    let run = Run::init_algo("ant-maze", "ns-rl", 5, generations, &steady_sets());
+    let out = run_with_one_learner(&run, 1);
+    let metrics = run.metrics();
+    assert_eq!(metrics.len(), generations as usize);
+    let (mut replay, mut written) = (0, 0.0);
+    for m in &metrics {
+        assert_eq!(m["rl_step"], "ran", "{m}");
+        for key in ["critic_loss", "actor_loss", "mean_q", "updates_per_s"] {
+            assert!(m[key].as_f64().is_some_and(f64::is_finite), "{key}: {m}");
+        }
+        assert!(m["critic_loss"].as_f64().unwrap() >= 0.0, "{m}");
+        assert!(m["updates_per_s"].as_f64().unwrap() > 0.0, "{m}");
+        assert_eq!(m["updates"], 3 * 20, "k = 3 jobs of 20 updates: {m}");
+        // Each generation's jobs train on every episode before them.
+        let size = m["replay_size"].as_u64().unwrap_or_else(|| panic!("{m}"));
+        assert!(size > replay, "the replay did not grow from {replay}: {m}");
+        replay = size;
+        for key in ["sim_busy", "sim_busy_run", "learner_busy", "learner_busy_run"] {
+            let share = m[key].as_f64().unwrap_or_else(|| panic!("no {key}: {m}"));
+            assert!(share > 0.0 && share <= 1.0, "{key} {share}: {m}");
+        }
+        let unix_time = m["unix_time"].as_f64().unwrap();
+        assert!(unix_time > written, "unix_time {unix_time} after {written}: {m}");
+        written = unix_time;
+    }
+    let log = stderr(&out);
+    assert_eq!(log.matches("critic loss").count(), generations as usize, "{log}");
+    assert_eq!(log.matches("| busy sims ").count(), generations as usize, "{log}");
+    assert_eq!(log.matches(") learners ").count(), generations as usize, "the learners' share: {log}");
+    assert!(run.cleanup().status.success());
+}
+
 /// A learner adds each generation's episodes to its replay in job order, whichever
 /// sim ran them: with one learner, NS-RL repeats a seed exactly with any number of
 /// sims (with more learners, jobs go to whichever is free).
@@ -189,16 +245,7 @@ fn with_one_learner_a_seed_gives_the_same_archive_with_one_and_two_sims() {
     let _serial = serial();
     let archive = |sims: u32| {
         let run = Run::init_algo("ant-maze", "ns-rl", 9, 3, &steady_sets());
-        let sims: Vec<_> = (0..sims).map(|i| run.sim(i)).collect();
-        let learner = run.learner(0);
-        // Joined before the evolver starts, so that every generation has its RL step.
-        wait_for_text(&run.learner_log(0), "joined run", TIMEOUT);
-        let out = wait_with_timeout(run.evolver(), TIMEOUT);
-        assert!(out.status.success(), "{}", stderr(&out));
-        for s in sims {
-            wait_with_timeout(s, TIMEOUT);
-        }
-        wait_with_timeout(learner, TIMEOUT);
+        run_with_one_learner(&run, sims);
         assert!(run.metrics().iter().all(|m| m["rl_step"] == "ran"), "{:?}", run.metrics());
         assert!(run.cleanup().status.success());
         run.archive()

@@ -23,8 +23,6 @@ const SMALL: &[&str] = &[
     "ga.population=4", "ga.elites=1", "rl.k=2", "transport.peer_timeout_ms=1000", "transport.heartbeat_ms=100",
     "ddpg.steps_per_improvement=20", "ddpg.batch_size=32",
 ];
-/// Fields of a metrics line that measure time: they differ between any two runs.
-const TIMING_FIELDS: [&str; 4] = ["wall_s", "sim_s", "learner_s", "evolver_s"];
 /// What `wait` in run.sh gives for a process killed by SIGKILL.
 const KILLED_STATUS: i32 = 128 + libc::SIGKILL;
 
@@ -77,15 +75,6 @@ fn kill_evolver_past_a_checkpoint(run_dir: &Path) -> (u64, u64) {
     }
 }
 
-/// A metrics line without its timings.
-fn untimed(m: &serde_json::Value) -> serde_json::Value {
-    let mut m = m.clone();
-    for key in TIMING_FIELDS {
-        m.as_object_mut().unwrap().remove(key).unwrap_or_else(|| panic!("no {key} in {m}"));
-    }
-    m
-}
-
 /// Runs the twin, then the run killed and resumed; compares them. Returns the killed
 /// run and the checkpoint it resumed from, for the algorithm's own checks.
 fn kill_and_resume(algo: &str, record: bool) -> (ShRun, serde_json::Value) {
@@ -120,7 +109,7 @@ fn kill_and_resume(algo: &str, record: bool) -> (ShRun, serde_json::Value) {
     let (got, expected) = (run.metrics(), twin.metrics());
     assert_eq!(generations_in(&got), (0..GENERATIONS).collect::<Vec<_>>(), "metrics.jsonl was not cut back to the checkpoint");
     for (g, (a, b)) in got.iter().zip(&expected).enumerate() {
-        assert_eq!(untimed(a), untimed(b), "metrics of generation {g} differ from the uninterrupted run's");
+        assert_eq!(unmeasured(a, &[]), unmeasured(b, &[]), "metrics of generation {g} differ from the uninterrupted run's");
     }
     assert!(run.archive() == twin.archive(), "archive.csv differs from the uninterrupted run's:\n{}\n---\n{}", run.archive(), twin.archive());
     (run, checkpoint)

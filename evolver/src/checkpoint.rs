@@ -242,6 +242,7 @@ mod tests {
             wall_s,
             metrics_lines: generation as usize,
             archive_rows: 1,
+            utilisation: shared::run_dir::Utilisation { sim_busy_s: 3.0, sim_attached_s: 4.0, learner_busy_s: 1.0, learner_attached_s: 8.0 },
         }
     }
 

@@ -70,16 +70,40 @@ impl PeerChanges {
 const RETIRED_PER_ID: usize = 8;
 
 /// Who is attached, from heartbeats: pure bookkeeping, the transport is [`Hub`]'s.
-/// A member is a (role, id) held by one process (its heartbeat's `incarnation`).
+/// A member is a (role, id) held by one process (its heartbeat's `incarnation`),
+/// from the heartbeat that made it one to the one that says it leaves or the
+/// expiry that drops it; over that time it counts in [`Members::attached_seconds`].
 #[derive(Debug, Default)]
 pub struct Members {
     peers: BTreeMap<(u32, u32), Peer>,
     retired: BTreeMap<(u32, u32), VecDeque<u64>>,
+    /// Seconds members of each role (as u32) were attached, summed, up to `tallied`.
+    attached_s: BTreeMap<u32, f64>,
+    tallied: Option<Instant>,
 }
 
 impl Members {
+    /// Adds the time since the last tally to the attached seconds of the members
+    /// now (call before the membership changes).
+    fn tally(&mut self, now: Instant) {
+        if let Some(since) = self.tallied {
+            let dt = now.saturating_duration_since(since).as_secs_f64();
+            for peer in self.peers.values() {
+                *self.attached_s.entry(peer.role as u32).or_insert(0.0) += dt;
+            }
+        }
+        self.tallied = Some(self.tallied.map_or(now, |t| t.max(now)));
+    }
+
+    /// The seconds members of `role` were attached until `now`, summed over them.
+    pub fn attached_seconds(&self, role: Role, now: Instant) -> f64 {
+        let open = self.tallied.map_or(0.0, |t| now.saturating_duration_since(t).as_secs_f64());
+        self.attached_s.get(&(role as u32)).copied().unwrap_or(0.0) + open * self.peers(role).count() as f64
+    }
+
     /// Takes one heartbeat (of this run, with a known role) into the member list.
     pub fn see(&mut self, role: Role, beat: Heartbeat, now: Instant, changes: &mut PeerChanges) {
+        self.tally(now);
         let key = (beat.role, beat.worker_id);
         if self.retired.get(&key).is_some_and(|r| r.contains(&beat.incarnation)) {
             return;
@@ -118,6 +142,7 @@ impl Members {
     /// Drops members silent for longer than `timeout`. A dropped member that speaks
     /// again (it was only slow) joins again.
     pub fn expire(&mut self, now: Instant, timeout: Duration, changes: &mut PeerChanges) {
+        self.tally(now);
         let silent: Vec<(u32, u32)> = self.peers.iter().filter(|(_, p)| now.duration_since(p.last_seen) > timeout).map(|(k, _)| *k).collect();
         for key in silent {
             let peer = self.peers.remove(&key).expect("listed above");
@@ -313,6 +338,11 @@ impl Hub {
         self.peers(role).count()
     }
 
+    /// Seconds workers of `role` have been attached so far, summed over them.
+    pub fn attached_seconds(&self, role: Role) -> f64 {
+        self.members.attached_seconds(role, Instant::now())
+    }
+
     /// Tells everyone the run is over, a few times so that nobody misses it.
     pub fn finish(&mut self, state: RunState) -> anyhow::Result<()> {
         self.status.state = state as u32;
@@ -351,6 +381,27 @@ mod tests {
         assert_eq!(m.peers(Role::Sim).next().unwrap().beat.incarnation, 22);
         // Ids are per role: learner 0 is another member.
         assert_eq!(see(&mut m, beat(Role::Learner, 0, 11)).events, vec![(Change::Joined, Role::Learner, 0)]);
+    }
+
+    #[test]
+    fn attached_seconds_sum_each_member_s_time_from_joining_to_leaving() {
+        let mut m = Members::default();
+        let t0 = Instant::now();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        let mut changes = PeerChanges::default();
+        m.see(Role::Sim, beat(Role::Sim, 0, 1), at(0), &mut changes);
+        m.see(Role::Sim, beat(Role::Sim, 1, 2), at(2), &mut changes);
+        m.see(Role::Learner, beat(Role::Learner, 0, 3), at(3), &mut changes);
+        assert_eq!(m.attached_seconds(Role::Sim, at(4)), 4.0 + 2.0);
+        let mut leaving = beat(Role::Sim, 0, 1);
+        leaving.leaving = 1;
+        m.see(Role::Sim, leaving, at(5), &mut changes);
+        // Sim 1 is silent from 2 on and counts until a timeout of 4 drops it, at 7.
+        m.see(Role::Learner, beat(Role::Learner, 0, 3), at(7), &mut changes);
+        m.expire(at(7), Duration::from_secs(4), &mut changes);
+        assert_eq!(m.attached_seconds(Role::Sim, at(10)), 5.0 + 5.0);
+        assert_eq!(m.attached_seconds(Role::Learner, at(10)), 7.0);
+        assert_eq!(m.attached_seconds(Role::Tool, at(10)), 0.0);
     }
 
     #[test]

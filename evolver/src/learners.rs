@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use shared::messages::{LearnJob, LearnResult, Role};
 use shared::policy::PARAM_COUNT;
+use shared::run_dir::LearnerDiagnostics;
 use shared::services::{send_in_place, Pub, Sub};
 use shared::validate::{self, Refusals};
 
@@ -24,16 +25,58 @@ pub struct LearnRequest<'a> {
     pub replay_through_job: u64,
 }
 
-/// An improved policy and how its training went.
+/// An improved policy and how its training went (a checked [`LearnResult`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Improved {
     pub params: Vec<f32>,
     pub learner_id: u32,
+    /// Means over the job's updates; NaN when `updates` is 0.
     pub critic_loss: f64,
     pub actor_loss: f64,
     pub mean_q: f64,
+    /// The whole job on the learner's clock, and the part of it in the updates.
     pub seconds: f64,
+    pub train_seconds: f64,
+    pub updates: u32,
     pub replay_size: u64,
+}
+
+impl Improved {
+    fn of(r: &LearnResult) -> Improved {
+        Improved {
+            params: r.params.to_vec(),
+            learner_id: r.learner_id,
+            critic_loss: f64::from(r.critic_loss),
+            actor_loss: f64::from(r.actor_loss),
+            mean_q: f64::from(r.mean_q),
+            seconds: f64::from(r.seconds),
+            train_seconds: f64::from(r.train_seconds),
+            updates: r.updates,
+            replay_size: r.replay_size,
+        }
+    }
+}
+
+/// A generation's learn jobs summed up for its metrics line (the meaning of each
+/// field is on [`LearnerDiagnostics`]): losses and mean Q are means over every update
+/// of the jobs, each job's mean weighted by its updates; jobs that ran none (an empty
+/// replay, a diverged job) count only in `replay_size`. Nothing back: all null.
+pub fn diagnostics<'a>(jobs: impl IntoIterator<Item = &'a Improved>) -> LearnerDiagnostics {
+    let jobs: Vec<&Improved> = jobs.into_iter().collect();
+    let trained: Vec<&Improved> = jobs.iter().copied().filter(|j| j.updates > 0).collect();
+    let updates: u64 = trained.iter().map(|j| u64::from(j.updates)).sum();
+    let train_seconds: f64 = trained.iter().map(|j| j.train_seconds).sum();
+    let per_update = |value: fn(&Improved) -> f64| {
+        (updates > 0).then(|| trained.iter().map(|j| value(j) * f64::from(j.updates)).sum::<f64>() / updates as f64)
+    };
+    LearnerDiagnostics {
+        critic_loss: per_update(|j| j.critic_loss),
+        actor_loss: per_update(|j| j.actor_loss),
+        mean_q: per_update(|j| j.mean_q),
+        replay_size: jobs.iter().map(|j| j.replay_size).max(),
+        updates: (!jobs.is_empty()).then_some(updates),
+        updates_per_s: (train_seconds > 0.0).then(|| updates as f64 / train_seconds),
+    }
 }
 
 /// Improvement jobs in flight per learner: one, so that several learners share a
@@ -47,14 +90,26 @@ pub struct LearnerPool {
     /// Jobs given up because no learner was left to run them.
     pub abandoned: u64,
     pub reissued: u64,
-    /// Results refused by their check (non-finite weights): the job is done, unimproved.
+    /// Results refused by their check (non-finite weights, diagnostics that do not
+    /// add up): the job is done, unimproved.
     pub bad_results: u64,
+    /// The learners' busy seconds: the `seconds` of every result taken (metrics.jsonl's `learner_busy`).
+    pub busy_seconds: f64,
     refused: Refusals,
 }
 
 impl LearnerPool {
     pub fn new(hub: &Hub) -> anyhow::Result<LearnerPool> {
-        Ok(LearnerPool { jobs: hub.ep.publisher::<LearnJob>()?, results: hub.ep.subscriber::<LearnResult>()?, next_job_id: 0, abandoned: 0, reissued: 0, bad_results: 0, refused: Refusals::default() })
+        Ok(LearnerPool {
+            jobs: hub.ep.publisher::<LearnJob>()?,
+            results: hub.ep.subscriber::<LearnResult>()?,
+            next_job_id: 0,
+            abandoned: 0,
+            reissued: 0,
+            bad_results: 0,
+            busy_seconds: 0.0,
+            refused: Refusals::default(),
+        })
     }
 
     pub fn set_next_job_id(&mut self, id: u64) {
@@ -81,7 +136,7 @@ impl LearnerPool {
         while !dispatch.is_done() {
             hub.pump()?.apply(Role::Learner, &mut dispatch);
             hub.report_wait(generation, "improvements", Role::Learner, &mut dispatch);
-            self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
+            self.collect(hub.run_id, base, requests, &mut dispatch, &mut results)?;
             if dispatch.is_done() {
                 break;
             }
@@ -110,14 +165,14 @@ impl LearnerPool {
         Ok(results)
     }
 
-    fn collect(&mut self, run_id: u64, base: u64, dispatch: &mut Dispatcher, results: &mut [Option<Improved>]) -> anyhow::Result<()> {
+    fn collect(&mut self, run_id: u64, base: u64, requests: &[LearnRequest], dispatch: &mut Dispatcher, results: &mut [Option<Improved>]) -> anyhow::Result<()> {
         while let Some(sample) = self.results.receive().map_err(|e| anyhow::anyhow!("receive learn results: {e:?}"))? {
             let r = sample.payload();
             if r.run_id != run_id || r.job_id < base || r.job_id >= base + results.len() as u64 {
                 continue;
             }
             let index = (r.job_id - base) as usize;
-            if let Err(why) = validate::learn_result(r) {
+            if let Err(why) = validate::learn_result(r, requests[index].steps) {
                 // The learner answered: its job is done, and the policy stays as it was.
                 if dispatch.complete(r.learner_id, index) {
                     self.bad_results += 1;
@@ -126,15 +181,8 @@ impl LearnerPool {
                 continue;
             }
             if dispatch.complete(r.learner_id, index) {
-                results[index] = Some(Improved {
-                    params: r.params.to_vec(),
-                    learner_id: r.learner_id,
-                    critic_loss: r.critic_loss as f64,
-                    actor_loss: r.actor_loss as f64,
-                    mean_q: r.mean_q as f64,
-                    seconds: r.seconds as f64,
-                    replay_size: r.replay_size,
-                });
+                self.busy_seconds += f64::from(r.seconds);
+                results[index] = Some(Improved::of(r));
             }
         }
         Ok(())
@@ -153,5 +201,46 @@ impl LearnerPool {
             job.replay_through_job = req.replay_through_job;
             job.params.copy_from_slice(req.params);
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn job(updates: u32, critic_loss: f64, mean_q: f64, train_seconds: f64, replay_size: u64) -> Improved {
+        let nan_if_idle = |v: f64| if updates == 0 { f64::NAN } else { v };
+        Improved {
+            params: Vec::new(),
+            learner_id: 0,
+            critic_loss: nan_if_idle(critic_loss),
+            actor_loss: nan_if_idle(-mean_q),
+            mean_q: nan_if_idle(mean_q),
+            seconds: train_seconds + 0.5,
+            train_seconds,
+            updates,
+            replay_size,
+        }
+    }
+
+    #[test]
+    fn diagnostics_are_means_over_every_update_and_skip_jobs_that_ran_none() {
+        // 10 updates at loss 1, 30 at loss 3: the mean over the 40 updates is 2.5.
+        let jobs = [job(10, 1.0, -2.0, 1.0, 500), job(30, 3.0, -6.0, 3.0, 700), job(0, 99.0, 99.0, 0.0, 900)];
+        let d = diagnostics(&jobs);
+        assert_eq!(d.critic_loss, Some(2.5));
+        assert_eq!(d.mean_q, Some(-5.0));
+        assert_eq!(d.actor_loss, Some(5.0));
+        assert_eq!(d.updates, Some(40));
+        assert_eq!(d.updates_per_s, Some(10.0));
+        assert_eq!(d.replay_size, Some(900), "the largest replay a job of the generation had");
+    }
+
+    #[test]
+    fn diagnostics_of_no_job_or_of_jobs_without_updates_are_null() {
+        assert_eq!(diagnostics(&[]), LearnerDiagnostics::default());
+        let idle = diagnostics(&[job(0, 0.0, 0.0, 0.0, 0)]);
+        assert_eq!((idle.critic_loss, idle.actor_loss, idle.mean_q, idle.updates_per_s), (None, None, None, None));
+        assert_eq!((idle.updates, idle.replay_size), (Some(0), Some(0)), "a job came back: it ran nothing, from an empty replay");
     }
 }

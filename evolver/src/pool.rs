@@ -67,8 +67,10 @@ pub struct PoolTotals {
     /// Episodes accepted: each job counted once.
     pub episodes: u64,
     pub env_steps: u64,
-    /// Sum of the sims' episode wall times.
-    pub sim_seconds: f64,
+    /// The sims' busy seconds: the `sim_seconds` of every slab of this run's
+    /// evaluation jobs that passed its check and came from a sim attached when it
+    /// was read, taken or a duplicate (metrics.jsonl's `sim_busy`).
+    pub busy_seconds: f64,
     /// Slabs lost between the sims and the evolver (sequence gaps).
     pub lost_slabs: u64,
     /// Slabs `replay --republish` published into the run (not results of its jobs).
@@ -206,9 +208,13 @@ impl SimPool {
                 continue;
             }
             let checked = validate::slab_header(h);
+            let attached = dispatch.workers().any(|w| w == h.sim_id);
+            if checked.is_ok() && attached {
+                self.totals.busy_seconds += f64::from(h.sim_seconds);
+            }
             // A bad slab from a sim we know still counts in its sequence; one whose
             // sender is unknown could claim any sequence number.
-            if checked.is_ok() || dispatch.workers().any(|w| w == h.sim_id) {
+            if checked.is_ok() || attached {
                 self.gaps.see(h.sim_id, h.sequence);
                 self.totals.lost_slabs = self.gaps.total();
             }
@@ -234,7 +240,6 @@ impl SimPool {
                 if checked.is_ok() {
                     results[index] = Some(EvalResult::from_header(h));
                     self.totals.env_steps += h.steps as u64;
-                    self.totals.sim_seconds += h.sim_seconds as f64;
                 } else {
                     results[index] = Some(EvalResult::invalid(h.sim_id));
                 }

@@ -35,6 +35,9 @@ pub struct ImproveStats {
     /// Mean Q(s, a, g) over the sampled (s, a).
     pub mean_q: f64,
     pub updates: usize,
+    /// Wall time of the updates on the monotonic clock, up to reading their losses
+    /// back (which waits for the device).
+    pub seconds: f64,
 }
 
 /// Everything a learner carries from one improvement to the next besides its replay.
@@ -187,6 +190,7 @@ impl Ddpg {
     /// `steps` updates of the current actor towards `goal` (no copy in or out).
     pub fn train(&mut self, goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<ImproveStats> {
         ensure!(!self.replay.is_empty(), "the replay buffer is empty: push episodes before improving");
+        let start = std::time::Instant::now();
         let bonus = f64::from(self.config.reward_bonus.value(goal));
         // One goal row, broadcast to the batch: expand is a view, no copy.
         let goal = Tensor::from_slice(&goal)
@@ -208,7 +212,8 @@ impl Ddpg {
             });
         }
         let mean = |sum: Tensor| if steps == 0 { f64::NAN } else { sum.double_value(&[]) / steps as f64 };
-        Ok(ImproveStats { critic_loss: mean(critic_sum), actor_loss: mean(actor_sum), mean_q: mean(q_sum), updates: steps })
+        let (critic_loss, actor_loss, mean_q) = (mean(critic_sum), mean(actor_sum), mean(q_sum));
+        Ok(ImproveStats { critic_loss, actor_loss, mean_q, updates: steps, seconds: start.elapsed().as_secs_f64() })
     }
 
     /// One DDPG update on the batch in `self.batch`; returns the detached critic

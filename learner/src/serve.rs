@@ -456,6 +456,7 @@ struct StatsSum {
     actor_loss: f64,
     mean_q: f64,
     updates: usize,
+    seconds: f64,
 }
 
 impl StatsSum {
@@ -468,12 +469,13 @@ impl StatsSum {
         self.actor_loss += s.actor_loss * n;
         self.mean_q += s.mean_q * n;
         self.updates += s.updates;
+        self.seconds += s.seconds;
     }
 
     fn mean(&self) -> ImproveStats {
         let n = self.updates as f64;
         let mean = |sum: f64| if self.updates == 0 { f64::NAN } else { sum / n };
-        ImproveStats { critic_loss: mean(self.critic_loss), actor_loss: mean(self.actor_loss), mean_q: mean(self.mean_q), updates: self.updates }
+        ImproveStats { critic_loss: mean(self.critic_loss), actor_loss: mean(self.actor_loss), mean_q: mean(self.mean_q), updates: self.updates, seconds: self.seconds }
     }
 }
 
@@ -536,7 +538,7 @@ pub fn train_job(
 }
 
 /// NaN losses: no update counts.
-const NO_UPDATE: ImproveStats = ImproveStats { critic_loss: f64::NAN, actor_loss: f64::NAN, mean_q: f64::NAN, updates: 0 };
+const NO_UPDATE: ImproveStats = ImproveStats { critic_loss: f64::NAN, actor_loss: f64::NAN, mean_q: f64::NAN, updates: 0, seconds: 0.0 };
 
 /// What a learner did, printed as one JSON line when it stops.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -1018,7 +1020,10 @@ impl Learner {
             r.critic_loss = stats.critic_loss as f32;
             r.actor_loss = stats.actor_loss as f32;
             r.mean_q = stats.mean_q as f32;
+            r.updates = u32::try_from(stats.updates).expect("a job's updates are its u32 steps");
+            // Read after the updates: train_seconds never exceeds seconds.
             r.seconds = start.elapsed().as_secs_f32();
+            r.train_seconds = stats.seconds as f32;
             match &improved {
                 Some(params) => r.params.copy_from_slice(params),
                 None => r.params = job.params,

@@ -262,6 +262,7 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
     assert_eq!(bits(&r1.params), bits(&p1));
     assert_eq!((r1.replay_size, r1.learner_id, r1.policy_id, r1.generation), (0, LEARNER, 101, 3));
     assert!(r1.critic_loss.is_nan() && r1.actor_loss.is_nan() && r1.mean_q.is_nan());
+    assert_eq!((r1.updates, r1.train_seconds), (0, 0.0));
 
     for _ in 0..4 {
         fake.publish_slab(&mut rng);
@@ -284,10 +285,15 @@ fn answers_each_job_once_from_a_replay_fed_by_slabs_and_leaves_when_the_run_ends
     assert!(r2.critic_loss.is_finite() && r2.actor_loss.is_finite() && r2.mean_q.is_finite(), "{r2:?}");
     assert_eq!((r2.replay_size, r2.policy_id), (replay, 102));
     assert!(r2.seconds > 0.0);
+    assert_eq!(r2.updates, 30);
+    assert!(r2.train_seconds > 0.0 && r2.train_seconds <= r2.seconds, "{r2:?}");
+    assert_eq!(shared::validate::learn_result(r2, 30), Ok(()), "the evolver takes what a learner sends");
     // Zero updates: the copied-in policy comes back as it was.
     let r3 = fake.result(3).unwrap();
     assert_eq!(bits(&r3.params), bits(&p3));
     assert!(r3.critic_loss.is_nan());
+    assert_eq!((r3.updates, r3.train_seconds), (0, 0.0));
+    assert_eq!(shared::validate::learn_result(r3, 0), Ok(()));
     let order: Vec<u64> = fake.results.iter().map(|r| r.job_id).collect();
     assert_eq!(order, [1, 2, 3], "jobs are answered in arrival order");
 

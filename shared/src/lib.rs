@@ -9,6 +9,7 @@
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
 //! - [`validate`]: checks of every message where it enters a process.
 //! - [`run_dir`]: the run directory's contract: its files and the metrics line.
+//! - [`metrics_doc`]: docs/metrics.md, every metrics key's reference, from `run_dir`'s docs.
 //! - [`json_float`]: floats that survive JSON (checkpoints).
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
 //! - [`bench`]: what the benchmarks share: alternating rounds, spreads, the pipeline's episodes.
@@ -20,6 +21,7 @@ pub mod config;
 pub mod env;
 pub mod json_float;
 pub mod messages;
+pub mod metrics_doc;
 pub mod policy;
 pub mod recording;
 pub mod run_dir;

@@ -45,10 +45,11 @@ pub struct LearnJob {
     pub params: [f32; PARAM_COUNT],
 }
 
-/// Learner -> evolver: the improved policy and how training went.
+/// Learner -> evolver: the improved policy and how training went. v2 added
+/// `updates` and `train_seconds` (the learner's diagnostics in metrics.jsonl).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("nsrl.LearnResult.v1")]
+#[type_name("nsrl.LearnResult.v2")]
 pub struct LearnResult {
     pub run_id: u64,
     pub job_id: u64,
@@ -57,10 +58,19 @@ pub struct LearnResult {
     pub replay_size: u64,
     pub generation: u32,
     pub learner_id: u32,
+    /// Means over the job's `updates` DDPG updates: (y - Q(s, a, g))^2, -Q(s, pi(s), g)
+    /// and Q(s, a, g). NaN when no update counts (`updates` 0).
     pub critic_loss: f32,
     pub actor_loss: f32,
     pub mean_q: f32,
+    /// The whole job on the learner's monotonic clock: from taking it to sending this
+    /// (waiting for its replay, the updates, the snapshot).
     pub seconds: f32,
+    /// DDPG updates whose result this is: the job's steps, or 0 when none ran or
+    /// they were undone (an empty replay, a diverged job).
+    pub updates: u32,
+    /// The part of `seconds` spent in those updates (0 when `updates` is 0).
+    pub train_seconds: f32,
     pub params: [f32; PARAM_COUNT],
 }
 

@@ -54,46 +54,158 @@ pub struct Progress {
     /// Lines of metrics.jsonl and rows of archive.csv that belong to the generations before `generation`.
     pub metrics_lines: usize,
     pub archive_rows: usize,
+    /// Busy and attached seconds of the generations before `generation` (the run's
+    /// `sim_busy_run`, `learner_busy_run`); zero in checkpoints made before it was kept.
+    #[serde(default)]
+    pub utilisation: Utilisation,
 }
 
+/// Busy and attached seconds of sims and learners over some generations: what the
+/// utilisation keys of a metrics line divide (their docs on [`GenerationMetrics`]
+/// say what each counts).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Utilisation {
+    pub sim_busy_s: f64,
+    pub sim_attached_s: f64,
+    pub learner_busy_s: f64,
+    pub learner_attached_s: f64,
+}
+
+impl Utilisation {
+    /// Busy over attached seconds of the sims; None when no sim was attached.
+    pub fn sim_busy(&self) -> Option<f64> {
+        busy_share(self.sim_busy_s, self.sim_attached_s)
+    }
+
+    pub fn learner_busy(&self) -> Option<f64> {
+        busy_share(self.learner_busy_s, self.learner_attached_s)
+    }
+
+    /// What was added between `earlier` and `self` (two readings of running totals).
+    pub fn since(&self, earlier: &Utilisation) -> Utilisation {
+        Utilisation {
+            sim_busy_s: self.sim_busy_s - earlier.sim_busy_s,
+            sim_attached_s: self.sim_attached_s - earlier.sim_attached_s,
+            learner_busy_s: self.learner_busy_s - earlier.learner_busy_s,
+            learner_attached_s: self.learner_attached_s - earlier.learner_attached_s,
+        }
+    }
+
+    pub fn add(&mut self, more: &Utilisation) {
+        self.sim_busy_s += more.sim_busy_s;
+        self.sim_attached_s += more.sim_attached_s;
+        self.learner_busy_s += more.learner_busy_s;
+        self.learner_attached_s += more.learner_attached_s;
+    }
+}
+
+fn busy_share(busy: f64, attached: f64) -> Option<f64> {
+    (attached > 0.0).then(|| busy / attached)
+}
+
+/// Keys whose values are measured times (or ratios of them): two runs of one seed
+/// differ in these, whatever else they repeat. Comparisons of runs leave them out.
+pub const MEASURED_KEYS: [&str; 10] =
+    ["wall_s", "unix_time", "sim_s", "learner_s", "evolver_s", "sim_busy", "sim_busy_run", "learner_busy", "learner_busy_run", "updates_per_s"];
+
+/// The scopes a metrics key's doc comment starts with, and what each means: every
+/// field's doc reads `<scope>, <unit>: <meaning>` (checked, and tabulated in
+/// docs/metrics.md, by [`crate::metrics_doc`]).
+pub const SCOPES: [(&str, &str); 4] = [
+    ("Per generation", "this generation alone"),
+    ("Cumulative", "the run so far, from generation 0 (a resumed run carries it on from its checkpoint)"),
+    ("Since start", "since this evolver process started: a resumed run counts from 0 again"),
+    ("At the end", "the state when the generation ended"),
+];
+
+// Every field's doc comment below is a key's reference entry (docs/metrics.md is
+// generated from them): `<scope>, <unit>: <meaning>`, scope one of SCOPES.
+
 /// One generation's line in metrics.jsonl: what every method reports, then the
-/// method's own fields (`M`, flattened into the same object).
+/// method's own fields (`M`, flattened into the same object). Keys added after
+/// runs were made have `serde(default)`, so older lines still read.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct GenerationMetrics<M> {
+    /// Per generation, index: the generation this line describes, from 0.
     pub generation: u32,
-    /// Episodes evaluated so far in the run, every evaluation counted once.
+    /// Cumulative, episodes: the evaluations sims ran, each job counted once (those
+    /// whose slab failed its check too).
     pub episodes: u64,
+    /// Cumulative, env steps: simulated in the evaluations whose slab passed its check.
     pub env_steps: u64,
+    /// Cumulative, seconds: the search's wall time, from the first generation of each
+    /// evolver process of the run to the end of this one.
     pub wall_s: f64,
-    /// Highest and mean novelty of the BCs the method scored this generation.
+    /// At the end, Unix seconds: the system clock when the line was written (seconds
+    /// since 1970-01-01 UTC); 0 in lines written before it was recorded.
+    #[serde(default)]
+    pub unix_time: f64,
+    /// Per generation, novelty: the highest novelty of the BCs the method scored.
     pub best_novelty: f64,
+    /// Per generation, novelty: the mean novelty of the BCs the method scored.
     pub mean_novelty: f64,
-    /// Smallest final distance to the goal seen so far.
+    /// Cumulative, maze units: the smallest final distance to the goal of any episode.
     pub best_goal_distance: f64,
-    /// An episode of this generation reached the goal.
+    /// Per generation, boolean: an episode of this generation reached the goal.
     pub reached: bool,
-    /// Time this generation spent waiting for sims, for learners, and in the evolver itself.
+    /// Per generation, seconds: wall time the evolver spent waiting for evaluations on the sims.
     pub sim_s: f64,
+    /// Per generation, seconds: wall time the evolver spent waiting for learn jobs on the learners.
     pub learner_s: f64,
+    /// Per generation, seconds: the rest of the generation's wall time, the evolver's
+    /// own work (novelty, selection, variation).
     pub evolver_s: f64,
-    /// Sims and learners attached at the end of the generation.
+    /// Per generation, share of attached time: the sims' busy seconds over their attached
+    /// seconds; null when no sim was attached. Busy: the `sim_seconds` of each slab of
+    /// this run's evaluation jobs (accepted or a duplicate; not replayed ones) that the
+    /// evolver read during the generation from a sim attached then, where
+    /// `sim_seconds` is the sim's monotonic clock from the episode's start to its
+    /// slab's header being written. Attached: over the sims, the part of the generation each was a member
+    /// of the run as the evolver saw it, from its first heartbeat the evolver read to
+    /// its leaving (a leaving heartbeat, or `transport.peer_timeout_ms` of silence).
+    #[serde(default)]
+    pub sim_busy: Option<f64>,
+    /// Cumulative, share of attached time: `sim_busy` over every generation so far, their
+    /// busy seconds summed over their attached seconds summed; null when none had a sim.
+    #[serde(default)]
+    pub sim_busy_run: Option<f64>,
+    /// Per generation, share of attached time: the learners' busy seconds over their
+    /// attached seconds (counted as for `sim_busy`); null when no learner was attached.
+    /// Busy: the `seconds` of each learn result the evolver took this generation, the
+    /// learner's monotonic clock from taking the job to sending its result (waiting
+    /// for the job's replay, the DDPG updates, the state snapshot). Learners idle by
+    /// design while the sims evaluate.
+    #[serde(default)]
+    pub learner_busy: Option<f64>,
+    /// Cumulative, share of attached time: `learner_busy` over every generation so far;
+    /// null when none had a learner.
+    #[serde(default)]
+    pub learner_busy_run: Option<f64>,
+    /// At the end, sims: attached when the generation ended.
     pub sims: usize,
+    /// At the end, learners: attached when the generation ended.
     pub learners: usize,
-    /// This generation's episodes by the sim that ran them.
+    /// Per generation, episodes by sim id: this generation's episodes by the sim that ran them.
     pub sim_episodes: BTreeMap<u32, u64>,
-    /// This generation's learn jobs by the learner that did them.
+    /// Per generation, learn jobs by learner id: this generation's learn jobs whose
+    /// result the evolver took, by the learner that did them.
     pub learner_jobs: BTreeMap<u32, u64>,
-    /// Slabs lost in transport, so far.
+    /// Since start, slabs: lost in transport (gaps in a sim's sequence numbers).
     pub lost_slabs: u64,
-    /// Slabs refused by their check (out-of-range fields, non-finite numbers), so far.
+    /// Since start, slabs: refused by their check (out-of-range fields, non-finite numbers).
     pub bad_slabs: u64,
-    /// Learners' results refused (non-finite weights), so far.
+    /// Since start, learn results: refused by their check (non-finite weights,
+    /// diagnostics that are out of range or do not add up).
     pub bad_results: u64,
-    /// Policies with non-finite weights, never evaluated, so far.
+    /// Since start, policies: with non-finite weights, never evaluated.
     pub bad_policies: u64,
-    /// Recorded slabs a replay tool published into the run: counted, never results.
+    /// Since start, slabs: recorded episodes a replay tool published into the run,
+    /// counted and never taken for results.
     pub replayed_slabs: u64,
+    /// Since start, evaluation jobs: issued again because their sim left or missed
+    /// `transport.job_deadline_ms`.
     pub reissued_jobs: u64,
+    /// Since start, slabs: late or repeated results of evaluation jobs already done, dropped.
     pub duplicate_results: u64,
     #[serde(flatten)]
     pub method: M,
@@ -121,14 +233,44 @@ pub struct GaMetrics {}
 /// NS-RL's improvement step (Algorithm 1, lines 13-31) in one generation.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RlMetrics {
-    /// Mean novelty of the k policies chosen for improvement, before and after (Fig. 4);
-    /// null when the step did not run.
+    /// Per generation, novelty: the mean novelty of the k policies chosen for
+    /// improvement (Fig. 4); null when the step did not run.
     pub k_novelty_before: Option<f64>,
+    /// Per generation, novelty: the mean novelty of the improved policies that came
+    /// back, as scored for replacement (Fig. 4); null when the step did not run.
     pub k_novelty_after: Option<f64>,
-    /// How many improved policies replaced their originals.
+    /// Per generation, policies: improved policies that replaced their originals.
     pub replaced: usize,
-    /// "ran", or why the step did not run (or ran for some) this generation.
+    /// Per generation, text: "ran", or why the step did not run (or ran for some).
     pub rl_step: String,
+    #[serde(flatten)]
+    pub learner: LearnerDiagnostics,
+}
+
+/// How the learners' DDPG went in one generation's learn jobs: over the results
+/// the evolver took, as the learners reported them (docs/reference.md#ddpg).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct LearnerDiagnostics {
+    /// Per generation, squared return: the critic's loss, the mean of (y - Q(s, a, g))^2
+    /// over every DDPG update of the generation's learn jobs (each job's mean weighted
+    /// by its updates); null when no update ran.
+    pub critic_loss: Option<f64>,
+    /// Per generation, return: the actor's loss, the mean of -Q(s, pi(s), g) over every
+    /// update (as `critic_loss`); null when no update ran.
+    pub actor_loss: Option<f64>,
+    /// Per generation, return: the mean of Q(s, a, g) over the sampled transitions of
+    /// every update (as `critic_loss`); null when no update ran.
+    pub mean_q: Option<f64>,
+    /// Per generation, transitions: the largest replay a learn job of the generation
+    /// trained on (0: a job found it empty); null when no job came back.
+    pub replay_size: Option<u64>,
+    /// Per generation, updates: DDPG updates the generation's learn jobs ran (jobs
+    /// undone or without data ran none); null when no job came back.
+    pub updates: Option<u64>,
+    /// Per generation, updates/s: `updates` over the learners' seconds inside them
+    /// (their monotonic clocks): the rate one learner trains at; null when no update ran.
+    pub updates_per_s: Option<f64>,
 }
 
 /// NS-ES's generation: the parent picked from the meta-population and its update.
@@ -136,13 +278,14 @@ pub struct RlMetrics {
 /// the run's `es.distance`: squared distances under `authors-code`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EsMetrics {
-    /// Index of the meta-population member picked as this generation's parent.
+    /// Per generation, index: the meta-population member picked as the parent.
     pub parent: usize,
-    /// Novelty of each meta-population member against the archive when the parent was picked.
+    /// Per generation, novelty by member: each meta-population member's novelty against
+    /// the archive when the parent was picked.
     pub meta_novelty: Vec<f64>,
-    /// Novelty of the updated parent's BC (its evaluation after the step).
+    /// Per generation, novelty: of the updated parent's BC (its evaluation after the step).
     pub parent_novelty_after: f64,
-    /// Euclidean norm of the parameter change of the step.
+    /// Per generation, weight units: the Euclidean norm of the step's parameter change.
     pub step_norm: f64,
 }
 
@@ -150,13 +293,16 @@ pub struct EsMetrics {
 /// evaluates and ranks the initial population, which stands in for the offspring.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LcMetrics {
-    /// Non-dominated fronts among parents + offspring, and the first front's size.
+    /// Per generation, fronts: non-dominated fronts among parents and offspring.
     pub fronts: usize,
+    /// Per generation, individuals: in the first front.
     pub first_front: usize,
-    /// Mean and highest local-competition score of the offspring.
+    /// Per generation, LC score: the offspring's mean local competition (the preset's
+    /// `lc.competition`: a neighbour count, or a share of neighbours near the goal).
     pub mean_lc: f64,
+    /// Per generation, LC score: the offspring's highest local competition.
     pub best_lc: f64,
-    /// Offspring among the survivors (the next parents).
+    /// Per generation, individuals: offspring among the survivors (the next parents).
     pub offspring_survived: usize,
 }
 
@@ -190,13 +336,21 @@ mod tests {
             generation: 3,
             episodes: 240,
             best_goal_distance: f64::MAX,
-            method: RlMetrics { k_novelty_before: Some(1.5), k_novelty_after: None, replaced: 2, rl_step: "ran".into() },
+            method: RlMetrics {
+                k_novelty_before: Some(1.5),
+                k_novelty_after: None,
+                replaced: 2,
+                rl_step: "ran".into(),
+                learner: LearnerDiagnostics { critic_loss: Some(0.5), replay_size: Some(4000), ..Default::default() },
+            },
             ..Default::default()
         };
         let line = serde_json::to_vec(&m).unwrap();
         let v: Value = serde_json::from_slice(&line).unwrap();
         assert_eq!(v["replaced"], 2, "method fields sit beside the common ones: {v}");
         assert_eq!(v["k_novelty_after"], Value::Null);
+        assert_eq!((v["critic_loss"].as_f64(), v["replay_size"].as_u64()), (Some(0.5), Some(4000)), "diagnostics sit flat too: {v}");
+        assert_eq!(v["mean_q"], Value::Null);
         let any = AnyGenerationMetrics::parse(&line).unwrap();
         assert_eq!(any.episodes, 240);
         assert_eq!(any.method_fields::<RlMetrics>().unwrap(), m.method);
@@ -226,5 +380,61 @@ mod tests {
         assert_eq!(rl["properties"]["sim_episodes"]["type"], "object");
         assert_eq!(rl["title"], crate::recording::SUMMARY_SCHEMA_NAME);
         assert!(!summary_keys(Algo::NsGa).contains(&"replaced".to_string()));
+        assert!(summary_keys(Algo::NsRl).contains(&"critic_loss".to_string()));
+    }
+
+    #[test]
+    fn lines_and_checkpoints_written_before_the_newer_keys_still_read() {
+        let mut v = serde_json::to_value(GenerationMetrics::<RlMetrics> { generation: 2, ..Default::default() }).unwrap();
+        let newer = ["unix_time", "sim_busy", "sim_busy_run", "learner_busy", "learner_busy_run", "critic_loss", "actor_loss", "mean_q", "replay_size", "updates", "updates_per_s"];
+        for key in newer {
+            v.as_object_mut().unwrap().remove(key).unwrap_or_else(|| panic!("no {key}"));
+        }
+        let line = serde_json::to_vec(&v).unwrap();
+        let any = AnyGenerationMetrics::parse(&line).unwrap();
+        assert_eq!((any.generation, any.unix_time, any.sim_busy), (2, 0.0, None));
+        assert_eq!(any.method_fields::<RlMetrics>().unwrap().learner, LearnerDiagnostics::default());
+
+        let progress = Progress {
+            generation: 1,
+            next_policy_id: 0,
+            next_sim_job: 0,
+            next_learn_job: 0,
+            episodes: 0,
+            env_steps: 0,
+            best_goal_distance: 1.0,
+            reached: false,
+            wall_s: 0.0,
+            metrics_lines: 1,
+            archive_rows: 0,
+            utilisation: Utilisation { sim_busy_s: 1.0, ..Default::default() },
+        };
+        let mut v = serde_json::to_value(progress).unwrap();
+        v.as_object_mut().unwrap().remove("utilisation").unwrap();
+        let old: Progress = serde_json::from_value(v).unwrap();
+        assert_eq!(old, Progress { utilisation: Utilisation::default(), ..progress });
+    }
+
+    #[test]
+    fn utilisation_is_busy_over_attached_and_null_without_attached_time() {
+        let mut run = Utilisation::default();
+        assert_eq!((run.sim_busy(), run.learner_busy()), (None, None));
+        let before = Utilisation { sim_busy_s: 10.0, sim_attached_s: 20.0, learner_busy_s: 1.0, learner_attached_s: 4.0 };
+        let after = Utilisation { sim_busy_s: 16.0, sim_attached_s: 28.0, learner_busy_s: 1.0, learner_attached_s: 4.0 };
+        let generation = after.since(&before);
+        assert_eq!(generation.sim_busy(), Some(0.75));
+        assert_eq!(generation.learner_busy(), None, "no learner attached in between");
+        run.add(&before);
+        run.add(&generation);
+        assert_eq!(run, after);
+        assert_eq!(run.learner_busy(), Some(0.25));
+    }
+
+    #[test]
+    fn measured_keys_are_keys_of_a_line() {
+        let all: Vec<String> = Algo::ALL.into_iter().flat_map(summary_keys).collect();
+        for key in MEASURED_KEYS {
+            assert!(all.iter().any(|k| k == key), "{key} is in no method's line");
+        }
     }
 }

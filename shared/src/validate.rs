@@ -115,12 +115,41 @@ pub fn learn_job(j: &LearnJob, max_steps: u32) -> Result<(), Invalid> {
     params(&j.params)
 }
 
-/// A learner's answer: finite weights (its losses may be NaN when no update ran).
-pub fn learn_result(r: &LearnResult) -> Result<(), Invalid> {
-    if !(r.seconds.is_finite() && r.seconds >= 0.0) {
-        return invalid(format!("seconds is {}", r.seconds));
+/// A learner's answer to a job that asked for `steps` updates: finite weights, and
+/// diagnostics that say what ran: with updates, finite losses and mean Q (a squared
+/// error is never negative) from a replay that held something, timed within the
+/// job; without, NaN losses and no training time.
+pub fn learn_result(r: &LearnResult, steps: u32) -> Result<(), Invalid> {
+    let time = |what: &str, s: f32| if s.is_finite() && s >= 0.0 { Ok(()) } else { invalid(format!("{what} is {s}")) };
+    time("seconds", r.seconds)?;
+    params(&r.params)?;
+    time("train seconds", r.train_seconds)?;
+    if r.train_seconds > r.seconds {
+        return invalid(format!("claims {} s of training in a job of {} s", r.train_seconds, r.seconds));
     }
-    params(&r.params)
+    if r.updates > steps {
+        return invalid(format!("claims {} updates; the job asked for {steps}", r.updates));
+    }
+    let losses = [("critic loss", r.critic_loss), ("actor loss", r.actor_loss), ("mean Q", r.mean_q)];
+    if r.updates == 0 {
+        if let Some((what, v)) = losses.iter().find(|(_, v)| !v.is_nan()) {
+            return invalid(format!("{what} is {v} from no update"));
+        }
+        if r.train_seconds > 0.0 {
+            return invalid(format!("claims {} s of training for no update", r.train_seconds));
+        }
+        return Ok(());
+    }
+    if let Some((what, v)) = losses.iter().find(|(_, v)| !v.is_finite()) {
+        return invalid(format!("{what} is {v} after {} updates", r.updates));
+    }
+    if r.critic_loss < 0.0 {
+        return invalid(format!("critic loss {} is negative (a mean squared error)", r.critic_loss));
+    }
+    if r.replay_size == 0 {
+        return invalid(format!("claims {} updates from an empty replay", r.updates));
+    }
+    Ok(())
 }
 
 /// A worker's heartbeat.
@@ -265,11 +294,10 @@ mod tests {
         learn.goal = [f32::NAN, 0.0];
         assert!(learn_job(&learn, 100).unwrap_err().0.contains("goal"));
 
-        let mut result: Box<LearnResult> = bytemuck::zeroed_box();
-        result.critic_loss = f32::NAN;
-        assert_eq!(learn_result(&result), Ok(()), "NaN losses say no update ran");
+        let mut result = no_update_result();
+        assert_eq!(learn_result(&result, 20), Ok(()), "NaN losses say no update ran");
         result.params[0] = f32::NEG_INFINITY;
-        assert!(learn_result(&result).is_err());
+        assert!(learn_result(&result, 20).unwrap_err().0.contains("parameter 0"));
 
         let mut member: Box<PopulationMember> = bytemuck::zeroed_box();
         member.count = 50;
@@ -280,6 +308,50 @@ mod tests {
         member.count = 50;
         member.index = 50;
         assert!(population_member(&member, 50).is_err());
+    }
+
+    /// An answer that ran no update: NaN losses, no training time.
+    fn no_update_result() -> Box<LearnResult> {
+        let mut r: Box<LearnResult> = bytemuck::zeroed_box();
+        (r.critic_loss, r.actor_loss, r.mean_q) = (f32::NAN, f32::NAN, f32::NAN);
+        r.seconds = 0.5;
+        r
+    }
+
+    /// An answer of 20 updates from a replay of 1000 transitions.
+    fn trained_result() -> Box<LearnResult> {
+        let mut r = no_update_result();
+        (r.critic_loss, r.actor_loss, r.mean_q) = (0.25, 3.0, -3.0);
+        (r.updates, r.train_seconds, r.replay_size) = (20, 0.4, 1000);
+        r
+    }
+
+    #[test]
+    fn learn_results_diagnostics_must_say_what_ran() {
+        assert_eq!(learn_result(&trained_result(), 20), Ok(()));
+        type Spoil = fn(&mut LearnResult);
+        let cases: [(Spoil, &str); 11] = [
+            (|r| r.critic_loss = f32::NAN, "critic loss is NaN after 20 updates"),
+            (|r| r.actor_loss = f32::INFINITY, "actor loss is inf"),
+            (|r| r.mean_q = f32::NEG_INFINITY, "mean Q is -inf"),
+            (|r| r.critic_loss = -0.5, "negative"),
+            (|r| r.updates = 21, "21 updates; the job asked for 20"),
+            (|r| r.replay_size = 0, "empty replay"),
+            (|r| r.train_seconds = f32::NAN, "train seconds is NaN"),
+            (|r| r.train_seconds = -1.0, "train seconds is -1"),
+            (|r| r.train_seconds = 0.6, "0.6 s of training in a job of 0.5 s"),
+            (|r| r.seconds = f32::INFINITY, "seconds is inf"),
+            (|r| r.updates = 0, "critic loss is 0.25 from no update"),
+        ];
+        for (spoil, fragment) in cases {
+            let mut r = trained_result();
+            spoil(&mut r);
+            let why = learn_result(&r, 20).unwrap_err();
+            assert!(why.0.contains(fragment), "{why} lacks {fragment:?}");
+        }
+        let mut idle = no_update_result();
+        idle.train_seconds = 0.1;
+        assert!(learn_result(&idle, 20).unwrap_err().0.contains("for no update"));
     }
 
     #[test]

@@ -531,3 +531,18 @@ pub fn signal(pid: i32, sig: i32) {
     // SAFETY: plain kill(2); no memory is involved.
     assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");
 }
+
+/// Which sims ran what: a matter of timing too, where two runs of one search differ
+/// beside the measured keys.
+pub const SIM_KEYS: [&str; 2] = ["sims", "sim_episodes"];
+
+/// A metrics line without its measured keys (`shared::run_dir::MEASURED_KEYS`) and
+/// the keys in `also`: what two runs of one search share.
+pub fn unmeasured(m: &serde_json::Value, also: &[&str]) -> serde_json::Value {
+    let mut m = m.clone();
+    let fields = m.as_object_mut().unwrap_or_else(|| panic!("a metrics line is an object: {m}"));
+    for key in shared::run_dir::MEASURED_KEYS.iter().chain(also) {
+        fields.remove(*key);
+    }
+    m
+}

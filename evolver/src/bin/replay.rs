@@ -603,7 +603,7 @@ mod tests {
                 let line = serde_json::to_string(&shared::run_dir::GenerationMetrics {
                     generation: g,
                     episodes: u64::from(g + 1) * 8,
-                    method: RlMetrics { k_novelty_before: Some(1.0 + g as f64), k_novelty_after: Some(1.5 + g as f64 * 1.2), replaced: 1, rl_step: "ran".into() },
+                    method: RlMetrics { k_novelty_before: Some(1.0 + g as f64), k_novelty_after: Some(1.5 + g as f64 * 1.2), replaced: 1, rl_step: "ran".into(), ..Default::default() },
                     ..Default::default()
                 })
                 .unwrap();

@@ -27,7 +27,7 @@ pub mod ns_rl;
 pub mod nsga2;
 
 use std::collections::BTreeMap;
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -35,7 +35,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 use shared::config::{Algo, RunConfig};
 use shared::messages::{Role, RunState};
-use shared::run_dir::GenerationMetrics;
+use shared::run_dir::{GenerationMetrics, Utilisation};
 use shared::slab::JobKind;
 
 use crate::checkpoint::{Checkpoint, Individual, LoadedCheckpoint, Progress};
@@ -136,6 +136,8 @@ pub struct Common {
     pub reached: bool,
     /// Wall time spent by earlier processes of this run (a resumed run continues it).
     pub wall_s_before: f64,
+    /// Busy and attached seconds of the run's generations so far.
+    pub utilisation: Utilisation,
 }
 
 /// Novelty of each result's BC against the archive; an invalid evaluation gets the
@@ -262,6 +264,7 @@ impl Search<'_> {
                     best_goal_distance: saved.progress.best_goal_distance,
                     reached: saved.progress.reached,
                     wall_s_before: saved.progress.wall_s,
+                    utilisation: saved.progress.utilisation,
                 };
                 Ok((common, M::restore(cfg, saved.method)?))
             }
@@ -277,6 +280,7 @@ impl Search<'_> {
                     best_goal_distance: f64::INFINITY,
                     reached: false,
                     wall_s_before: 0.0,
+                    utilisation: Utilisation::default(),
                 };
                 self.checkpoint(&common, &method.save(), common.wall_s_before, &self.counters())?;
                 Ok((common, method))
@@ -331,6 +335,7 @@ impl Search<'_> {
     /// archive grows, the goal is checked, the metrics and progress lines are written.
     fn generation<M: Method>(&mut self, common: &mut Common, method: &mut M, run_start: Instant) -> anyhow::Result<()> {
         let gen_start = Instant::now();
+        let busy_at_start = self.utilisation_so_far();
         let mut g = Generation {
             number: common.generation,
             cfg: self.cfg,
@@ -349,6 +354,8 @@ impl Search<'_> {
         };
         let method_metrics = method.generation(&mut g)?;
         let Generation { number: generation, joined, results, scored, sim_s, learner_s, learner_jobs, .. } = g;
+        let busy = self.utilisation_so_far().since(&busy_at_start);
+        common.utilisation.add(&busy);
 
         let points: Vec<(Bc, Origin)> = joined.iter().map(|(e, _)| (e.bc, e.origin)).collect();
         common.archive.add_all(generation, &points)?;
@@ -362,6 +369,7 @@ impl Search<'_> {
             episodes: totals.episodes,
             env_steps: totals.env_steps,
             wall_s: common.wall_s_before + run_start.elapsed().as_secs_f64(),
+            unix_time: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |t| t.as_secs_f64()),
             best_novelty: scored.iter().copied().fold(0.0, f64::max),
             mean_novelty: if scored.is_empty() { 0.0 } else { scored.iter().sum::<f64>() / scored.len() as f64 },
             best_goal_distance: common.best_goal_distance,
@@ -369,6 +377,10 @@ impl Search<'_> {
             sim_s,
             learner_s,
             evolver_s: (gen_start.elapsed().as_secs_f64() - sim_s - learner_s).max(0.0),
+            sim_busy: busy.sim_busy(),
+            sim_busy_run: common.utilisation.sim_busy(),
+            learner_busy: busy.learner_busy(),
+            learner_busy_run: common.utilisation.learner_busy(),
             sims: self.hub.count(Role::Sim),
             learners: self.hub.count(Role::Learner),
             sim_episodes: results.iter().filter(|r| r.sim_id != NO_SIM).fold(BTreeMap::new(), |mut m, r| {
@@ -393,6 +405,17 @@ impl Search<'_> {
         Ok(())
     }
 
+    /// This evolver's running totals of busy and attached seconds, to difference
+    /// across a generation.
+    fn utilisation_so_far(&self) -> Utilisation {
+        Utilisation {
+            sim_busy_s: self.sims.totals.busy_seconds,
+            sim_attached_s: self.hub.attached_seconds(Role::Sim),
+            learner_busy_s: self.learners.busy_seconds,
+            learner_attached_s: self.hub.attached_seconds(Role::Learner),
+        }
+    }
+
     fn counters(&self) -> Counters {
         Counters {
             next_sim_job: self.sims.next_job_id(),
@@ -415,6 +438,7 @@ impl Search<'_> {
             wall_s,
             metrics_lines: common.generation as usize,
             archive_rows: common.archive.len(),
+            utilisation: common.utilisation,
         };
         Checkpoint::new(progress, common.archive.entries(), &common.rng, method).save(self.log.dir())
     }
@@ -424,7 +448,7 @@ impl Search<'_> {
 fn report<M>(m: &GenerationMetrics<M>, method_note: &str) {
     let steps_per_s = m.env_steps as f64 / m.wall_s.max(1e-9);
     eprintln!(
-        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {}",
+        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {} | busy {}",
         m.generation,
         m.episodes,
         m.best_goal_distance,
@@ -434,7 +458,18 @@ fn report<M>(m: &GenerationMetrics<M>, method_note: &str) {
         steps_per_s,
         m.sims,
         m.learners,
+        busy_note(m),
     );
+}
+
+/// The progress line's utilisation: "sims 0.93 (run 0.91)", then the learners' if any were attached.
+fn busy_note<M>(m: &GenerationMetrics<M>) -> String {
+    let share = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    let mut note = format!("sims {} (run {})", share(m.sim_busy), share(m.sim_busy_run));
+    if m.learner_busy_run.is_some() {
+        note += &format!(" learners {} (run {})", share(m.learner_busy), share(m.learner_busy_run));
+    }
+    note
 }
 
 #[cfg(test)]

@@ -393,6 +393,7 @@ mod tests {
             wall_s: 1.0,
             metrics_lines: 4,
             archive_rows: 4,
+            utilisation: Default::default(),
         };
         Checkpoint::new(progress, &[], &ChaCha8Rng::seed_from_u64(2), ns.save()).save(dir.path()).unwrap();
         let saved: SavedMetaPopulation = LoadedCheckpoint::load(dir.path()).unwrap().typed().unwrap().method;

@@ -23,7 +23,7 @@ use shared::slab::JobKind;
 use super::ns_ga::{self, NsGa, SavedPopulation, Scored};
 use super::{Generation, Method, PolicyIds};
 use crate::checkpoint::Individual;
-use crate::learners::LearnRequest;
+use crate::learners::{self, LearnRequest};
 use crate::novelty::{Archive, Bc, Origin};
 use crate::pool::EvalResult;
 
@@ -129,6 +129,7 @@ impl NsRl {
             .collect();
         let refused_before = g.refused_results();
         let improved = g.improve(&requests)?;
+        let diagnostics = learners::diagnostics(improved.iter().flatten());
         let mut done: Vec<(usize, Individual)> = Vec::new();
         for (&i, imp) in chosen.iter().zip(improved) {
             if let Some(imp) = imp {
@@ -169,12 +170,13 @@ impl NsRl {
             k_novelty_after: Some(mean(&new_novelty)),
             replaced,
             rl_step: if all_came_back { "ran" } else { "ran for some: a learner left mid-job" }.into(),
+            learner: diagnostics,
         })
     }
 }
 
 fn skipped(why: &str) -> RlMetrics {
-    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into() }
+    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into(), learner: Default::default() }
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -199,7 +201,13 @@ impl Method for NsRl {
 
     fn progress_note(m: &RlMetrics) -> String {
         match (m.k_novelty_before, m.k_novelty_after) {
-            (Some(b), Some(a)) => format!(" | k novelty {b:.2} -> {a:.2}, {} replaced", m.replaced),
+            (Some(b), Some(a)) => {
+                let mut note = format!(" | k novelty {b:.2} -> {a:.2}, {} replaced", m.replaced);
+                if let (Some(loss), Some(q)) = (m.learner.critic_loss, m.learner.mean_q) {
+                    note += &format!(", critic loss {loss:.3} Q {q:.2}");
+                }
+                note
+            }
             _ => String::new(),
         }
     }
