@@ -540,7 +540,7 @@ pub const SIM_KEYS: [&str; 2] = ["sims", "sim_episodes"];
 /// the keys in `also`: what two runs of one search share.
 pub fn unmeasured(m: &serde_json::Value, also: &[&str]) -> serde_json::Value {
     let mut m = m.clone();
-    let fields = m.as_object_mut().unwrap_or_else(|| panic!("a metrics line is an object: {m}"));
+    let fields = m.as_object_mut().expect("a metrics line is an object");
     for key in shared::run_dir::MEASURED_KEYS.iter().chain(also) {
         fields.remove(*key);
     }
