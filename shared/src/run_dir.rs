@@ -163,6 +163,7 @@ pub struct GenerationMetrics<M> {
     /// slab's header being written. Attached: over the sims, the part of the generation each was a member
     /// of the run as the evolver saw it, from its first heartbeat the evolver read to
     /// its leaving (a leaving heartbeat, or `transport.peer_timeout_ms` of silence).
+    /// At most 1 but for a late duplicate of an earlier generation's job.
     #[serde(default)]
     pub sim_busy: Option<f64>,
     /// Cumulative, share of attached time: `sim_busy` over every generation so far, their
