@@ -10,6 +10,7 @@
 //! - [`run_episodes`]: which of a run's recorded episodes the run counted.
 //! - [`validate`]: checks of every message where it enters a process.
 //! - [`run_dir`]: the run directory's contract: its files and the metrics line.
+//! - [`metrics_doc`]: docs/metrics.md, every metrics key's reference, from `run_dir`'s docs.
 //! - [`json_float`]: floats that survive JSON (checkpoints).
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
 //! - [`bench`]: what the benchmarks share: alternating rounds, spreads, the pipeline's episodes.
@@ -21,6 +22,7 @@ pub mod config;
 pub mod env;
 pub mod json_float;
 pub mod messages;
+pub mod metrics_doc;
 pub mod policy;
 pub mod recording;
 pub mod run_episodes;
