@@ -233,6 +233,8 @@ fn metrics_carry_the_learner_s_diagnostics_and_the_workers_utilisation() {
     let log = stderr(&out);
     assert_eq!(log.matches("critic loss").count(), generations as usize, "{log}");
     assert_eq!(log.matches("| busy sims ").count(), generations as usize, "{log}");
+    assert_eq!(log.matches(" elapsed, ETA ").count(), generations as usize, "{log}");
+    assert!(log.contains(" elapsed, ETA -"), "the last generation has no time left: {log}");
     assert_eq!(log.matches(") learners ").count(), generations as usize, "the learners' share: {log}");
     assert!(run.cleanup().status.success());
 }

@@ -421,6 +421,7 @@ mod tests {
             wall_s: 0.0,
             metrics_lines: generation as usize,
             archive_rows: 0,
+            utilisation: Utilisation::default(),
         };
         let mut run = cfg.run;
         assert!(!at(2, false).finished(&run) && at(3, false).finished(&run) && at(1, true).finished(&run));

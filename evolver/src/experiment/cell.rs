@@ -305,6 +305,7 @@ mod tests {
             wall_s: 1.5,
             metrics_lines: generation as usize,
             archive_rows: 0,
+            utilisation: Default::default(),
         }
     }
 

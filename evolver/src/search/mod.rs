@@ -295,11 +295,11 @@ impl Search<'_> {
         let cfg = self.cfg;
         let (mut common, mut method) = self.start::<M>(checkpoint)?;
         before_first(self.hub)?;
-        let started = Instant::now();
-        let wall = |c: &Common| c.wall_s_before + started.elapsed().as_secs_f64();
+        let session = Session { started: Instant::now(), first_generation: common.generation };
+        let wall = |c: &Common| c.wall_s_before + session.started.elapsed().as_secs_f64();
         while common.generation < cfg.run.generations {
             let at_start = (self.counters(), common.ids, method.save(), common.rng.clone());
-            match self.generation(&mut common, &mut method, started) {
+            match self.generation(&mut common, &mut method, &session) {
                 Ok(()) => {}
                 Err(e) if e.is::<Interrupted>() => {
                     // The archive grows only once a generation is complete; the rest
@@ -333,8 +333,9 @@ impl Search<'_> {
 
     /// One generation of the method, then what every method does after it: the
     /// archive grows, the goal is checked, the metrics and progress lines are written.
-    fn generation<M: Method>(&mut self, common: &mut Common, method: &mut M, run_start: Instant) -> anyhow::Result<()> {
+    fn generation<M: Method>(&mut self, common: &mut Common, method: &mut M, session: &Session) -> anyhow::Result<()> {
         let gen_start = Instant::now();
+        let steps_at_start = self.sims.totals.env_steps;
         let busy_at_start = self.utilisation_so_far();
         let mut g = Generation {
             number: common.generation,
@@ -368,7 +369,7 @@ impl Search<'_> {
             generation,
             episodes: totals.episodes,
             env_steps: totals.env_steps,
-            wall_s: common.wall_s_before + run_start.elapsed().as_secs_f64(),
+            wall_s: common.wall_s_before + session.started.elapsed().as_secs_f64(),
             unix_time: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |t| t.as_secs_f64()),
             best_novelty: scored.iter().copied().fold(0.0, f64::max),
             mean_novelty: if scored.is_empty() { 0.0 } else { scored.iter().sum::<f64>() / scored.len() as f64 },
@@ -398,7 +399,11 @@ impl Search<'_> {
             method: method_metrics,
         };
         self.log.generation(&joined, &metrics)?;
-        report(&metrics, &M::progress_note(&metrics.method));
+        let pace = Pace {
+            steps_per_s: (totals.env_steps - steps_at_start) as f64 / gen_start.elapsed().as_secs_f64().max(1e-9),
+            eta_s: session.eta_s(generation, self.cfg.run.generations),
+        };
+        report(&metrics, &M::progress_note(&metrics.method), &pace);
         self.hub.status.generation = generation + 1;
         self.hub.status.episodes = metrics.episodes;
         self.hub.status.best_goal_distance = common.best_goal_distance as f32;
@@ -444,22 +449,57 @@ impl Search<'_> {
     }
 }
 
+/// This evolver process's part of the run: when it started and at which generation
+/// (a resumed run starts past 0), for the progress line's ETA.
+struct Session {
+    started: Instant,
+    first_generation: u32,
+}
+
+impl Session {
+    /// Seconds to the generation limit at this session's mean pace, once `generation`
+    /// has ended; None when none is left.
+    fn eta_s(&self, generation: u32, limit: u32) -> Option<f64> {
+        let done = generation + 1 - self.first_generation;
+        let left = limit.checked_sub(generation + 1).filter(|&left| left > 0)?;
+        Some(self.started.elapsed().as_secs_f64() / f64::from(done) * f64::from(left))
+    }
+}
+
+/// The progress line's pace: this generation's env steps per second (not the run's
+/// mean) and the time left to the generation limit.
+struct Pace {
+    steps_per_s: f64,
+    eta_s: Option<f64>,
+}
+
 /// One progress line per generation on stderr.
-fn report<M>(m: &GenerationMetrics<M>, method_note: &str) {
-    let steps_per_s = m.env_steps as f64 / m.wall_s.max(1e-9);
+fn report<M>(m: &GenerationMetrics<M>, method_note: &str, pace: &Pace) {
     eprintln!(
-        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {} | busy {}",
+        "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {} | busy {} | {} elapsed, ETA {}",
         m.generation,
         m.episodes,
         m.best_goal_distance,
         if m.reached { " REACHED" } else { "" },
         m.best_novelty,
         m.mean_novelty,
-        steps_per_s,
+        pace.steps_per_s,
         m.sims,
         m.learners,
         busy_note(m),
+        duration_text(m.wall_s),
+        pace.eta_s.map_or("-".to_string(), duration_text),
     );
+}
+
+/// Seconds as the progress line shows them: "42s", "12m05s", "3h07m".
+fn duration_text(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s}s"),
+        60..3600 => format!("{}m{:02}s", s / 60, s % 60),
+        _ => format!("{}h{:02}m", s / 3600, s % 3600 / 60),
+    }
 }
 
 /// The progress line's utilisation: "sims 0.93 (run 0.91)", then the learners' if any were attached.
@@ -474,6 +514,21 @@ fn busy_note<M>(m: &GenerationMetrics<M>) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn durations_read_as_seconds_minutes_or_hours() {
+        let texts: Vec<String> = [0.4, 59.4, 60.0, 725.0, 3599.4, 3600.0, 11_220.0].map(super::duration_text).into();
+        assert_eq!(texts, ["0s", "59s", "1m00s", "12m05s", "59m59s", "1h00m", "3h07m"]);
+    }
+
+    #[test]
+    fn the_eta_is_the_session_s_mean_pace_times_the_generations_left() {
+        let session = super::Session { started: std::time::Instant::now() - std::time::Duration::from_secs(100), first_generation: 10 };
+        // Generations 10..=19 took 100 s: 10 s each, 80 left to the limit of 100.
+        let eta = session.eta_s(19, 100).unwrap();
+        assert!((eta - 800.0).abs() < 1.0, "{eta}");
+        assert_eq!(session.eta_s(99, 100), None);
+    }
+
     use super::*;
 
     #[test]
