@@ -199,7 +199,8 @@ live_sims=(${sim_pids[@]+"${sim_pids[@]}"})
 while [ -z "$status" ]; do
   done_pid=
   wait -n -p done_pid "$evolver_pid" ${live_sims[@]+"${live_sims[@]}"} && code=0 || code=$?
-  if [ -z "$done_pid" ]; then
+  # (bash leaves done_pid unset when a trapped signal interrupted the wait.)
+  if [ -z "${done_pid:-}" ]; then
     # A trapped signal interrupted the wait: go on waiting unless the evolver ended.
     kill -0 "$evolver_pid" 2>/dev/null || { wait "$evolver_pid" && status=0 || status=$?; }
     continue

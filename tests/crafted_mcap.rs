@@ -161,7 +161,12 @@ fn replay_exits_2_on_bad_input_and_1_when_writing_fails() {
     }
 }
 
-/// A metrics.jsonl line with what `results` reads.
+/// An archive.csv with its header and no row: what `results` reads beside metrics.jsonl
+/// to draw the median run's archive (a hand-made run directory has none).
+fn write_empty_archive(run_dir: &std::path::Path) {
+    std::fs::write(run_dir.join(shared::run_dir::ARCHIVE_FILE), format!("{}\n", shared::run_dir::ARCHIVE_HEADER)).unwrap();
+}
+
 /// A whole metrics.jsonl line, as the evolver writes one (shared::run_dir).
 fn metrics_line(generation: u32) -> String {
     serde_json::to_string(&shared::run_dir::GenerationMetrics {
@@ -182,6 +187,7 @@ fn results_leaves_out_a_torn_last_line_and_exits_2_on_a_bad_one_in_the_middle() 
     let metrics = run.path().join("metrics.jsonl");
     let out_dir = run.path().join("results");
     let results = || tool("results", &[s(run.path()), "--out", s(&out_dir)]);
+    write_empty_archive(run.path());
 
     // Two whole lines, then a line cut where the evolver died.
     let torn = &metrics_line(2)[..25];
@@ -210,6 +216,7 @@ fn results_exits_2_on_bad_input_and_1_when_writing_fails() {
     assert_one_line_naming(&tool("results", &[s(run.path())]), run.path(), "metrics.jsonl");
 
     std::fs::write(run.path().join("metrics.jsonl"), metrics_line(0) + "\n").unwrap();
+    write_empty_archive(run.path());
     let blocker = tmp.path().join("a-file");
     std::fs::write(&blocker, "").unwrap();
     let out = tool("results", &[s(run.path()), "--out", s(&blocker.join("out"))]);

@@ -231,11 +231,19 @@ fn the_python_loader_reads_what_the_rust_side_wrote() {
         std::fs::copy(q.run_dir.join(f), cut.path().join(f)).unwrap();
     }
     let bytes = std::fs::read(q.run_dir.join("recording.mcap")).unwrap();
-    // Into the middle of the last chunk: the slabs of the chunks before it are whole.
-    let (at, _, len) = *common::mcap_records(&bytes).iter().rfind(|r| r.1 == MCAP_OP_CHUNK).expect("a chunk");
-    std::fs::write(cut.path().join("recording.mcap"), &bytes[..at + common::MCAP_RECORD_PREFIX + len as usize / 2]).unwrap();
-    let recovered = common::recorded_slabs(&cut.path().join("recording.mcap")).expect("the Rust reader reads a cut recording");
+    // Into the middle of the last chunk that holds slabs (the last chunks may hold only
+    // summaries): the slabs of the chunks before it are whole.
+    let cut_path = cut.path().join("recording.mcap");
+    let chunks: Vec<_> = common::mcap_records(&bytes).into_iter().filter(|r| r.1 == MCAP_OP_CHUNK).collect();
+    let recovered = chunks
+        .iter()
+        .rev()
+        .find_map(|&(at, _, len)| {
+            std::fs::write(&cut_path, &bytes[..at + common::MCAP_RECORD_PREFIX + len as usize / 2]).unwrap();
+            let recovered = common::recorded_slabs(&cut_path).expect("the Rust reader reads a cut recording");
+            (recovered < slabs.len() as u64).then_some(recovered)
+        })
+        .expect("a chunk that holds slabs");
     let cut_summary = python(&["launch/load_run.py", cut.path().to_str().unwrap(), "--json"]);
     assert_eq!(cut_summary["slabs"], recovered, "{cut_summary}");
-    assert!(recovered < slabs.len() as u64, "the cut kept every slab: {recovered}");
 }
