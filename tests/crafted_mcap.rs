@@ -16,7 +16,6 @@ use shared::slab::{env_code, JobKind, TrajectorySlab};
 
 const RECORD_PREFIX: usize = MCAP_RECORD_PREFIX;
 const OP_MESSAGE: u8 = 0x05;
-const OP_CHUNK: u8 = 0x06;
 const OP_METADATA: u8 = 0x0c;
 /// Where a chunk's uncompressed size sits in its body (after two u64 times).
 const CHUNK_UNCOMPRESSED_SIZE_AT: usize = 16;
@@ -65,13 +64,13 @@ fn stored_chunk(content: &[u8]) -> Vec<u8> {
     body.extend_from_slice(&[0; 8]); // CRC (none) and an empty compression name
     body.extend_from_slice(&(content.len() as u64).to_le_bytes());
     body.extend_from_slice(content);
-    [&[OP_CHUNK][..], &(body.len() as u64).to_le_bytes(), &body].concat()
+    [&[MCAP_OP_CHUNK][..], &(body.len() as u64).to_le_bytes(), &body].concat()
 }
 
 /// The damaged files, each with what its error must say.
 fn crafted(dir: &Path, whole: &[u8]) -> Vec<(PathBuf, &'static str)> {
     let records = mcap_records(whole);
-    let chunks: Vec<usize> = records.iter().filter(|r| r.1 == OP_CHUNK).map(|r| r.0).collect();
+    let chunks: Vec<usize> = records.iter().filter(|r| r.1 == MCAP_OP_CHUNK).map(|r| r.0).collect();
     let data_end = mcap_whole_records_end(whole);
     let metadata = records.iter().find(|r| r.1 == OP_METADATA).unwrap().0;
     let mut files = Vec::new();
@@ -124,7 +123,7 @@ fn damaged_recordings_exit_2_naming_the_file_and_the_damage() {
 fn a_recording_cut_in_a_chunk_reads_up_to_the_chunk_before() {
     let tmp = tempfile::tempdir().unwrap();
     let whole = std::fs::read(recording(tmp.path())).unwrap();
-    let (at, _, len) = *mcap_records(&whole).iter().filter(|r| r.1 == OP_CHUNK).nth(2).unwrap();
+    let (at, _, len) = *mcap_records(&whole).iter().filter(|r| r.1 == MCAP_OP_CHUNK).nth(2).unwrap();
     let cut = tmp.path().join("cut.mcap");
     std::fs::write(&cut, &whole[..at + RECORD_PREFIX + len as usize / 2]).unwrap();
     let out = tool("replay", &[s(&cut), "--check"]);

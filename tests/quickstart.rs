@@ -27,8 +27,6 @@ const REPORT_TIMEOUT: Duration = Duration::from_secs(120);
 const LOADER_TIMEOUT: Duration = Duration::from_secs(300);
 /// The command the README's block opens the PNG with.
 const OPEN_COMMAND: &str = "xdg-open";
-/// MCAP's Chunk record opcode.
-const MCAP_OP_CHUNK: u8 = 0x06;
 /// Colours a drawing of the maze has at least: background, walls, points.
 const MIN_COLOURS: usize = 3;
 
@@ -234,7 +232,7 @@ fn the_python_loader_reads_what_the_rust_side_wrote() {
     // Into the middle of the last chunk that holds slabs (the last chunks may hold only
     // summaries): the slabs of the chunks before it are whole.
     let cut_path = cut.path().join("recording.mcap");
-    let chunks: Vec<_> = common::mcap_records(&bytes).into_iter().filter(|r| r.1 == MCAP_OP_CHUNK).collect();
+    let chunks: Vec<_> = common::mcap_records(&bytes).into_iter().filter(|r| r.1 == common::MCAP_OP_CHUNK).collect();
     let recovered = chunks
         .iter()
         .rev()

@@ -259,6 +259,7 @@ pub fn wait_recorded_slabs(recording: &Path, n: u64, timeout: Duration) -> u64 {
 pub const MCAP_RECORD_PREFIX: usize = 9;
 pub const MCAP_MAGIC_LEN: usize = 8;
 pub const MCAP_OP_DATA_END: u8 = 0x0f;
+pub const MCAP_OP_CHUNK: u8 = 0x06;
 
 /// A recording's whole top-level records before its DataEnd, walked from the
 /// magic: (offset, opcode, body length). The walk stops at a record that does not
