@@ -17,7 +17,8 @@ ENV                  ant-maze, ant-push or ant-fall
 
 options:
   --algo A           ns-rl (default), ns-ga, ns-es or ns-lc
-  --preset P         paper (default) or authors-code: which source's hyperparameters
+  --preset P         paper (default) or authors-code: which source's hyperparameters;
+                     nsrl+ (NS-RL and NS-GA only): beyond the paper, see README
   --sims N           simulator processes (default: the number of cores)
   --learners N       learner processes for NS-RL (default 1; the other methods use none)
   --generations G    stop after G generations if the goal is not reached (default 1000)
@@ -70,7 +71,7 @@ while [ $# -gt 0 ]; do
     --algo|--preset|--generations|--seed|--run-dir|--set)
       [ -z "$resume" ] || die "$opt cannot change a resumed run (edit nothing: it continues as configured)" ;;&
     --algo) case "$val" in ns-ga|ns-rl|ns-es|ns-lc) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl, ns-es, ns-lc" ;; esac ;;
-    --preset) case "$val" in paper|authors-code) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code" ;; esac ;;
+    --preset) case "$val" in paper|authors-code|nsrl+) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code, nsrl+" ;; esac ;;
     --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val sims_given=1; room+=(--sims "$val") ;;
     --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1; room+=(--learners "$val") ;;
     --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;

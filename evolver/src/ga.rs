@@ -30,9 +30,9 @@ pub struct Offspring {
     pub mutated: bool,
 }
 
-/// Generation 0: `config.population` policies with genes ~ N(0, INIT_STD^2).
+/// Generation 0: `config.population` policies with genes ~ N(0, `config.init_std`^2).
 pub fn initial_population<R: Rng>(config: &GaConfig, rng: &mut R) -> Vec<Policy> {
-    (0..config.population).map(|_| Policy::random(rng)).collect()
+    (0..config.population).map(|_| Policy::random_with_std(rng, config.init_std as f32)).collect()
 }
 
 /// The next generation from the scored one: the `config.elites` most novel first,

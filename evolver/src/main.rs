@@ -158,7 +158,7 @@ struct InitArgs {
     /// Search method: ns-ga, ns-rl (NS-GA + the RL step), ns-es or ns-lc.
     #[arg(long, default_value = "ns-rl", value_parser = parse_algo)]
     algo: Algo,
-    /// Hyperparameter preset: paper (the paper's text) or authors-code (their published code).
+    /// Hyperparameter preset: paper (the paper's text), authors-code (their published code) or nsrl+ (beyond the paper; NS-RL and NS-GA).
     #[arg(long, default_value = "paper", value_parser = parse_preset)]
     preset: Preset,
     /// Seed of the whole run: initial population, GA draws, episode seeds.

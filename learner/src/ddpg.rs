@@ -20,10 +20,31 @@ use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
 use crate::adam::{self, Adam, AdamConfig, AdamState};
-use shared::config::DdpgConfig;
+use shared::config::{DdpgConfig, RewardBonus};
 use crate::critic::{Critic, GOAL_DIM};
 use crate::params;
 use crate::replay::{Batch, ReplayBuffer};
+
+/// Which goal each row of a critic batch is trained towards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum CriticGoals {
+    /// The job's, broadcast (both sources).
+    Job,
+    /// The batch's own goals, relabelled in part (`ddpg.hindsight`).
+    PerRow,
+}
+
+/// r = -||s'[0..2] - g|| + b per row [B, 1], at each row's goal `goals` [B, 2]:
+/// `job_bonus` is b for the job's goal, which is every row's under [`CriticGoals::Job`];
+/// a relabelled row's b is recomputed for its own goal.
+fn rewards(rule: RewardBonus, job_bonus: f64, next_obs: &Tensor, goals: &Tensor, critic_goals: CriticGoals) -> Tensor {
+    let distance = (next_obs.narrow(1, 0, GOAL_DIM as i64) - goals).norm_scalaropt_dim(2, [1], true);
+    match (critic_goals, rule) {
+        (CriticGoals::PerRow, RewardBonus::GoalDistance) => goals.norm_scalaropt_dim(2, [1], true) - distance,
+        // The same b for every row: a constant, or the job goal's distance.
+        _ => job_bonus - distance,
+    }
+}
 
 /// Means over the updates of one improvement.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -192,6 +213,8 @@ impl Ddpg {
         ensure!(!self.replay.is_empty(), "the replay buffer is empty: push episodes before improving");
         let start = std::time::Instant::now();
         let bonus = f64::from(self.config.reward_bonus.value(goal));
+        let hindsight = self.config.hindsight;
+        let job_goal = goal;
         // One goal row, broadcast to the batch: expand is a view, no copy.
         let goal = Tensor::from_slice(&goal)
             .to_device(self.device)
@@ -203,8 +226,14 @@ impl Ddpg {
         let zero = || Tensor::zeros([], (Kind::Float, self.device));
         let (mut critic_sum, mut actor_sum, mut q_sum) = (zero(), zero(), zero());
         for _ in 0..steps {
-            self.replay.sample_into(&mut self.batch);
-            let (critic_loss, actor_loss, q) = self.update(&goal, bonus);
+            let critic_goals = if hindsight > 0.0 {
+                self.replay.sample_relabelled_into(&mut self.batch, job_goal, hindsight);
+                CriticGoals::PerRow
+            } else {
+                self.replay.sample_into(&mut self.batch);
+                CriticGoals::Job
+            };
+            let (critic_loss, actor_loss, q) = self.update(&goal, bonus, critic_goals);
             tch::no_grad(|| {
                 critic_sum += critic_loss;
                 actor_sum += actor_loss;
@@ -217,20 +246,25 @@ impl Ddpg {
     }
 
     /// One DDPG update on the batch in `self.batch`; returns the detached critic
-    /// loss, actor loss and Q(s, a, g).
-    fn update(&mut self, goal: &Tensor, bonus: f64) -> (Tensor, Tensor, Tensor) {
+    /// loss, actor loss and Q(s, a, g). `goal` is the job's, broadcast to the batch,
+    /// and `bonus` its b; the critic learns towards it or towards each row's own goal.
+    fn update(&mut self, goal: &Tensor, bonus: f64, critic_goals: CriticGoals) -> (Tensor, Tensor, Tensor) {
         let cfg = &self.config;
         let (s, a, s2, last) = (self.batch.obs(), self.batch.act(), self.batch.next_obs(), self.batch.last());
+        let critic_goal = match critic_goals {
+            CriticGoals::Job => goal,
+            CriticGoals::PerRow => self.batch.goal(),
+        };
 
         // Critic target: y = r + gamma * (1 - terminal) * Q'(s', clip(pi'(s')), g),
         // with r = -||s'[0..2] - g|| + b.
         let y = tch::no_grad(|| {
-            let reward = bonus - (s2.narrow(1, 0, GOAL_DIM as i64) - goal).norm_scalaropt_dim(2, [1], true);
+            let reward = rewards(cfg.reward_bonus, bonus, s2, critic_goal, critic_goals);
             let mut next_action = self.target_actor.forward(s2);
             if let Some(c) = cfg.target_action_clip {
                 next_action = next_action.clamp(-f64::from(c), f64::from(c));
             }
-            let next_q = self.target_critic.forward(s2, &next_action, goal);
+            let next_q = self.target_critic.forward(s2, &next_action, critic_goal);
             if cfg.terminal_at_episode_end {
                 reward + (1.0 - last) * next_q * cfg.gamma
             } else {
@@ -239,11 +273,12 @@ impl Ddpg {
         });
 
         // Critic: minimise the mean squared TD error.
-        let q = self.critic.forward(s, a, goal);
+        let q = self.critic.forward(s, a, critic_goal);
         let critic_loss = q.mse_loss(&y, Reduction::Mean);
         self.critic_opt.backward_step(&critic_loss);
 
-        // Actor: maximise Q(s, pi(s), g). Gradients only for the actor's tensors.
+        // Actor: maximise Q(s, pi(s), g) at the job's goal (the actor is not
+        // goal-conditioned). Gradients only for the actor's tensors.
         let actor_loss = -self.critic.forward(s, &self.actor.forward(s), goal).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
 
@@ -374,6 +409,30 @@ mod tests {
         let end = mean_cosine_to_goal(&policy, held_out, goal);
         eprintln!("goal {goal:?}: cosine {start:.3} -> {end:.3}, critic loss {losses:.3?}");
         (start, end, losses[0], losses[ROUNDS - 1], policy)
+    }
+
+    #[test]
+    fn relabelled_rewards_are_the_reward_function_at_each_row_s_goal() {
+        let job_goal = [6.0, -3.0];
+        for rule in [RewardBonus::GoalDistance, RewardBonus::None, RewardBonus::Constant(2.5)] {
+            let config = DdpgConfig { hindsight: 0.5, reward_bonus: rule, batch_size: 512, ..test_config() };
+            let mut ddpg = point_mass_learner(config, 2);
+            ddpg.replay.sample_relabelled_into(&mut ddpg.batch, job_goal, 0.5);
+            let (s2, goals) = (ddpg.batch.next_obs(), ddpg.batch.goal());
+            let r = Vec::<f32>::try_from(&rewards(rule, f64::from(rule.value(job_goal)), s2, goals, CriticGoals::PerRow).reshape([-1])).unwrap();
+            let s2 = Vec::<f32>::try_from(&s2.reshape([-1])).unwrap();
+            let goals = Vec::<f32>::try_from(&goals.reshape([-1])).unwrap();
+            let mut relabelled = 0;
+            for (row, &reward) in r.iter().enumerate() {
+                let g = [goals[2 * row], goals[2 * row + 1]];
+                let next = &s2[row * OBS_DIM..][..2];
+                // The reward function, written out: -||s'[0..2] - g|| + b(g).
+                let expected = -(next[0] - g[0]).hypot(next[1] - g[1]) + rule.value(g);
+                assert!((reward - expected).abs() < 1e-4, "{rule:?} row {row}: {reward} != {expected}");
+                relabelled += usize::from(g != job_goal);
+            }
+            assert!(relabelled > 150 && relabelled < 362, "{rule:?}: {relabelled} of 512 relabelled at share 0.5");
+        }
     }
 
     #[test]

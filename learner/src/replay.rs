@@ -4,6 +4,11 @@
 //! so the same episodes pushed in the same order give the same buffer; and the
 //! sampler's, which a learn job seeds afresh ([`ReplayBuffer::reseed_sampling`]). Rewards are not stored: they depend on the goal, which changes every
 //! generation, so the update computes them from s' (docs/reference.md#ddpg).
+//!
+//! With hindsight relabelling on (`ddpg.hindsight` > 0) each transition also keeps a
+//! goal its episode reached later: the torso (x, y) of a step drawn uniformly from
+//! the ones after it, by a third RNG consumed only by pushes (so the buffer is still
+//! a function of the episodes pushed, in order).
 
 use anyhow::ensure;
 use rand::{Rng, SeedableRng};
@@ -11,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use shared::env::{ACT_DIM, OBS_DIM};
 use tch::{Device, Kind, Tensor};
 
+use crate::critic::GOAL_DIM;
 use shared::config::{DdpgConfig, ReplayKind};
 
 /// Storage grows in steps of at least this many transitions (then doubling, up to
@@ -18,6 +24,8 @@ use shared::config::{DdpgConfig, ReplayKind};
 const MIN_GROWTH: usize = 4096;
 /// Keeps the reservoir's stream apart from the sampler's default one.
 const RESERVOIR_STREAM_TAG: u64 = 0x7265_7365_7276_6f69;
+/// Keeps the hindsight goals' stream apart from the other two.
+const HINDSIGHT_STREAM_TAG: u64 = 0x6869_6e64_7369_6768;
 
 /// One stored transition, borrowed from the buffer.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,6 +48,9 @@ pub struct ReplayBuffer {
     act: Vec<f32>,
     next_obs: Vec<f32>,
     last: Vec<f32>,
+    /// Hindsight only (else None): per slot, a torso position its episode reached
+    /// after it, and the RNG that draws which.
+    later_goals: Option<(Vec<f32>, ChaCha8Rng)>,
     /// FIFO only: the slot of the oldest transition, overwritten next once full.
     head: usize,
     seen: u64,
@@ -49,6 +60,11 @@ pub struct ReplayBuffer {
 
 impl ReplayBuffer {
     pub fn new(capacity: usize, kind: ReplayKind, seed: u64) -> ReplayBuffer {
+        ReplayBuffer::with_hindsight(capacity, kind, seed, false)
+    }
+
+    /// `hindsight`: keep a later goal per transition for [`ReplayBuffer::sample_relabelled_into`].
+    pub fn with_hindsight(capacity: usize, kind: ReplayKind, seed: u64, hindsight: bool) -> ReplayBuffer {
         assert!(capacity > 0, "a replay buffer needs a capacity > 0");
         ReplayBuffer {
             capacity,
@@ -60,6 +76,7 @@ impl ReplayBuffer {
             act: Vec::new(),
             next_obs: Vec::new(),
             last: Vec::new(),
+            later_goals: hindsight.then(|| (Vec::new(), ChaCha8Rng::seed_from_u64(seed ^ HINDSIGHT_STREAM_TAG))),
             head: 0,
             seen: 0,
             evicted: 0,
@@ -68,7 +85,12 @@ impl ReplayBuffer {
     }
 
     pub fn from_config(config: &DdpgConfig, seed: u64) -> ReplayBuffer {
-        ReplayBuffer::new(config.replay_capacity, config.replay_kind, seed)
+        ReplayBuffer::with_hindsight(config.replay_capacity, config.replay_kind, seed, config.hindsight > 0.0)
+    }
+
+    /// Whether transitions keep later goals to relabel with.
+    pub fn keeps_later_goals(&self) -> bool {
+        self.later_goals.is_some()
     }
 
     /// Adds a whole episode: `obs` has one row more than `act` (obs[i] -> act[i]
@@ -77,12 +99,18 @@ impl ReplayBuffer {
     pub fn push_episode(&mut self, obs: &[[f32; OBS_DIM]], act: &[[f32; ACT_DIM]]) -> anyhow::Result<()> {
         ensure!(obs.len() == act.len() + 1, "an episode of {} actions needs {} observations, got {}", act.len(), act.len() + 1, obs.len());
         for (i, a) in act.iter().enumerate() {
-            self.push(&obs[i], a, &obs[i + 1], i + 1 == act.len());
+            // Drawn whether or not the reservoir keeps the transition: the draws
+            // depend only on the episodes pushed.
+            let later = self.later_goals.as_mut().map(|(_, rng)| {
+                let j = rng.gen_range(i + 1..obs.len());
+                [obs[j][0], obs[j][1]]
+            });
+            self.push(&obs[i], a, &obs[i + 1], i + 1 == act.len(), later);
         }
         Ok(())
     }
 
-    fn push(&mut self, obs: &[f32; OBS_DIM], act: &[f32; ACT_DIM], next_obs: &[f32; OBS_DIM], last: bool) {
+    fn push(&mut self, obs: &[f32; OBS_DIM], act: &[f32; ACT_DIM], next_obs: &[f32; OBS_DIM], last: bool, later: Option<[f32; GOAL_DIM]>) {
         self.seen += 1;
         let len = self.len();
         let slot = if len < self.capacity {
@@ -113,13 +141,26 @@ impl ReplayBuffer {
             append(&mut self.act, act, capacity);
             append(&mut self.next_obs, next_obs, capacity);
             append(&mut self.last, &[f32::from(u8::from(last))], capacity);
+            if let (Some((goals, _)), Some(g)) = (self.later_goals.as_mut(), later) {
+                append(goals, &g, capacity);
+            }
         } else {
             self.evicted += 1;
             self.obs[slot * OBS_DIM..][..OBS_DIM].copy_from_slice(obs);
             self.act[slot * ACT_DIM..][..ACT_DIM].copy_from_slice(act);
             self.next_obs[slot * OBS_DIM..][..OBS_DIM].copy_from_slice(next_obs);
             self.last[slot] = f32::from(u8::from(last));
+            if let (Some((goals, _)), Some(g)) = (self.later_goals.as_mut(), later) {
+                goals[slot * GOAL_DIM..][..GOAL_DIM].copy_from_slice(&g);
+            }
         }
+    }
+
+    /// Hindsight only: the later goal kept for the transition in `slot`.
+    pub fn later_goal(&self, slot: usize) -> Option<[f32; GOAL_DIM]> {
+        let (goals, _) = self.later_goals.as_ref()?;
+        assert!(slot < self.len(), "slot {slot} of {}", self.len());
+        Some([goals[slot * GOAL_DIM], goals[slot * GOAL_DIM + 1]])
     }
 
     /// Minibatch draws from here on come from `seed` (the reservoir is not touched).
@@ -182,15 +223,36 @@ impl ReplayBuffer {
     /// # Panics
     /// If the buffer is empty.
     pub fn sample_into(&mut self, batch: &mut Batch) {
+        self.fill(batch, None);
+    }
+
+    /// [`ReplayBuffer::sample_into`], and each row's goal into `batch.goal()`: with
+    /// probability `share` the transition's later goal, else `goal`. The transitions
+    /// drawn are not those `sample_into` would draw from the same seed (each row
+    /// draws its coin too).
+    ///
+    /// # Panics
+    /// If the buffer is empty or keeps no later goals.
+    pub fn sample_relabelled_into(&mut self, batch: &mut Batch, goal: [f32; GOAL_DIM], share: f64) {
+        assert!(self.keeps_later_goals(), "a buffer made without hindsight has no later goals");
+        self.fill(batch, Some((goal, share)));
+    }
+
+    fn fill(&mut self, batch: &mut Batch, relabel: Option<([f32; GOAL_DIM], f64)>) {
         assert!(!self.is_empty(), "cannot sample from an empty replay buffer");
         let len = self.len();
-        let [obs, act, next_obs, last] = batch.host_rows();
+        let [obs, act, next_obs, last, goals] = batch.host_rows();
         for b in 0..last.len() {
             let i = self.sample_rng.gen_range(0..len);
             obs[b * OBS_DIM..][..OBS_DIM].copy_from_slice(&self.obs[i * OBS_DIM..][..OBS_DIM]);
             act[b * ACT_DIM..][..ACT_DIM].copy_from_slice(&self.act[i * ACT_DIM..][..ACT_DIM]);
             next_obs[b * OBS_DIM..][..OBS_DIM].copy_from_slice(&self.next_obs[i * OBS_DIM..][..OBS_DIM]);
             last[b] = self.last[i];
+            if let Some((goal, share)) = relabel {
+                let later = self.sample_rng.gen_bool(share);
+                let g = if later { self.later_goal(i).expect("checked: later goals kept") } else { goal };
+                goals[b * GOAL_DIM..][..GOAL_DIM].copy_from_slice(&g);
+            }
         }
         batch.upload();
     }
@@ -209,13 +271,14 @@ fn append(v: &mut Vec<f32>, row: &[f32], capacity_rows: usize) {
 
 /// One minibatch as tensors, allocated once and refilled by
 /// [`ReplayBuffer::sample_into`]: obs [B, OBS_DIM], act [B, ACT_DIM],
-/// next_obs [B, OBS_DIM], last [B, 1] (1.0 at an episode's last transition).
+/// next_obs [B, OBS_DIM], last [B, 1] (1.0 at an episode's last transition), and
+/// goal [B, GOAL_DIM] (written by [`ReplayBuffer::sample_relabelled_into`] only).
 pub struct Batch {
     /// On the training device.
-    device_tensors: [Tensor; 4],
+    device_tensors: [Tensor; 5],
     /// Contiguous CPU f32 tensors the sampler writes into; the same storage as
     /// `device_tensors` on CPU, a staging copy otherwise.
-    host_tensors: [Tensor; 4],
+    host_tensors: [Tensor; 5],
     on_cpu: bool,
 }
 
@@ -223,7 +286,7 @@ impl Batch {
     pub fn new(size: usize, device: Device) -> Batch {
         assert!(size > 0, "a batch needs at least one row");
         let b = size as i64;
-        let shapes = [[b, OBS_DIM as i64], [b, ACT_DIM as i64], [b, OBS_DIM as i64], [b, 1]];
+        let shapes = [[b, OBS_DIM as i64], [b, ACT_DIM as i64], [b, OBS_DIM as i64], [b, 1], [b, GOAL_DIM as i64]];
         let host_tensors = shapes.map(|s| Tensor::zeros(s, (Kind::Float, Device::Cpu)));
         let on_cpu = device == Device::Cpu;
         let device_tensors = if on_cpu {
@@ -254,9 +317,14 @@ impl Batch {
         &self.device_tensors[3]
     }
 
+    /// Each row's goal, from the last [`ReplayBuffer::sample_relabelled_into`].
+    pub fn goal(&self) -> &Tensor {
+        &self.device_tensors[4]
+    }
+
     /// The host tensors' storage as slices, to be filled in place (no per-batch
     /// allocation, no extra copy on CPU).
-    fn host_rows(&mut self) -> [&mut [f32]; 4] {
+    fn host_rows(&mut self) -> [&mut [f32]; 5] {
         self.host_tensors.each_mut().map(|t| {
             assert!(t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous());
             let n = t.numel();
@@ -432,5 +500,74 @@ mod tests {
         let again = draw(&mut a);
         b.reseed_sampling(10);
         assert_ne!(again, draw(&mut b));
+    }
+
+    #[test]
+    fn later_goals_are_positions_the_same_episode_reached_after_the_transition() {
+        // Capacity below the pushes: the reservoir evicts, and goals move with their slots.
+        let mut r = ReplayBuffer::with_hindsight(150, ReplayKind::KeepAll, 3, true);
+        for e in 1..5 {
+            let (o, a) = episode(e, 50);
+            r.push_episode(&o, &a).unwrap();
+        }
+        assert!(r.evicted() > 0);
+        let mut steps_ahead = std::collections::BTreeSet::new();
+        for slot in 0..r.len() {
+            let t = r.get(slot);
+            let [x, y] = r.later_goal(slot).unwrap();
+            let (state, later) = (id(&t), x as usize);
+            assert_eq!(later / 1000, state / 1000, "slot {slot}: goal from another episode");
+            assert!(later > state && later <= state / 1000 * 1000 + 50, "slot {slot}: state {state}, goal {later}");
+            assert_eq!(y, x + 0.001, "the goal is obs[0..2] of one step");
+            steps_ahead.insert(later - state);
+        }
+        assert!(steps_ahead.contains(&1) && steps_ahead.len() > 20, "{steps_ahead:?}");
+        assert_eq!(ReplayBuffer::new(10, ReplayKind::Fifo, 3).later_goal(0), None);
+    }
+
+    #[test]
+    fn relabelled_batches_take_the_later_goal_at_the_given_share() {
+        let goal = [-7.0, -8.0];
+        let share_of_later = |share: f64| {
+            let mut r = ReplayBuffer::with_hindsight(1000, ReplayKind::Fifo, 4, true);
+            let (o, a) = episode(1, 200);
+            r.push_episode(&o, &a).unwrap();
+            let mut batch = Batch::new(4000, Device::Cpu);
+            r.sample_relabelled_into(&mut batch, goal, share);
+            let obs = Vec::<f32>::try_from(&batch.obs().select(1, 0)).unwrap();
+            let goals = Vec::<f32>::try_from(&batch.goal().reshape([-1])).unwrap();
+            let mut later = 0;
+            for (s, g) in obs.iter().zip(goals.chunks(2)) {
+                if g == goal {
+                    continue;
+                }
+                // Not the job's goal: a later position of the row's own episode.
+                assert!(g[0] > *s && g[0] <= 1200.0 && g[1] == g[0] + 0.001, "state {s}, goal {g:?}");
+                later += 1;
+            }
+            later as f64 / obs.len() as f64
+        };
+        assert_eq!(share_of_later(0.0), 0.0);
+        assert_eq!(share_of_later(1.0), 1.0);
+        // 4000 rows at 0.5: the standard error is 0.008.
+        let half = share_of_later(0.5);
+        assert!((half - 0.5).abs() < 0.04, "{half}");
+    }
+
+    #[test]
+    fn later_goals_depend_only_on_the_episodes_pushed() {
+        let goals = |sample_between: bool| {
+            let mut r = ReplayBuffer::with_hindsight(500, ReplayKind::Fifo, 8, true);
+            let mut batch = Batch::new(8, Device::Cpu);
+            for e in 0..3 {
+                let (o, a) = episode(e, 100);
+                r.push_episode(&o, &a).unwrap();
+                if sample_between {
+                    r.sample_relabelled_into(&mut batch, [0.0, 0.0], 0.5);
+                }
+            }
+            (0..r.len()).map(|s| r.later_goal(s).unwrap()).collect::<Vec<_>>()
+        };
+        assert_eq!(goals(false), goals(true));
     }
 }

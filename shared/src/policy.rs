@@ -56,7 +56,12 @@ impl Policy {
 
     /// Genes drawn from N(0, INIT_STD^2).
     pub fn random(rng: &mut impl Rng) -> Policy {
-        let normal = Normal::new(0.0, INIT_STD).expect("valid std");
+        Policy::random_with_std(rng, INIT_STD)
+    }
+
+    /// Genes drawn from N(0, std^2).
+    pub fn random_with_std(rng: &mut impl Rng, std: f32) -> Policy {
+        let normal = Normal::new(0.0, std).expect("a finite, non-negative std");
         Policy { params: (0..PARAM_COUNT).map(|_| normal.sample(rng)).collect() }
     }
 

@@ -4,6 +4,7 @@
 //! ```text
 //! evaluate the population, novelty against the archive     (lines 4-7)
 //! g <- BC of the most novel individual                      (line 14)
+//!      (rl.goals = per-policy: g_i <- BC of the i-th most novel)
 //! for each of the k least novel individuals:                (lines 15-30)
 //!   copy it into the actor, train M DDPG steps towards g    (lines 16-27, in a learner)
 //!   evaluate the improved policy once                       (line 28)
@@ -15,7 +16,7 @@
 //! learner attached runs as NS-GA and says so in its metrics.
 
 use rand_chacha::ChaCha8Rng;
-use shared::config::{Replacement, RlStepConfig, RunConfig};
+use shared::config::{Goals, Replacement, RlStepConfig, RunConfig};
 use shared::policy::Policy;
 use shared::run_dir::RlMetrics;
 use shared::slab::JobKind;
@@ -35,6 +36,22 @@ pub struct NsRl {
 /// BC means nothing); equal novelty takes the lower index.
 pub fn goal_index(novelty: &[f64], valid: &[bool]) -> Option<usize> {
     (0..novelty.len()).filter(|&i| valid[i]).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a)))
+}
+
+/// Line 14 for each of `chosen` (the individuals to improve, in order): the one goal
+/// of the sources, or under [`Goals::PerPolicy`] the BC of the i-th most novel valid
+/// individual for the i-th chosen (cycling when fewer are valid than chosen); equal
+/// novelty takes the lower index first. None when no evaluation is valid.
+pub fn goals_for(rule: Goals, novelty: &[f64], valid: &[bool], chosen: usize) -> Option<Vec<usize>> {
+    let most_novel = goal_index(novelty, valid)?;
+    Some(match rule {
+        Goals::MostNovel => vec![most_novel; chosen],
+        Goals::PerPolicy => {
+            let mut order: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
+            order.sort_by(|&a, &b| novelty[b].total_cmp(&novelty[a]).then(a.cmp(&b)));
+            (0..chosen).map(|i| order[i % order.len()]).collect()
+        }
+    })
 }
 
 /// Line 15: the k least novel valid individuals, least novel first; equal novelty
@@ -108,21 +125,21 @@ impl NsRl {
     fn improve_least_novel(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64]) -> anyhow::Result<RlMetrics> {
         let cfg = g.cfg;
         let valid: Vec<bool> = scored.results.iter().map(|r| r.valid).collect();
-        let Some(most_novel) = goal_index(novelty, &valid) else {
+        let chosen = least_novel(novelty, &valid, cfg.rl.k);
+        let Some(goals) = goals_for(cfg.rl.goals, novelty, &valid, chosen.len()) else {
             return Ok(skipped("skipped: no valid evaluation to take a goal from"));
         };
-        let goal: Bc = scored.results[most_novel].bc;
-        let chosen = least_novel(novelty, &valid, cfg.rl.k);
 
         // Lines 16-27, in the learners: copy into the actor, M DDPG steps towards g.
         let population = &self.ga.population;
         let replay_through_job = g.next_sim_job();
         let requests: Vec<LearnRequest> = chosen
             .iter()
-            .map(|&i| LearnRequest {
+            .zip(&goals)
+            .map(|(&i, &goal)| LearnRequest {
                 policy_id: population[i].id,
                 params: population[i].policy.params(),
-                goal,
+                goal: scored.results[goal].bc,
                 steps: cfg.ddpg.steps_per_improvement as u32,
                 replay_through_job,
             })
@@ -266,6 +283,17 @@ mod tests {
         assert_eq!(least_novel(&novelty, &valid, 3), [1, 3, 7]);
         assert_eq!(least_novel(&novelty, &valid, 5), [1, 3, 7, 4, 0]);
         assert_eq!(least_novel(&novelty, &valid, 100).len(), 7, "k beyond the valid ones takes them all");
+    }
+
+    #[test]
+    fn per_policy_goals_walk_down_the_novelty_order() {
+        let (_, novelty, valid) = population();
+        // Most novel first: 2 and 6 (9.0, lower index first), 0 (4.0), 4 (2.0), 7, 1, 3.
+        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &valid, 4), Some(vec![2, 6, 0, 4]));
+        assert_eq!(goals_for(Goals::MostNovel, &novelty, &valid, 3), Some(vec![2, 2, 2]), "the sources' one goal");
+        let only_two = [false, true, false, false, false, false, true, false];
+        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &only_two, 3), Some(vec![6, 1, 6]), "fewer valid than chosen: the order repeats");
+        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &[false; 8], 3), None);
     }
 
     fn candidates(pop: &[Individual], improved_novelty: &[(usize, f64, bool)]) -> Vec<Candidate> {

@@ -77,18 +77,30 @@ pub struct DdpgConfig {
     pub replay_kind: ReplayKind,
     /// Re-create the actor's Adam state whenever a new policy is copied in.
     pub reset_actor_optimizer: bool,
+    /// Share of each critic minibatch whose goal is relabelled (hindsight, Andrychowicz
+    /// et al. 2017) with the torso position of a later step of the same episode,
+    /// reward and target recomputed for it; the rest keep the job's goal. 0 in both
+    /// sources (absent from older run directories). The actor always maximises
+    /// Q(s, pi(s), g) at the job's goal: it is not goal-conditioned.
+    #[serde(default)]
+    pub hindsight: f64,
 }
 
 /// Both presets share these (docs/reference.md#presets: gamma 0.99 in both; M = 100, the
 /// paper's "100 steps of gradient update").
 const GAMMA: f64 = 0.99;
 const STEPS_PER_IMPROVEMENT: usize = 100;
+/// HER's own share of relabelled goals is 0.8 (k = 4 future goals per real one);
+/// half keeps the job's goal, whose values the actor is trained on, well fitted.
+const NSRL_PLUS_HINDSIGHT: f64 = 0.5;
+const NSRL_PLUS_REPLAY: usize = 100_000;
 
 impl DdpgConfig {
     pub fn preset(preset: Preset) -> DdpgConfig {
         match preset {
             Preset::Paper => DdpgConfig::paper(),
             Preset::AuthorsCode => DdpgConfig::authors_code(),
+            Preset::NsrlPlus => DdpgConfig::nsrl_plus(),
         }
     }
 
@@ -119,6 +131,7 @@ impl DdpgConfig {
             replay_capacity: 2_000_000,
             replay_kind: ReplayKind::KeepAll,
             reset_actor_optimizer: true,
+            hindsight: 0.0,
         }
     }
 
@@ -140,7 +153,17 @@ impl DdpgConfig {
             replay_capacity: 10_000,
             replay_kind: ReplayKind::Fifo,
             reset_actor_optimizer: false,
+            hindsight: 0.0,
         }
+    }
+
+    /// `nsrl+` (docs/reference.md#nsrl-plus): the authors' DDPG, with half of each
+    /// critic batch relabelled to goals the same episode later reached, so the one
+    /// critic learns values towards every place the search has been, not only
+    /// towards this generation's goal; and a FIFO of 100,000 transitions (about two
+    /// generations of 60 episodes) where the authors' 10,000 hold a sixth of one.
+    pub fn nsrl_plus() -> DdpgConfig {
+        DdpgConfig { hindsight: NSRL_PLUS_HINDSIGHT, replay_capacity: NSRL_PLUS_REPLAY, ..DdpgConfig::authors_code() }
     }
 
     /// Rejects values the update cannot run with, naming the field.
@@ -180,6 +203,7 @@ impl Section for DdpgConfig {
             Field::maybe("ddpg.reward_bonus.constant", bonus, Valid::real(-MAX_REWARD_SCALE, MAX_REWARD_SCALE)),
             Field::maybe("ddpg.target_action_clip", self.target_action_clip, Valid::above(0.0, MAX_REWARD_SCALE)),
             Field::new("ddpg.replay_capacity", self.replay_capacity, Valid::whole(1, MAX_REPLAY)),
+            Field::new("ddpg.hindsight", self.hindsight, Valid::PROBABILITY),
         ]
     }
 }
@@ -219,6 +243,11 @@ mod tests {
         assert_eq!(p.steps_per_improvement, 100);
         p.validate().unwrap();
         a.validate().unwrap();
+        assert_eq!((p.hindsight, a.hindsight), (0.0, 0.0), "neither source relabels goals");
+
+        let plus = DdpgConfig::preset(Preset::NsrlPlus);
+        assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, ..a });
+        plus.validate().unwrap();
     }
 
     #[test]

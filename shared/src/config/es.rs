@@ -98,7 +98,8 @@ impl EsConfig {
     /// so its optimiser is Adam (beta2 0.99), not SGD, and it has no L2 term.
     pub fn for_preset(preset: Preset) -> EsConfig {
         match preset {
-            Preset::Paper => EsConfig {
+            // nsrl+ improves NS-RL only: RunConfig refuses it for NS-ES.
+            Preset::Paper | Preset::NsrlPlus => EsConfig {
                 meta_population: 5,
                 pairs: 50,
                 sigma: 0.02,

@@ -35,7 +35,25 @@ pub struct GaConfig {
     /// an unmutated child is an exact copy of its parent.
     pub mutation_prob: f64,
     pub mutation: Mutation,
+    /// Standard deviation of the initial population's genes (NS-GA, NS-RL). Absent
+    /// from run directories older than the field: those ran with the sources' 0.3.
+    #[serde(default = "sources_init_std")]
+    pub init_std: f64,
 }
+
+/// Both sources draw initial genes N(0, 0.3^2): `shared::policy::INIT_STD` (a test
+/// holds the two equal).
+pub const SOURCES_INIT_STD: f64 = 0.3;
+
+fn sources_init_std() -> f64 {
+    SOURCES_INIT_STD
+}
+
+/// `nsrl+`'s initial genes (docs/reference.md#nsrl-plus): N(0, 0.3^2) genes put
+/// 30 tanh(.) at ±30 for almost every state, where its gradient vanishes and DDPG
+/// cannot turn the policy; at 0.1 the ant starts with torques of a few units that
+/// the actor's gradient can still move, and the multiplicative mutation is scale-free.
+pub const NSRL_PLUS_INIT_STD: f64 = 0.1;
 
 /// Algorithm 1 names a "mutation rate alpha" but never gives its value, and says the
 /// hyperparameters are in the code. The code's GA has exactly one mutation rate,
@@ -56,14 +74,17 @@ impl GaConfig {
             tournament_size: 2,
             mutation_prob: PAPER_MUTATION_PROB,
             mutation: Mutation::Additive { sigma: PAPER_MUTATION_SIGMA },
+            init_std: SOURCES_INIT_STD,
+        };
+        let authors_code = GaConfig {
+            mutation_prob: 1.0,
+            mutation: Mutation::Multiplicative { gene_prob: 0.9, std: 0.1 },
+            ..shared.clone()
         };
         match preset {
             Preset::Paper => shared,
-            Preset::AuthorsCode => GaConfig {
-                mutation_prob: 1.0,
-                mutation: Mutation::Multiplicative { gene_prob: 0.9, std: 0.1 },
-                ..shared
-            },
+            Preset::AuthorsCode => authors_code,
+            Preset::NsrlPlus => GaConfig { init_std: NSRL_PLUS_INIT_STD, ..authors_code },
         }
     }
 
@@ -123,6 +144,8 @@ impl Section for GaConfig {
             // the most novel individual always wins.
             Field::new("ga.tournament_size", self.tournament_size, Valid::whole(1, MAX_POPULATION)),
             Field::new("ga.mutation_prob", self.mutation_prob, Valid::PROBABILITY),
+            // 0 would start every individual as the same all-zero policy.
+            Field::new("ga.init_std", self.init_std, Valid::above(0.0, MAX_MUTATION_SCALE)),
         ];
         let keys = MutationKeys { sigma: "ga.mutation.sigma", gene_prob: "ga.mutation.gene_prob", std: "ga.mutation.std" };
         fields.extend(keys.fields(Some(&self.mutation)));
@@ -190,6 +213,10 @@ mod tests {
         assert_eq!((paper.population, paper.elites, paper.tournament_size), (50, 5, 2));
         assert_eq!(paper.mutation_prob, PAPER_MUTATION_PROB);
         assert_eq!(paper.mutation, Mutation::Additive { sigma: 0.05 });
+        assert_eq!((paper.init_std, code.init_std), (SOURCES_INIT_STD, SOURCES_INIT_STD));
+        assert_eq!(SOURCES_INIT_STD as f32, crate::policy::INIT_STD);
+        let plus = GaConfig::for_preset(Preset::NsrlPlus);
+        assert_eq!(plus, GaConfig { init_std: NSRL_PLUS_INIT_STD, ..code });
 
         assert_eq!(NoveltyConfig::default().k, 15);
         for p in Preset::ALL {
@@ -209,6 +236,7 @@ mod tests {
                        "mutation":{"kind":"additive","sigma":0.2}}"#;
         let ga: GaConfig = serde_json::from_str(json).unwrap();
         assert_eq!(ga.mutation, Mutation::Additive { sigma: 0.2 });
+        assert_eq!(ga.init_std, SOURCES_INIT_STD, "a config written before init_std existed ran with the sources' scale");
         assert!(serde_json::from_str::<GaConfig>(&json.replace("\"elites\"", "\"elite\"")).is_err());
     }
 
@@ -240,6 +268,7 @@ mod tests {
         assert!(bad(|c| c.population = 0).contains("ga.population"));
         assert!(bad(|c| c.tournament_size = 0).contains("ga.tournament_size"));
         assert!(bad(|c| c.mutation_prob = 1.5).contains("ga.mutation_prob"));
+        assert!(bad(|c| c.init_std = 0.0).contains("ga.init_std"));
         assert!(bad(|c| c.mutation = Mutation::Additive { sigma: -1.0 }).contains("sigma"));
         assert!(bad(|c| c.mutation = Mutation::Multiplicative { gene_prob: 0.9, std: f64::NAN }).contains("std"));
         assert!(NoveltyConfig { k: 0 }.validate().is_err());

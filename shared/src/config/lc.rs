@@ -110,7 +110,8 @@ pub const AUTHORS_MUTATION_GENE_PROB: f64 = 1.0 / PARAM_COUNT as f64;
 impl LcConfig {
     pub fn for_preset(preset: Preset) -> LcConfig {
         match preset {
-            Preset::Paper => LcConfig {
+            // nsrl+ improves NS-RL only: RunConfig refuses it for NS-LC.
+            Preset::Paper | Preset::NsrlPlus => LcConfig {
                 population: LC_POPULATION,
                 offspring: LC_POPULATION,
                 competition: Competition::Paper { k: LC_K },

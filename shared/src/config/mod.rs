@@ -27,7 +27,7 @@ pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Sha
 pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
 pub use lc::{Competition, LcConfig, Variation};
 pub use preset::{Preset, UnknownPreset};
-pub use rl::{Replacement, RlStepConfig};
+pub use rl::{Goals, Replacement, RlStepConfig};
 pub use valid::{Field, Num, Rule, Section, Valid};
 
 use crate::cli::{bad_input, OrBadInput};
@@ -298,6 +298,9 @@ impl Section for RunConfig {
             format!("rl.k = {} cannot exceed ga.population = {}", self.rl.k, self.ga.population)
         }));
         let algo = self.run.algo;
+        rules.push(Rule::new(self.run.preset != Preset::NsrlPlus.name() || matches!(algo, Algo::NsRl | Algo::NsGa), move || {
+            format!("run.preset = \"nsrl+\" improves NS-RL (and NS-GA, its ablation); run.algo = {:?} has the presets paper and authors-code", algo.as_str())
+        }));
         for (name, owner, section) in self.method_sections() {
             rules.push(Rule::new(section.is_some() == (owner == algo), move || match section {
                 Some(_) => format!("[{name}] holds {owner}'s settings but run.algo = {algo:?}", algo = algo.as_str()),

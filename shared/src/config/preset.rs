@@ -15,15 +15,22 @@ pub enum Preset {
     Paper,
     /// The authors' published code (github shilx001/NoveltySearch_Improvement).
     AuthorsCode,
+    /// Beyond the paper (docs/reference.md#nsrl-plus): the authors' code with the
+    /// switches that make NS-RL sample-efficient on. NS-RL (and NS-GA, its ablation) only.
+    #[serde(rename = "nsrl+")]
+    NsrlPlus,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::AuthorsCode, Preset::NsrlPlus];
+    /// The presets that follow a source (the paper or its code) rather than improve on it.
+    pub const FAITHFUL: [Preset; 2] = [Preset::Paper, Preset::AuthorsCode];
 
     pub fn name(self) -> &'static str {
         match self {
             Preset::Paper => "paper",
             Preset::AuthorsCode => "authors-code",
+            Preset::NsrlPlus => "nsrl+",
         }
     }
 }
@@ -68,5 +75,6 @@ mod tests {
         let err = "authors".parse::<Preset>().unwrap_err().to_string();
         assert!(err.contains("\"authors\"") && err.contains("paper") && err.contains("authors-code"), "{err}");
         assert_eq!(serde_json::to_string(&Preset::AuthorsCode).unwrap(), "\"authors-code\"");
+        assert_eq!(serde_json::to_string(&Preset::NsrlPlus).unwrap(), "\"nsrl+\"");
     }
 }

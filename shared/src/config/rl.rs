@@ -16,6 +16,18 @@ pub enum Replacement {
     Always,
 }
 
+/// Which goal each improved policy is trained towards (line 14).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Goals {
+    /// Both sources: one goal, the BC of the generation's most novel individual.
+    #[default]
+    MostNovel,
+    /// `nsrl+`: the i-th least novel individual is trained towards the BC of the
+    /// i-th most novel, so the k improvements push towards k points of the frontier.
+    PerPolicy,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RlStepConfig {
@@ -26,13 +38,18 @@ pub struct RlStepConfig {
     /// (paper) or the novelty it had before improvement (the authors' code swaps
     /// policies after the scores are recorded).
     pub select_on_improved_novelty: bool,
+    /// Absent from run directories older than the field: those had one goal.
+    #[serde(default)]
+    pub goals: Goals,
 }
 
 impl RlStepConfig {
     pub fn for_preset(preset: Preset) -> RlStepConfig {
+        let authors_code = RlStepConfig { k: 10, replacement: Replacement::Always, select_on_improved_novelty: false, goals: Goals::MostNovel };
         match preset {
-            Preset::Paper => RlStepConfig { k: 10, replacement: Replacement::IfMoreNovel, select_on_improved_novelty: true },
-            Preset::AuthorsCode => RlStepConfig { k: 10, replacement: Replacement::Always, select_on_improved_novelty: false },
+            Preset::Paper => RlStepConfig { replacement: Replacement::IfMoreNovel, select_on_improved_novelty: true, ..authors_code },
+            Preset::AuthorsCode => authors_code,
+            Preset::NsrlPlus => RlStepConfig { goals: Goals::PerPolicy, ..authors_code },
         }
     }
 
