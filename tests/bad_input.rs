@@ -78,6 +78,11 @@ const ROWS: &[Row] = &[
     row("elites = population", init_set!("ga.elites=50"), 2, "ga.elites = 50 must be less than ga.population = 50"),
     row("k > population", init_set!("rl.k=51"), 2, "rl.k = 51 cannot exceed ga.population = 50"),
     row("timeout within two heartbeats", init_set!("transport.peer_timeout_ms=400"), 2, "must exceed two heartbeats"),
+    row("nsrl+ for NS-ES", concat!("evolver init --run-dir {dir}/run --env ant-maze", " --algo ns-es --preset nsrl+"), 2, "run.preset = \"nsrl+\" improves NS-RL")
+        .creates_nothing_at("{dir}/run"),
+    row("hindsight share past 1", init_set!("ddpg.hindsight=1.5"), 2, "ddpg.hindsight = 1.5 is out of range: [0, 1]"),
+    row("no initial genes", init_set!("ga.init_std=0"), 2, "ga.init_std = 0 is out of range"),
+    row("unknown goal rule", init_set!("rl.goals=nearest"), 2, "rl.goals"),
     // init's flags.
     row("more sims than room", concat!("evolver init --run-dir {dir}/run --env ant-maze", " --sims 1000"), 2, "--sims 1000 is more than the run has room for: transport.max_sims = 32")
         .creates_nothing_at("{dir}/run"),

@@ -94,6 +94,7 @@ const STEPS_PER_IMPROVEMENT: usize = 100;
 /// half keeps the job's goal, whose values the actor is trained on, well fitted.
 const NSRL_PLUS_HINDSIGHT: f64 = 0.5;
 const NSRL_PLUS_REPLAY: usize = 100_000;
+const NSRL_PLUS_CRITIC_LR: f64 = 1e-3;
 
 impl DdpgConfig {
     pub fn preset(preset: Preset) -> DdpgConfig {
@@ -160,10 +161,20 @@ impl DdpgConfig {
     /// `nsrl+` (docs/reference.md#nsrl-plus): the authors' DDPG, with half of each
     /// critic batch relabelled to goals the same episode later reached, so the one
     /// critic learns values towards every place the search has been, not only
-    /// towards this generation's goal; and a FIFO of 100,000 transitions (about two
-    /// generations of 60 episodes) where the authors' 10,000 hold a sixth of one.
+    /// towards this generation's goal; a FIFO of 100,000 transitions (about two
+    /// generations of 60 episodes) where the authors' 10,000 hold a sixth of one;
+    /// the paper's b = ||g||, which keeps rewards and Q near 0 (without it, r is
+    /// about -15 at every step and the critic must first climb to Q of -1,500); and
+    /// the critic at the original DDPG's 1e-3, which the point-mass test of
+    /// learner/src/ddpg.rs needs to resolve the action's effect in a few hundred updates.
     pub fn nsrl_plus() -> DdpgConfig {
-        DdpgConfig { hindsight: NSRL_PLUS_HINDSIGHT, replay_capacity: NSRL_PLUS_REPLAY, ..DdpgConfig::authors_code() }
+        DdpgConfig {
+            hindsight: NSRL_PLUS_HINDSIGHT,
+            replay_capacity: NSRL_PLUS_REPLAY,
+            reward_bonus: RewardBonus::GoalDistance,
+            critic_lr: NSRL_PLUS_CRITIC_LR,
+            ..DdpgConfig::authors_code()
+        }
     }
 
     /// Rejects values the update cannot run with, naming the field.
@@ -246,7 +257,7 @@ mod tests {
         assert_eq!((p.hindsight, a.hindsight), (0.0, 0.0), "neither source relabels goals");
 
         let plus = DdpgConfig::preset(Preset::NsrlPlus);
-        assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, ..a });
+        assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, reward_bonus: RewardBonus::GoalDistance, critic_lr: 1e-3, ..a });
         plus.validate().unwrap();
     }
 

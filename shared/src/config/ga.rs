@@ -49,11 +49,13 @@ fn sources_init_std() -> f64 {
     SOURCES_INIT_STD
 }
 
-/// `nsrl+`'s initial genes (docs/reference.md#nsrl-plus): N(0, 0.3^2) genes put
-/// 30 tanh(.) at ±30 for almost every state, where its gradient vanishes and DDPG
-/// cannot turn the policy; at 0.1 the ant starts with torques of a few units that
-/// the actor's gradient can still move, and the multiplicative mutation is scale-free.
-pub const NSRL_PLUS_INIT_STD: f64 = 0.1;
+/// `nsrl+`'s initial genes (docs/reference.md#nsrl-plus). Measured on Ant-Maze (6
+/// random policies each, `sim-pool rollout`): at 0.3, 70% of actions sit within 10%
+/// of ±30, where 30 tanh(.)'s gradient vanishes and DDPG cannot turn the policy; at
+/// 0.2, 11%, and the ant still ends 0.7 from the start (1.4 at 0.3); at 0.1 it
+/// hardly moves (0.2) and novelty search has nothing to start from. The
+/// multiplicative mutation is scale-free, so the GA is unchanged.
+pub const NSRL_PLUS_INIT_STD: f64 = 0.2;
 
 /// Algorithm 1 names a "mutation rate alpha" but never gives its value, and says the
 /// hyperparameters are in the code. The code's GA has exactly one mutation rate,
