@@ -29,6 +29,9 @@ pub struct Dispatcher {
     credits: usize,
     deadline: Duration,
     pending: VecDeque<JobIndex>,
+    /// Jobs whose input is not there yet (an improved policy still with its
+    /// learner): out of line until [`Dispatcher::release`].
+    waiting: BTreeSet<JobIndex>,
     in_flight: HashMap<JobIndex, InFlight>,
     done: Vec<bool>,
     remaining: usize,
@@ -45,6 +48,7 @@ impl Dispatcher {
             credits,
             deadline,
             pending: (0..jobs).collect(),
+            waiting: BTreeSet::new(),
             in_flight: HashMap::new(),
             done: vec![false; jobs],
             remaining: jobs,
@@ -53,6 +57,14 @@ impl Dispatcher {
             started: Instant::now(),
             last_report: Instant::now(),
         }
+    }
+
+    /// A batch whose jobs cannot be sent until [`Dispatcher::release`]d: what each
+    /// runs is not known yet (an improved policy still with its learner).
+    pub fn holding(jobs: usize, credits: usize, deadline: Duration) -> Dispatcher {
+        let mut d = Dispatcher::new(jobs, credits, deadline);
+        d.waiting = std::mem::take(&mut d.pending).into_iter().collect();
+        d
     }
 
     /// Jobs in the batch.
@@ -136,6 +148,18 @@ impl Dispatcher {
         out
     }
 
+    /// A held job's input is there: it joins the line, behind the jobs already in it.
+    pub fn release(&mut self, job: JobIndex) {
+        if self.waiting.remove(&job) {
+            self.pending.push_back(job);
+        }
+    }
+
+    /// Jobs held, waiting for their input.
+    pub fn held_back(&self) -> usize {
+        self.waiting.len()
+    }
+
     /// Jobs in flight past their deadline go back in line (the late result, if it
     /// ever comes, is still accepted if it is the first).
     pub fn expire(&mut self, now: Instant) {
@@ -175,13 +199,20 @@ impl Dispatcher {
         true
     }
 
-    /// A job that needs no worker (it is known to be invalid): done now.
+    /// A job that needs no worker (it is known to be invalid, or held and never
+    /// to get its input): done now.
     pub fn complete_unsent(&mut self, job: JobIndex) {
         if !self.done[job] {
             self.done[job] = true;
             self.remaining -= 1;
             self.pending.retain(|j| *j != job);
+            self.waiting.remove(&job);
         }
+    }
+
+    /// Whether `job` is done (by a worker or without one).
+    pub fn is_complete(&self, job: JobIndex) -> bool {
+        self.done[job]
     }
 
     /// Whether `worker` holds `job` (was sent it and has not reported it).
@@ -306,6 +337,29 @@ mod tests {
         assert_eq!(d.report_due(t0 + Duration::from_secs(31), every), Some(Duration::from_secs(31)));
         assert_eq!(d.report_due(t0 + Duration::from_secs(40), every), None);
         assert_eq!(d.report_due(t0 + Duration::from_secs(62), every), Some(Duration::from_secs(62)));
+    }
+
+    #[test]
+    fn held_jobs_wait_for_their_release_and_join_the_line_behind() {
+        let mut d = Dispatcher::holding(4, 4, Duration::from_secs(10));
+        d.add_worker(1);
+        let now = Instant::now();
+        assert!(d.assign(now).is_empty(), "nothing is released yet");
+        d.release(0);
+        d.release(1);
+        assert_eq!(d.assign(now), vec![(1, 0), (1, 1)]);
+        assert_eq!((d.unsent(), d.held_back(), d.remaining()), (0, 2, 4));
+        d.release(3);
+        d.release(3);
+        assert_eq!(d.assign(now), vec![(1, 3)], "released once");
+        // A held job that will never run is done without a worker.
+        d.complete_unsent(2);
+        d.release(2);
+        assert!(d.assign(now).is_empty());
+        assert!(d.is_complete(2) && !d.is_complete(3));
+        assert!(d.complete(1, 0) && d.complete(1, 1) && d.complete(1, 3));
+        assert!(d.is_done());
+        assert_eq!(d.held_back(), 0);
     }
 
     #[test]

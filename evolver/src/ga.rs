@@ -37,7 +37,9 @@ pub fn initial_population<R: Rng>(config: &GaConfig, rng: &mut R) -> Vec<Policy>
 
 /// The next generation from the scored one: the `config.elites` most novel first,
 /// unchanged, then `config.children()` tournament winners, each mutated with
-/// probability `config.mutation_prob`.
+/// probability `config.mutation_prob`. The scored ones may be more than a population
+/// (NS-RL's overlapped schedule selects from the population and its improved
+/// policies); the next generation is `config.population` all the same.
 pub fn next_generation<R: Rng>(
     population: &[Policy],
     novelty: &[f64],
@@ -46,8 +48,8 @@ pub fn next_generation<R: Rng>(
 ) -> anyhow::Result<Vec<Offspring>> {
     config.validate()?;
     anyhow::ensure!(
-        population.len() == config.population && novelty.len() == config.population,
-        "GA expects {} individuals and novelty scores, got {} and {}",
+        population.len() >= config.population && novelty.len() == population.len(),
+        "GA expects at least {} individuals and a novelty score each, got {} and {}",
         config.population,
         population.len(),
         novelty.len()
@@ -243,6 +245,19 @@ mod tests {
     }
 
     #[test]
+    fn a_pool_larger_than_the_population_breeds_a_population_from_all_of_it() {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        let config = GaConfig { population: 8, elites: 2, ..GaConfig::for_preset(Preset::AuthorsCode) };
+        let pool = (0..11).map(|_| Policy::random(&mut rng)).collect::<Vec<_>>();
+        // The two most novel are past the population's 8: they are the elites.
+        let novelty = [1.0, 2.0, 0.5, 0.1, 3.0, 0.2, 0.3, 0.4, 0.6, 9.0, 8.0];
+        let next = next_generation(&pool, &novelty, &config, &mut rng).unwrap();
+        assert_eq!(next.len(), 8);
+        assert_eq!((next[0].parent, next[1].parent), (9, 10));
+        assert!(next.iter().all(|o| o.parent < pool.len()));
+    }
+
+    #[test]
     fn elite_ties_keep_the_lower_index() {
         assert_eq!(elite_indices(&[1.0, 3.0, 3.0, 2.0, 3.0], 3), vec![1, 2, 4]);
         assert_eq!(elite_indices(&[0.0; 4], 2), vec![0, 1]);
@@ -351,6 +366,7 @@ mod tests {
         let population = initial_population(&config, &mut rng);
         let err = next_generation(&population[..49], &[0.0; 49], &config, &mut rng).unwrap_err();
         assert!(err.to_string().contains("50"), "{err}");
+        assert!(next_generation(&population, &[0.0; 49], &config, &mut rng).is_err(), "a novelty score each");
         let mut novelty = vec![1.0; 50];
         novelty[7] = f64::NAN;
         let err = next_generation(&population, &novelty, &config, &mut rng).unwrap_err();

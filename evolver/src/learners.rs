@@ -12,7 +12,7 @@ use shared::services::{send_in_place, Pub, Sub};
 use shared::validate::{self, Refusals};
 
 use crate::dispatch::Dispatcher;
-use crate::hub::Hub;
+use crate::hub::{Hub, PeerChanges};
 
 /// One policy to improve towards a goal.
 #[derive(Clone, Copy, Debug)]
@@ -83,6 +83,41 @@ pub fn diagnostics<'a>(jobs: impl IntoIterator<Item = &'a Improved>) -> LearnerD
 /// generation's k jobs.
 const LEARNER_CREDITS: usize = 1;
 
+/// A batch of learn jobs in progress ([`LearnerPool::open_batch`]): job ids
+/// `base..base + n`, results by index in the batch.
+pub struct LearnBatch {
+    generation: u32,
+    base: u64,
+    dispatch: Dispatcher,
+    results: Vec<Option<Improved>>,
+    /// Since when no learner has been attached.
+    alone_since: Option<Instant>,
+    /// No learner for `peer_timeout`: the jobs left are never done.
+    given_up: bool,
+}
+
+impl LearnBatch {
+    /// Every job answered, or the rest given up.
+    pub fn is_done(&self) -> bool {
+        self.given_up || self.dispatch.is_done()
+    }
+
+    /// Job `index`'s outcome once it has one: `Some(Some(_))` improved, `Some(None)`
+    /// answered with a refused result or given up, `None` still to come.
+    pub fn outcome(&self, index: usize) -> Option<Option<&Improved>> {
+        match &self.results[index] {
+            Some(improved) => Some(Some(improved)),
+            None if self.given_up || self.dispatch.is_complete(index) => Some(None),
+            None => None,
+        }
+    }
+
+    /// Time until the earliest deadline of a job in flight.
+    pub fn next_deadline(&self, now: Instant) -> Option<Duration> {
+        self.dispatch.next_deadline(now)
+    }
+}
+
 pub struct LearnerPool {
     jobs: Pub<LearnJob>,
     results: Sub<LearnResult>,
@@ -123,46 +158,67 @@ impl LearnerPool {
     /// Improves every request on the attached learners. Results come back in request
     /// order; `None` where no learner was left to do the job for `peer_timeout`.
     pub fn improve(&mut self, hub: &mut Hub, generation: u32, requests: &[LearnRequest]) -> anyhow::Result<Vec<Option<Improved>>> {
-        let n = requests.len();
+        let mut batch = self.open_batch(hub, generation, requests.len());
+        while !batch.is_done() {
+            let changes = hub.pump()?;
+            self.step(hub, &mut batch, &changes, requests)?;
+            if batch.is_done() {
+                break;
+            }
+            hub.wait(batch.next_deadline(Instant::now()).unwrap_or(hub.ep.cfg.heartbeat()));
+        }
+        Ok(self.close_batch(batch))
+    }
+
+    /// Starts a batch of `n` learn jobs on the attached learners, with the next `n` job ids.
+    pub fn open_batch(&mut self, hub: &Hub, generation: u32, n: usize) -> LearnBatch {
         let base = self.next_job_id;
         self.next_job_id += n as u64;
-        let cfg = hub.ep.cfg.clone();
-        let mut dispatch = Dispatcher::new(n, LEARNER_CREDITS, cfg.job_deadline());
+        let mut dispatch = Dispatcher::new(n, LEARNER_CREDITS, hub.ep.cfg.job_deadline());
         for learner in hub.peers(Role::Learner) {
             dispatch.add_worker(learner.id);
         }
-        let mut results: Vec<Option<Improved>> = vec![None; n];
-        let mut alone_since: Option<Instant> = None;
-        while !dispatch.is_done() {
-            hub.pump()?.apply(Role::Learner, &mut dispatch);
-            hub.report_wait(generation, "improvements", Role::Learner, &mut dispatch);
-            self.collect(hub.run_id, base, requests, &mut dispatch, &mut results)?;
-            if dispatch.is_done() {
-                break;
-            }
-            // With no learner attached for a while, the rest falls back to the GA.
-            if dispatch.workers().next().is_none() {
-                let since = *alone_since.get_or_insert_with(Instant::now);
-                if since.elapsed() > cfg.peer_timeout() {
-                    self.abandoned += dispatch.remaining() as u64;
-                    break;
-                }
-            } else {
-                alone_since = None;
-            }
-            let now = Instant::now();
-            dispatch.expire(now);
-            let sends = dispatch.assign(now);
-            for &(learner, index) in &sends {
-                self.send_job(hub.run_id, generation, learner, base + index as u64, &requests[index])?;
-            }
-            if !sends.is_empty() {
-                hub.wake_learners();
-            }
-            hub.wait(dispatch.next_deadline(now).unwrap_or(Duration::from_millis(cfg.heartbeat_ms)));
+        LearnBatch { generation, base, dispatch, results: vec![None; n], alone_since: None, given_up: false }
+    }
+
+    /// One pass of a batch's dispatch loop, after `hub.pump()` gave `changes`: the
+    /// learners that came and went, the results that arrived, the give-up with no
+    /// learner for `peer_timeout`, the jobs past their deadline, and new jobs for idle
+    /// learners. Whoever owns the loop waits for the next wake between passes.
+    pub fn step(&mut self, hub: &mut Hub, batch: &mut LearnBatch, changes: &PeerChanges, requests: &[LearnRequest]) -> anyhow::Result<()> {
+        changes.apply(Role::Learner, &mut batch.dispatch);
+        hub.report_wait(batch.generation, "improvements", Role::Learner, &mut batch.dispatch);
+        self.collect(hub.run_id, batch.base, requests, &mut batch.dispatch, &mut batch.results)?;
+        if batch.is_done() {
+            return Ok(());
         }
-        self.reissued += dispatch.stats.reissued;
-        Ok(results)
+        // With no learner attached for a while, the rest falls back to the GA.
+        if batch.dispatch.workers().next().is_none() {
+            let since = *batch.alone_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > hub.ep.cfg.peer_timeout() {
+                self.abandoned += batch.dispatch.remaining() as u64;
+                batch.given_up = true;
+                return Ok(());
+            }
+        } else {
+            batch.alone_since = None;
+        }
+        let now = Instant::now();
+        batch.dispatch.expire(now);
+        let sends = batch.dispatch.assign(now);
+        for &(learner, index) in &sends {
+            self.send_job(hub.run_id, batch.generation, learner, batch.base + index as u64, &requests[index])?;
+        }
+        if !sends.is_empty() {
+            hub.wake_learners();
+        }
+        Ok(())
+    }
+
+    /// Ends a batch: its results in request order, its re-issues counted.
+    pub fn close_batch(&mut self, batch: LearnBatch) -> Vec<Option<Improved>> {
+        self.reissued += batch.dispatch.stats.reissued;
+        batch.results
     }
 
     fn collect(&mut self, run_id: u64, base: u64, requests: &[LearnRequest], dispatch: &mut Dispatcher, results: &mut [Option<Improved>]) -> anyhow::Result<()> {

@@ -2,7 +2,7 @@
 //! sims are attached, and returns the results in job order (not arrival order), so
 //! that a run does not depend on how many sims it had or which was fastest.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use shared::messages::{EvalJob, Role};
 use shared::policy::PARAM_COUNT;
@@ -12,7 +12,7 @@ use shared::slab::{JobKind, SlabHeader, TrajectorySlab};
 use shared::validate::{self, Refusals};
 
 use crate::dispatch::{DispatchStats, Dispatcher};
-use crate::hub::Hub;
+use crate::hub::{Hub, PeerChanges};
 
 /// `sim_id` of a result no sim produced (a policy refused before it was sent).
 pub const NO_SIM: u32 = u32::MAX;
@@ -85,6 +85,36 @@ pub struct PoolTotals {
     pub dispatch: DispatchStats,
 }
 
+/// A batch of sim jobs in progress ([`SimPool::open_batch`]): job ids `base..base + n`,
+/// results by index in the batch.
+pub struct SimBatch {
+    generation: u32,
+    base: u64,
+    dispatch: Dispatcher,
+    results: Vec<Option<EvalResult>>,
+}
+
+impl SimBatch {
+    /// The job id of index 0: episode seeds follow from it.
+    pub fn first_job(&self) -> u64 {
+        self.base
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.dispatch.is_done()
+    }
+
+    /// Whether the sims have nothing of this batch to do: every job is done or held.
+    pub fn sims_idle(&self) -> bool {
+        self.dispatch.in_flight() == 0 && self.dispatch.unsent() == 0
+    }
+
+    /// Time until the earliest deadline of a job in flight.
+    pub fn next_deadline(&self, now: Instant) -> Option<Duration> {
+        self.dispatch.next_deadline(now)
+    }
+}
+
 pub struct SimPool {
     jobs: Pub<EvalJob>,
     slabs: Sub<TrajectorySlab>,
@@ -134,8 +164,9 @@ impl SimPool {
         Ok(self.run_jobs(hub, 0, jobs, request, Some(until))?.into_iter().flatten().collect())
     }
 
-    /// The dispatch loop: jobs 0..n go to whichever sims are attached, topped up to
-    /// their credits; results are accepted once each, by job id.
+    /// The dispatch loop of one batch whose every policy is known: jobs 0..n go to
+    /// whichever sims are attached, topped up to their credits; results are accepted
+    /// once each, by job id.
     fn run_jobs<'a>(
         &mut self,
         hub: &mut Hub,
@@ -144,49 +175,94 @@ impl SimPool {
         request: impl Fn(usize) -> EvalRequest<'a>,
         until: Option<Instant>,
     ) -> anyhow::Result<Vec<Option<EvalResult>>> {
+        let mut batch = self.open_batch(hub, generation, n);
+        for index in 0..n {
+            self.ready(&mut batch, index, request(index).params);
+        }
+        while !batch.is_done() {
+            let draining = until.is_some_and(|t| Instant::now() >= t);
+            if draining && batch.dispatch.in_flight() == 0 {
+                break;
+            }
+            let changes = hub.pump()?;
+            self.step(hub, &mut batch, &changes, &request, draining)?;
+            if batch.is_done() {
+                break;
+            }
+            hub.wait(batch.next_deadline(Instant::now()).unwrap_or(hub.ep.cfg.heartbeat()));
+        }
+        Ok(self.close_batch(batch))
+    }
+
+    /// Starts a batch of `n` jobs on the attached sims, with the next `n` job ids.
+    /// Each job is held until [`SimPool::ready`] says its policy is known.
+    pub fn open_batch(&mut self, hub: &Hub, generation: u32, n: usize) -> SimBatch {
         let base = self.next_job_id;
         self.next_job_id += n as u64;
-        let cfg = hub.ep.cfg.clone();
-        let mut dispatch = Dispatcher::new(n, cfg.job_credits, cfg.job_deadline());
+        let cfg = &hub.ep.cfg;
+        let mut dispatch = Dispatcher::holding(n, cfg.job_credits, cfg.job_deadline());
         for sim in hub.peers(Role::Sim) {
             dispatch.add_worker(sim.id);
         }
-        let mut results: Vec<Option<EvalResult>> = vec![None; n];
-        // A policy that is not finite is never evaluated: its job is done, invalid.
-        for (index, result) in results.iter_mut().enumerate() {
-            if validate::params(request(index).params).is_err() {
-                dispatch.complete_unsent(index);
-                *result = Some(EvalResult::invalid(NO_SIM));
-                self.totals.bad_policies += 1;
-            }
+        SimBatch { generation, base, dispatch, results: vec![None; n] }
+    }
+
+    /// Job `index`'s policy is known: it joins the line, or, when the policy is not
+    /// finite, it is never evaluated: the job is done, invalid.
+    pub fn ready(&mut self, batch: &mut SimBatch, index: usize, params: &[f32]) {
+        if validate::params(params).is_err() {
+            batch.dispatch.complete_unsent(index);
+            batch.results[index] = Some(EvalResult::invalid(NO_SIM));
+            self.totals.bad_policies += 1;
+        } else {
+            batch.dispatch.release(index);
         }
-        while !dispatch.is_done() {
-            let draining = until.is_some_and(|t| Instant::now() >= t);
-            if draining && dispatch.in_flight() == 0 {
-                break;
-            }
-            hub.pump()?.apply(Role::Sim, &mut dispatch);
-            hub.report_wait(generation, "evaluations", Role::Sim, &mut dispatch);
-            self.collect(hub.run_id, base, &mut dispatch, &mut results)?;
-            if dispatch.is_done() {
-                break;
-            }
-            let now = Instant::now();
-            dispatch.expire(now);
-            let sends = if draining { Vec::new() } else { dispatch.assign(now) };
-            for &(sim, index) in &sends {
-                self.send_job(hub.run_id, generation, sim, base + index as u64, &request(index))?;
-            }
-            if !sends.is_empty() {
-                hub.wake_sims();
-            }
-            hub.wait(dispatch.next_deadline(now).unwrap_or(cfg.heartbeat()));
+    }
+
+    /// Job `index` will never have a policy (its learner never answered): done, with
+    /// no episode and no result.
+    pub fn drop_job(&mut self, batch: &mut SimBatch, index: usize) {
+        batch.dispatch.complete_unsent(index);
+    }
+
+    /// One pass of a batch's dispatch loop, after `hub.pump()` gave `changes`: the
+    /// sims that came and went, the slabs that arrived, the jobs past their deadline,
+    /// and (unless `draining`) new jobs for the sims with a free credit. Whoever owns
+    /// the loop waits for the next wake between passes.
+    pub fn step<'a>(
+        &mut self,
+        hub: &mut Hub,
+        batch: &mut SimBatch,
+        changes: &PeerChanges,
+        request: impl Fn(usize) -> EvalRequest<'a>,
+        draining: bool,
+    ) -> anyhow::Result<()> {
+        changes.apply(Role::Sim, &mut batch.dispatch);
+        hub.report_wait(batch.generation, "evaluations", Role::Sim, &mut batch.dispatch);
+        self.collect(hub.run_id, batch.base, &mut batch.dispatch, &mut batch.results)?;
+        if batch.is_done() {
+            return Ok(());
         }
-        let stats = dispatch.stats;
+        let now = Instant::now();
+        batch.dispatch.expire(now);
+        let sends = if draining { Vec::new() } else { batch.dispatch.assign(now) };
+        for &(sim, index) in &sends {
+            self.send_job(hub.run_id, batch.generation, sim, batch.base + index as u64, &request(index))?;
+        }
+        if !sends.is_empty() {
+            hub.wake_sims();
+        }
+        Ok(())
+    }
+
+    /// Ends a batch: its results by job index (`None` for jobs never run), its
+    /// dispatch counts added to the run's.
+    pub fn close_batch(&mut self, batch: SimBatch) -> Vec<Option<EvalResult>> {
+        let stats = batch.dispatch.stats;
         self.totals.dispatch.reissued += stats.reissued;
         self.totals.dispatch.duplicates += stats.duplicates;
         self.totals.dispatch.strays += stats.strays;
-        Ok(results)
+        batch.results
     }
 
     /// Reads the slabs that arrived (headers only, in shared memory).

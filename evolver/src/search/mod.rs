@@ -11,6 +11,8 @@
 //! The methods, one file each, read like their pseudocode:
 //! - [`ns_ga`]: novelty search with a GA (docs/reference.md#ga);
 //! - [`ns_rl`]: NS-GA plus the paper's improvement step (Algorithm 1);
+//! - [`ns_rl_overlapped`]: NS-RL with its improvement step beside the next
+//!   generation's evaluation (`rl.schedule = "overlapped"`);
 //! - [`ns_es`]: novelty search with evolution strategies (Conti et al. 2018);
 //! - [`ns_lc`]: NSGA-II over novelty and local competition (Lehman & Stanley 2011).
 //!
@@ -24,6 +26,7 @@ pub mod ns_es;
 pub mod ns_ga;
 pub mod ns_lc;
 pub mod ns_rl;
+pub mod ns_rl_overlapped;
 pub mod nsga2;
 
 use std::collections::BTreeMap;
@@ -33,8 +36,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
-use shared::config::{Algo, RunConfig};
+use shared::config::{Algo, RunConfig, Schedule};
 use shared::messages::{Role, RunState};
+use shared::policy::Policy;
 use shared::run_dir::{GenerationMetrics, Utilisation};
 use shared::slab::JobKind;
 
@@ -78,7 +82,10 @@ pub fn run(search: &mut Search, checkpoint: Option<&LoadedCheckpoint>, mut befor
     let before_first: BeforeFirst = &mut before_first;
     match search.cfg.run.algo {
         Algo::NsGa => search.run_method::<ns_ga::NsGa>(checkpoint, before_first),
-        Algo::NsRl => search.run_method::<ns_rl::NsRl>(checkpoint, before_first),
+        Algo::NsRl => match search.cfg.rl.schedule {
+            Schedule::Sequential => search.run_method::<ns_rl::NsRl>(checkpoint, before_first),
+            Schedule::Overlapped => search.run_method::<ns_rl_overlapped::NsRlOverlapped>(checkpoint, before_first),
+        },
         Algo::NsEs => search.run_method::<ns_es::NsEs>(checkpoint, before_first),
         Algo::NsLc => search.run_method::<ns_lc::NsLc>(checkpoint, before_first),
     }
@@ -199,6 +206,83 @@ impl Generation<'_> {
         Ok(improved)
     }
 
+    /// NS-RL's overlapped schedule (docs/reference.md#rl-overlap): one batch of sim
+    /// jobs, the population's first (in its order), then one per request (in
+    /// request order), and the learn jobs of `requests` at the same time. Each
+    /// improved policy's evaluation goes to the sims as it comes back from its
+    /// learner, so the learners train while the sims evaluate the population. Returns
+    /// the population's results and, per request, the improved policy with its
+    /// evaluation and training; `None` where no learner answered with a usable policy
+    /// (its job id then has no episode).
+    pub fn evaluate_while_improving(&mut self, population: &[Individual], requests: &[LearnRequest]) -> anyhow::Result<(Vec<EvalResult>, Vec<Option<ImprovedEval>>)> {
+        let start = Instant::now();
+        let n = population.len();
+        let mut sims = self.sims.open_batch(self.hub, self.number, n + requests.len());
+        let mut learn = self.learners.open_batch(self.hub, self.number, requests.len());
+        // Ids in request order, whichever learner answers first.
+        let ids: Vec<u64> = requests.iter().map(|_| self.ids.take()).collect();
+        let mut improved: Vec<Option<Individual>> = vec![None; requests.len()];
+        let mut held: Vec<bool> = vec![true; requests.len()];
+        for (index, individual) in population.iter().enumerate() {
+            self.sims.ready(&mut sims, index, individual.policy.params());
+        }
+        let (seed, first_job) = (self.cfg.run.seed, sims.first_job());
+        let mut sims_waited_s = 0.0;
+        while !sims.is_done() {
+            let changes = self.hub.pump()?;
+            if !learn.is_done() {
+                self.learners.step(self.hub, &mut learn, &changes, requests)?;
+                for (r, still_held) in held.iter_mut().enumerate().filter(|(_, h)| **h) {
+                    match learn.outcome(r) {
+                        None => continue,
+                        Some(Some(imp)) => {
+                            let individual = Individual { policy: Policy::from_params(imp.params.clone())?, origin: Origin::RlImproved, id: ids[r] };
+                            self.sims.ready(&mut sims, n + r, individual.policy.params());
+                            improved[r] = Some(individual);
+                        }
+                        Some(None) => self.sims.drop_job(&mut sims, n + r),
+                    }
+                    *still_held = false;
+                }
+            }
+            let request = |index: usize| {
+                let (individual, kind) = match index.checked_sub(n) {
+                    None => (&population[index], JobKind::Population),
+                    Some(r) => (improved[r].as_ref().expect("only a job whose policy came back is sent"), JobKind::Improved),
+                };
+                EvalRequest { policy_id: individual.id, params: individual.policy.params(), episode_seed: episode_seed(seed, first_job + index as u64), kind }
+            };
+            self.sims.step(self.hub, &mut sims, &changes, request, false)?;
+            if sims.is_done() {
+                break;
+            }
+            let now = Instant::now();
+            // Nothing left for the sims but what the learners still hold: this wait is the learners'.
+            let sims_wait = sims.sims_idle();
+            let deadline = [sims.next_deadline(now), learn.next_deadline(now)].into_iter().flatten().min();
+            self.hub.wait(deadline.unwrap_or(self.hub.ep.cfg.heartbeat()));
+            if sims_wait {
+                sims_waited_s += now.elapsed().as_secs_f64();
+            }
+        }
+        let trained = self.learners.close_batch(learn);
+        let results = self.sims.close_batch(sims);
+        self.learner_s += sims_waited_s;
+        self.sim_s += start.elapsed().as_secs_f64() - sims_waited_s;
+        let population_results: Vec<EvalResult> = results[..n].iter().map(|r| r.expect("every population job completed")).collect();
+        let improved: Vec<Option<ImprovedEval>> = trained
+            .into_iter()
+            .zip(improved)
+            .zip(&results[n..])
+            .map(|((training, individual), &result)| Some(ImprovedEval { individual: individual?, result: result?, training: training? }))
+            .collect();
+        for done in improved.iter().flatten() {
+            *self.learner_jobs.entry(done.training.learner_id).or_insert(0) += 1;
+        }
+        self.results.extend(population_results.iter().chain(improved.iter().flatten().map(|done| &done.result)));
+        Ok((population_results, improved))
+    }
+
     /// The id of the next sim job: a learn job trains on the episodes below it.
     pub fn next_sim_job(&self) -> u64 {
         self.sims.next_job_id()
@@ -227,6 +311,14 @@ impl Generation<'_> {
     pub fn scored(&mut self, novelty: &[f64]) {
         self.scored = novelty.to_vec();
     }
+}
+
+/// An improved policy back from its learner, evaluated once ([`Generation::evaluate_while_improving`]).
+#[derive(Clone, Debug)]
+pub struct ImprovedEval {
+    pub individual: Individual,
+    pub result: EvalResult,
+    pub training: Improved,
 }
 
 /// A run's processes, as the loop uses them.

@@ -55,9 +55,26 @@ pub fn score_population(g: &mut Generation, population: &[Individual]) -> anyhow
 
 /// Lines 8-12: the elites, then binary tournaments on novelty, mutated.
 pub fn breed(g: &mut Generation, population: &[Individual], novelty: &[f64]) -> anyhow::Result<Vec<Individual>> {
-    let parents: Vec<Policy> = population.iter().map(|i| i.policy.clone()).collect();
+    Ok(breed_pool(g, population, novelty)?.into_iter().map(|bred| bred.individual).collect())
+}
+
+/// One member of the next population and where it came from.
+pub struct Bred {
+    pub individual: Individual,
+    /// The pool index of the individual it is an unchanged copy of (an elite, or a
+    /// child mutation left alone); None when mutated.
+    pub copy_of: Option<usize>,
+}
+
+/// Lines 8-12 over a selection pool of at least a population (NS-RL's overlapped
+/// schedule adds its improved policies to the population): `ga.population` offspring.
+pub fn breed_pool(g: &mut Generation, pool: &[Individual], novelty: &[f64]) -> anyhow::Result<Vec<Bred>> {
+    let parents: Vec<Policy> = pool.iter().map(|i| i.policy.clone()).collect();
     let offspring = ga::next_generation(&parents, novelty, &g.cfg.ga, g.rng)?;
-    Ok(offspring.into_iter().map(|o| Individual { policy: o.policy, origin: o.origin, id: g.ids.take() }).collect())
+    Ok(offspring
+        .into_iter()
+        .map(|o| Bred { copy_of: (!o.mutated).then_some(o.parent), individual: Individual { policy: o.policy, origin: o.origin, id: g.ids.take() } })
+        .collect())
 }
 
 impl NsGa {

@@ -18,7 +18,7 @@
 use rand_chacha::ChaCha8Rng;
 use shared::config::{Goals, Replacement, RlStepConfig, RunConfig};
 use shared::policy::Policy;
-use shared::run_dir::RlMetrics;
+use shared::run_dir::{LearnerDiagnostics, RlMetrics};
 use shared::slab::JobKind;
 
 use super::ns_ga::{self, NsGa, SavedPopulation, Scored};
@@ -154,11 +154,7 @@ impl NsRl {
             }
         }
         if done.is_empty() {
-            return Ok(skipped(if g.refused_results() > refused_before {
-                "skipped: the learners' results were refused (non-finite weights), generation ran as NS-GA"
-            } else {
-                "skipped: the learners left, generation ran as NS-GA"
-            }));
+            return Ok(none_back(g.refused_results() > refused_before));
         }
 
         // Line 28: each improved policy evaluated once; its slab feeds the replay too,
@@ -182,19 +178,39 @@ impl NsRl {
             .map(|(((index, individual), result), &novelty)| Candidate { index, individual, result, novelty })
             .collect();
         let replaced = apply_replacements(&cfg.rl, &mut self.ga.population, novelty, candidates);
-        Ok(RlMetrics {
-            k_novelty_before: Some(mean(&before)),
-            k_novelty_after: Some(mean(&new_novelty)),
-            replaced,
-            rl_step: if all_came_back { "ran" } else { "ran for some: a learner left mid-job" }.into(),
-            learner: diagnostics,
-        })
+        Ok(ran(&before, &new_novelty, replaced, all_came_back, diagnostics))
     }
 }
 
-fn skipped(why: &str) -> RlMetrics {
+/// The metrics of a step that did not run, and why.
+pub fn skipped(why: &str) -> RlMetrics {
     RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into(), learner: Default::default() }
 }
+
+/// The metrics of a step none of whose jobs came back with a policy: the learners'
+/// results were `refused`, or the learners left.
+pub fn none_back(refused: bool) -> RlMetrics {
+    skipped(if refused {
+        "skipped: the learners' results were refused (non-finite weights), generation ran as NS-GA"
+    } else {
+        "skipped: the learners left, generation ran as NS-GA"
+    })
+}
+
+/// The metrics of a step whose improved policies came back (`all` of them, or some)
+/// and were evaluated: the originals' novelty `before`, the improved ones' `after`.
+pub fn ran(before: &[f64], after: &[f64], replaced: usize, all: bool, learner: LearnerDiagnostics) -> RlMetrics {
+    RlMetrics {
+        k_novelty_before: Some(mean(before)),
+        k_novelty_after: Some(mean(after)),
+        replaced,
+        rl_step: if all { "ran" } else { "ran for some: a learner left mid-job" }.into(),
+        learner,
+    }
+}
+
+/// The skip of a generation with no learner attached.
+pub const NO_LEARNER: &str = "skipped: no learner attached, generation ran as NS-GA";
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -235,7 +251,7 @@ impl Method for NsRl {
         let mut novelty = scored.novelty.clone();
         // Lines 13-31.
         let metrics = if g.learners_attached() == 0 {
-            skipped("skipped: no learner attached, generation ran as NS-GA")
+            skipped(NO_LEARNER)
         } else {
             self.improve_least_novel(g, &scored, &mut novelty)?
         };

@@ -28,6 +28,18 @@ pub enum Goals {
     PerPolicy,
 }
 
+/// When the improvement step runs against the evaluations (docs/reference.md#rl-overlap).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// Algorithm 1: evaluate, then improve while the sims wait, then evaluate the improved.
+    #[default]
+    Sequential,
+    /// Steady state: a generation's learn jobs train while the next generation's
+    /// population is evaluated, and their policies join that generation's selection pool.
+    Overlapped,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RlStepConfig {
@@ -41,15 +53,19 @@ pub struct RlStepConfig {
     /// Absent from run directories older than the field: those had one goal.
     #[serde(default)]
     pub goals: Goals,
+    /// Whether the improvement step waits for the evaluations or runs beside them;
+    /// a config.toml from before the field ran sequentially.
+    #[serde(default)]
+    pub schedule: Schedule,
 }
 
 impl RlStepConfig {
     pub fn for_preset(preset: Preset) -> RlStepConfig {
-        let authors_code = RlStepConfig { k: 10, replacement: Replacement::Always, select_on_improved_novelty: false, goals: Goals::MostNovel };
+        let authors_code = RlStepConfig { k: 10, replacement: Replacement::Always, select_on_improved_novelty: false, goals: Goals::MostNovel, schedule: Schedule::Sequential };
         match preset {
             Preset::Paper => RlStepConfig { replacement: Replacement::IfMoreNovel, select_on_improved_novelty: true, ..authors_code },
             Preset::AuthorsCode => authors_code,
-            Preset::NsrlPlus => RlStepConfig { goals: Goals::PerPolicy, ..authors_code },
+            Preset::NsrlPlus => RlStepConfig { goals: Goals::PerPolicy, schedule: Schedule::Overlapped, ..authors_code },
         }
     }
 
