@@ -19,11 +19,11 @@
 
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use shared::config::RunConfig;
+use shared::config::{Goals, RunConfig};
 use shared::run_dir::RlMetrics;
 
 use super::ns_ga::{self, NsGa, SavedPopulation};
-use super::ns_rl::{self, goal_index, least_novel, NsRl};
+use super::ns_rl::{self, goals_for, least_novel, NsRl};
 use super::{novelty_of, Generation, ImprovedEval, Method, PolicyIds};
 use crate::checkpoint::{Individual, SavedIndividual};
 use crate::learners::{self, LearnRequest};
@@ -90,15 +90,16 @@ impl SavedLearn {
     }
 }
 
-/// Lines 14-15 for the next generation: the goal is the BC of the batch's most
-/// novel valid individual (`batch_*`: P_g then I_{g-1}); the k least novel valid
-/// members of the population (`population_novelty`, P_g's part of the batch) are
-/// the ones to improve. Indices into the population, with the goal; None when no
-/// evaluation of the batch was valid.
-pub fn next_requests(batch_novelty: &[f64], batch_valid: &[bool], population_novelty: &[f64], k: usize) -> Option<(usize, Vec<usize>)> {
+/// Lines 14-15 for the next generation: the goals are BCs of the batch's most
+/// novel valid individuals as `rule` says (`batch_*`: P_g then I_{g-1}); the k least
+/// novel valid members of the population (`population_novelty`, P_g's part of the
+/// batch) are the ones to improve. Indices into the population, each with its goal's
+/// index into the batch; None when no evaluation of the batch was valid.
+pub fn next_requests(rule: Goals, batch_novelty: &[f64], batch_valid: &[bool], population_novelty: &[f64], k: usize) -> Option<Vec<(usize, usize)>> {
     let n = population_novelty.len();
-    let goal = goal_index(batch_novelty, batch_valid)?;
-    Some((goal, least_novel(population_novelty, &batch_valid[..n], k)))
+    let chosen = least_novel(population_novelty, &batch_valid[..n], k);
+    let goals = goals_for(rule, batch_novelty, batch_valid, chosen.len())?;
+    Some(chosen.into_iter().zip(goals).collect())
 }
 
 /// How many improved policies made it into the next population unchanged (an
@@ -178,10 +179,10 @@ impl Method for NsRlOverlapped {
         let replay_through_job = g.next_sim_job();
         let steps = cfg.ddpg.steps_per_improvement as u32;
         let batch_bcs: Vec<Bc> = results.iter().chain(&improved_results).map(|r| r.bc).collect();
-        if let Some((goal, chosen)) = next_requests(&pool_novelty, &pool_valid, &novelty, cfg.rl.k) {
+        if let Some(chosen) = next_requests(cfg.rl.goals, &pool_novelty, &pool_valid, &novelty, cfg.rl.k) {
             self.pending = chosen
                 .into_iter()
-                .map(|i| PendingLearn { original: population[i].clone(), goal: batch_bcs[goal], steps, replay_through_job, novelty: novelty[i] })
+                .map(|(i, goal)| PendingLearn { original: population[i].clone(), goal: batch_bcs[goal], steps, replay_through_job, novelty: novelty[i] })
                 .collect();
         }
 
@@ -215,10 +216,11 @@ mod tests {
         // P_g: 4 individuals (index 1 invalid); I_{g-1}: 2, the first the most novel.
         let batch_novelty = [1.0, 9.0, 0.5, 2.0, 7.0, 0.1];
         let valid = [true, false, true, true, true, true];
-        let (goal, chosen) = next_requests(&batch_novelty, &valid, &batch_novelty[..4], 2).unwrap();
-        assert_eq!(goal, 4, "an improved policy can be the goal; an invalid one never");
-        assert_eq!(chosen, [2, 0], "only the population's valid members are improved, least novel first; I_(g-1)'s 0.1 is not one");
-        assert_eq!(next_requests(&[1.0, 2.0], &[false, false], &[1.0], 1), None);
+        let chosen = next_requests(Goals::MostNovel, &batch_novelty, &valid, &batch_novelty[..4], 2).unwrap();
+        assert_eq!(chosen, [(2, 4), (0, 4)], "only the population's valid members are improved, least novel first (I_(g-1)'s 0.1 is not one); an improved policy can be the goal, an invalid one never");
+        let per_policy = next_requests(Goals::PerPolicy, &batch_novelty, &valid, &batch_novelty[..4], 2).unwrap();
+        assert_eq!(per_policy, [(2, 4), (0, 3)], "per-policy goals: the batch's most novel valid, then the next");
+        assert_eq!(next_requests(Goals::MostNovel, &[1.0, 2.0], &[false, false], &[1.0], 1), None);
     }
 
     #[test]
