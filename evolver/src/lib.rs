@@ -27,7 +27,6 @@ pub mod hub;
 pub mod learners;
 pub mod new_run;
 pub mod novelty;
-pub mod overrides;
 pub mod pool;
 pub mod results;
 pub mod run_dir;

@@ -49,7 +49,7 @@ impl NewRun<'_> {
             },
             self.preset,
         );
-        let config = crate::overrides::apply(&config, self.overrides)?;
+        let config = shared::config::overrides::apply(&config, self.overrides)?;
         config.validate()?;
         Ok(config)
     }

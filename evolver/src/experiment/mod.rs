@@ -28,7 +28,7 @@ use shared::env::EnvName;
 use shared::transport::RunId;
 
 use crate::new_run::{NewRun, DEFAULT_GENERATIONS};
-use crate::overrides;
+use shared::config::overrides;
 
 /// The folder under `--out` that holds the cells' run directories.
 pub const RUNS_DIR: &str = "runs";

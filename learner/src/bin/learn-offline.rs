@@ -23,7 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use shared::cli::{bad_input, OrBadInput};
-use shared::config::{DdpgConfig, Preset};
+use shared::config::{overrides, DdpgConfig, Preset, RunConfig};
 use shared::env::{EnvName, EPISODE_STEPS};
 use shared::policy::Policy;
 use shared::recording::{Entry, Recording};
@@ -46,6 +46,10 @@ struct Cli {
     /// Use this preset's DDPG settings instead of the recording's config.toml.
     #[arg(long)]
     preset: Option<Preset>,
+    /// Change a DDPG setting of the recording's config (or of --preset's), as
+    /// `launch/run.sh --set` does: e.g. `--set ddpg.critic_lr=1e-3`; repeatable.
+    #[arg(long = "set", value_name = "ddpg.KEY=VALUE")]
+    overrides: Vec<String>,
     /// Use at most this many recorded episodes (the first ones).
     #[arg(long, value_parser = shared::cli::count)]
     max_episodes: Option<usize>,
@@ -85,6 +89,24 @@ fn main() -> ExitCode {
     }
 }
 
+/// `--set ddpg.KEY=VALUE` over `config`, typed and range-checked as a run's `--set`
+/// is, within the recording's run config (`run`); any other section is refused
+/// (this tool runs only the DDPG).
+fn with_overrides(config: DdpgConfig, run: Option<&RunConfig>, overrides: &[String]) -> anyhow::Result<DdpgConfig> {
+    if overrides.is_empty() {
+        return Ok(config);
+    }
+    if let Some(other) = overrides.iter().find(|o| !o.trim_start().starts_with("ddpg.")) {
+        return Err(bad_input(format!("--set {other}: learn-offline takes only ddpg.* settings")));
+    }
+    let Some(run) = run else {
+        return Err(bad_input("--set needs the recording's config.toml, and this recording carries none"));
+    };
+    let run = overrides::apply(&RunConfig { ddpg: config, ..run.clone() }, overrides)?;
+    run.ddpg.validate()?;
+    Ok(run.ddpg)
+}
+
 /// A policy to improve and where it came from.
 struct Candidate {
     source: String,
@@ -109,6 +131,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         (None, Some(cfg)) => cfg.ddpg.clone(),
         (None, None) => return Err(bad_input(format!("{} carries no config.toml: say which DDPG settings to use with --preset", cli.recording.display()))),
     };
+    let config = with_overrides(config, run_config.as_ref(), &cli.overrides)?;
     let env = match (&run_config, &info) {
         (Some(cfg), _) => Some(cfg.run.env_spec()),
         (None, Some(i)) => i.env.parse::<EnvName>().ok().map(EnvName::spec),

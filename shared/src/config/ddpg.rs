@@ -94,7 +94,7 @@ const STEPS_PER_IMPROVEMENT: usize = 100;
 /// half keeps the job's goal, whose values the actor is trained on, well fitted.
 const NSRL_PLUS_HINDSIGHT: f64 = 0.5;
 const NSRL_PLUS_REPLAY: usize = 100_000;
-const NSRL_PLUS_CRITIC_LR: f64 = 1e-3;
+const NSRL_PLUS_TAU: f64 = 0.005;
 
 impl DdpgConfig {
     pub fn preset(preset: Preset) -> DdpgConfig {
@@ -161,20 +161,18 @@ impl DdpgConfig {
     /// `nsrl+` (docs/reference.md#nsrl-plus): the authors' DDPG, with half of each
     /// critic batch relabelled to goals the same episode later reached, so the one
     /// critic learns values towards every place the search has been, not only
-    /// towards this generation's goal; a FIFO of 100,000 transitions (about two
-    /// generations of 60 episodes) where the authors' 10,000 hold a sixth of one;
-    /// the paper's b = ||g||, which keeps rewards and Q near 0 (without it, r is
-    /// about -15 at every step and the critic must first climb to Q of -1,500); and
-    /// the critic at the original DDPG's 1e-3, which the point-mass test of
-    /// learner/src/ddpg.rs needs to resolve the action's effect in a few hundred updates.
+    /// towards this generation's goal, and a FIFO of 100,000 transitions (about three
+    /// generations of 60 episodes) where the authors' 10,000 hold a sixth of one.
+    /// The paper's slower target, tau = 0.005: with relabelled goals and the
+    /// authors' 0.05, a seed-1 Ant-Maze run's mean Q rose from 17 after generation 1
+    /// to 74,000 by generation 10 (rewards are never positive at b = 0), while at
+    /// 0.005 it fell to -16 by generation 4 and kept falling, as Q of negative rewards must.
+    /// Kept at the authors' b = 0 and critic lr 1e-4: with relabelled goals the
+    /// paper's b = ||g|| makes the rewards of rows near their goal positive, and over
+    /// 3,000 offline updates on an nsrl+ recording Q climbed to 2,290 (lr 1e-4) and
+    /// 55,000 (lr 1e-3) against -40 with b = 0 (`learn-offline --set`).
     pub fn nsrl_plus() -> DdpgConfig {
-        DdpgConfig {
-            hindsight: NSRL_PLUS_HINDSIGHT,
-            replay_capacity: NSRL_PLUS_REPLAY,
-            reward_bonus: RewardBonus::GoalDistance,
-            critic_lr: NSRL_PLUS_CRITIC_LR,
-            ..DdpgConfig::authors_code()
-        }
+        DdpgConfig { hindsight: NSRL_PLUS_HINDSIGHT, replay_capacity: NSRL_PLUS_REPLAY, tau: NSRL_PLUS_TAU, ..DdpgConfig::authors_code() }
     }
 
     /// Rejects values the update cannot run with, naming the field.
@@ -257,7 +255,7 @@ mod tests {
         assert_eq!((p.hindsight, a.hindsight), (0.0, 0.0), "neither source relabels goals");
 
         let plus = DdpgConfig::preset(Preset::NsrlPlus);
-        assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, reward_bonus: RewardBonus::GoalDistance, critic_lr: 1e-3, ..a });
+        assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, tau: 0.005, ..a });
         plus.validate().unwrap();
     }
 

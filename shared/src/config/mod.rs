@@ -12,6 +12,7 @@ pub mod ddpg;
 pub mod es;
 pub mod ga;
 pub mod lc;
+pub mod overrides;
 pub mod preset;
 pub mod rl;
 pub mod transport;

@@ -1,10 +1,10 @@
 //! `--set section.key=value` on the command line: any field of the run's config,
 //! `None` ones included, typed by the same serde structs that read config.toml and
-//! checked against the same ranges ([`shared::config::Section`]) before it is taken.
+//! checked against the same ranges ([`super::Section`]) before it is taken.
 
 use serde_json::Value as Json;
-use shared::cli::bad_input;
-use shared::config::{Algo, Field, Num, RunConfig, Section, FLAG_KEYS};
+use crate::cli::bad_input;
+use super::{Algo, Field, Num, RunConfig, Section, FLAG_KEYS};
 
 /// Applies `key.path=value` assignments in order; values are TOML (numbers,
 /// booleans, "strings", inline tables for a whole enum such as
@@ -106,8 +106,8 @@ fn parse_value(raw: &str) -> toml::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::config::{Mutation, Preset, RunSection};
-    use shared::env::EnvName;
+    use crate::config::{Mutation, Preset, RunSection};
+    use crate::env::EnvName;
 
     fn config(preset: Preset) -> RunConfig {
         let run = RunSection {
@@ -131,7 +131,7 @@ mod tests {
 
     fn refusal(assignment: &str) -> String {
         let err = set(&[assignment]).unwrap_err();
-        assert!(shared::cli::is_bad_input(&err), "{assignment}: not bad input: {err:#}");
+        assert!(crate::cli::is_bad_input(&err), "{assignment}: not bad input: {err:#}");
         let line = format!("{err:#}");
         assert!(!line.contains('\n'), "{line}");
         line
@@ -148,7 +148,7 @@ mod tests {
         let out = set(&["ga.mutation={kind=\"multiplicative\",gene_prob=0.5,std=0.2}"]).unwrap();
         assert_eq!(out.ga.mutation, Mutation::Multiplicative { gene_prob: 0.5, std: 0.2 });
         let out = set(&["ddpg.reward_bonus={constant=2.5}"]).unwrap();
-        assert_eq!(out.ddpg.reward_bonus, shared::config::RewardBonus::Constant(2.5));
+        assert_eq!(out.ddpg.reward_bonus, crate::config::RewardBonus::Constant(2.5));
         assert!(refusal("ddpg.reward_bonus={constant=1e39}").starts_with("ddpg.reward_bonus.constant = 1e39 is out of range"));
     }
 
@@ -196,7 +196,7 @@ mod tests {
         ga.run.algo = Algo::NsGa;
         for key in ["es.sigma=0.1", "lc.population=20"] {
             let err = apply(&ga, &[key.to_string()]).unwrap_err();
-            assert!(shared::cli::is_bad_input(&err) && err.to_string().contains("and this run is ns-ga"), "{key}: {err:#}");
+            assert!(crate::cli::is_bad_input(&err) && err.to_string().contains("and this run is ns-ga"), "{key}: {err:#}");
         }
         assert!(apply(&ga, &["rl.k=3".to_string()]).is_ok(), "NS-GA, NS-RL's ablation, shares its settings");
         assert!(set(&["rl.k=3"]).is_ok(), "an NS-RL run takes its own");
