@@ -41,6 +41,7 @@ modes:
                          improve policies towards a goal; prints JSON lines. Options:
                          --goal X,Y --policies N --steps M --preset P --max-episodes N
                          --seed S --save DIR --device auto|cpu|cuda --threads N
+                         --set ddpg.KEY=VALUE (repeatable)
                          (see target/release/learn-offline --help)
   --republish --run-dir DIR [--pace recorded|max]
                          publish the recorded episodes into the live run of DIR (a run

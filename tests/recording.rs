@@ -481,6 +481,33 @@ fn learn_offline_trains_from_the_recording() {
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 502);
 }
 
+/// `learn-offline --set ddpg.KEY=VALUE`: the setting takes effect (another tau trains
+/// another policy from the same recording and seed); other sections and values out
+/// of range are refused as bad input, naming the key.
+#[test]
+fn learn_offline_takes_ddpg_settings_with_set() {
+    let f = fixture();
+    let improved = |sets: &[&str]| {
+        let save = tempfile::tempdir().unwrap();
+        let mut cmd = Command::new(bin("learn-offline"));
+        cmd.arg(&f.recording).args(["--steps", "10", "--policies", "1", "--device", "cpu", "--save"]).arg(save.path());
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        first_improved(&save)
+    };
+    let default = improved(&[]);
+    assert!(improved(&["ddpg.tau=0.5"]) != default, "--set ddpg.tau did not change the training");
+    assert!(improved(&["ddpg.tau=0.005"]) == default, "the fixture's own tau (the paper preset's) gave another policy");
+    for (set, says) in [("ga.population=3", "takes only ddpg.* settings"), ("ddpg.tau=7", "ddpg.tau = 7"), ("ddpg.tua=0.1", "tua")] {
+        let out = Command::new(bin("learn-offline")).arg(&f.recording).args(["--set", set]).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "--set {set}: {}", stderr(&out));
+        assert!(stderr(&out).contains(says), "--set {set}: {}", stderr(&out));
+    }
+}
+
 #[test]
 fn a_killed_recorder_leaves_a_recoverable_file() {
     let _serial = serial();

@@ -15,8 +15,8 @@ pub enum Preset {
     Paper,
     /// The authors' published code (github shilx001/NoveltySearch_Improvement).
     AuthorsCode,
-    /// Beyond the paper (docs/reference.md#nsrl-plus): the authors' code with the
-    /// switches that make NS-RL sample-efficient on. NS-RL (and NS-GA, its ablation) only.
+    /// Beyond the paper (docs/reference.md#nsrl-plus): the authors' code with switches
+    /// meant to make NS-RL more sample-efficient. NS-RL (and NS-GA, its ablation) only.
     #[serde(rename = "nsrl+")]
     NsrlPlus,
 }
