@@ -179,16 +179,7 @@ impl Generation<'_> {
     pub fn evaluate(&mut self, individuals: &[Individual], kind: JobKind) -> anyhow::Result<Vec<EvalResult>> {
         let start = Instant::now();
         let first_job = self.sims.next_job_id();
-        let requests: Vec<EvalRequest> = individuals
-            .iter()
-            .enumerate()
-            .map(|(i, ind)| EvalRequest {
-                policy_id: ind.id,
-                params: ind.policy.params(),
-                episode_seed: episode_seed(self.cfg.run.seed, first_job + i as u64),
-                kind,
-            })
-            .collect();
+        let requests: Vec<EvalRequest> = individuals.iter().enumerate().map(|(i, ind)| eval_request(self.cfg.run.seed, first_job + i as u64, ind, kind)).collect();
         let results = self.sims.evaluate(self.hub, self.number, &requests)?;
         self.sim_s += start.elapsed().as_secs_f64();
         self.results.extend_from_slice(&results);
@@ -250,7 +241,7 @@ impl Generation<'_> {
                     None => (&population[index], JobKind::Population),
                     Some(r) => (improved[r].as_ref().expect("only a job whose policy came back is sent"), JobKind::Improved),
                 };
-                EvalRequest { policy_id: individual.id, params: individual.policy.params(), episode_seed: episode_seed(seed, first_job + index as u64), kind }
+                eval_request(seed, first_job + index as u64, individual, kind)
             };
             self.sims.step(self.hub, &mut sims, &changes, request, false)?;
             if sims.is_done() {
@@ -311,6 +302,11 @@ impl Generation<'_> {
     pub fn scored(&mut self, novelty: &[f64]) {
         self.scored = novelty.to_vec();
     }
+}
+
+/// Job `job`'s evaluation of `individual`: its episode seed follows from (run seed, job id).
+fn eval_request(run_seed: u64, job: u64, individual: &Individual, kind: JobKind) -> EvalRequest<'_> {
+    EvalRequest { policy_id: individual.id, params: individual.policy.params(), episode_seed: episode_seed(run_seed, job), kind }
 }
 
 /// An improved policy back from its learner, evaluated once ([`Generation::evaluate_while_improving`]).

@@ -47,19 +47,38 @@ pub fn goals_for(rule: Goals, novelty: &[f64], valid: &[bool], chosen: usize) ->
     Some(match rule {
         Goals::MostNovel => vec![most_novel; chosen],
         Goals::PerPolicy => {
-            let mut order: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
-            order.sort_by(|&a, &b| novelty[b].total_cmp(&novelty[a]).then(a.cmp(&b)));
+            let order = valid_by_novelty(novelty, valid, Order::MostNovelFirst);
             (0..chosen).map(|i| order[i % order.len()]).collect()
         }
     })
+}
+
+/// Which end of the novelty order comes first in [`valid_by_novelty`].
+#[derive(Clone, Copy)]
+enum Order {
+    LeastNovelFirst,
+    MostNovelFirst,
+}
+
+/// The valid individuals' indices sorted by novelty; equal novelty takes the lower
+/// index first either way.
+fn valid_by_novelty(novelty: &[f64], valid: &[bool], order: Order) -> Vec<usize> {
+    let mut indices: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
+    indices.sort_by(|&a, &b| {
+        let by_novelty = match order {
+            Order::LeastNovelFirst => novelty[a].total_cmp(&novelty[b]),
+            Order::MostNovelFirst => novelty[b].total_cmp(&novelty[a]),
+        };
+        by_novelty.then(a.cmp(&b))
+    });
+    indices
 }
 
 /// Line 15: the k least novel valid individuals, least novel first; equal novelty
 /// takes the lower index first. An invalid individual is never trained (its weights
 /// may be what made it invalid).
 pub fn least_novel(novelty: &[f64], valid: &[bool], k: usize) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..novelty.len()).filter(|&i| valid[i]).collect();
-    order.sort_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(a.cmp(&b)));
+    let mut order = valid_by_novelty(novelty, valid, Order::LeastNovelFirst);
     order.truncate(k);
     order
 }
