@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One-time set-up: check the prerequisites, fetch MuJoCo and libtorch from PyPI into
 # .deps/ (git-ignored), check them, make the Python environment of launch/load_run.py
-# (.deps/py) and build the release binaries. Idempotent: a second run downloads
-# nothing and only lets cargo confirm the build is fresh.
+# and the Foxglove test (.deps/py) and build the release binaries. Idempotent: a
+# second run downloads nothing and only lets cargo confirm the build is fresh.
 #
 #   launch/setup.sh --check   only check the prerequisites (README, What you need):
 #                   each one missing is named, with what to install, in one line
@@ -21,8 +21,8 @@ TORCH_VERSION=2.13.0
 CUDA_RUNTIME_VERSION=13.0.96
 CUDA_CUPTI_VERSION=13.0.85
 # The CPython versions whose wheels exist for everything set-up installs: torch
-# 2.13.0 has them for 3.10-3.14, MuJoCo 3.17.0 for 3.10-3.15, and the loader's
-# numpy and pandas (launch/python-requirements.txt) from 3.11 on.
+# 2.13.0 has them for 3.10-3.14, MuJoCo 3.17.0 for 3.10-3.15, and the Python
+# environment's numpy and pandas (launch/python-requirements.txt) from 3.11 on.
 PYTHON_MIN=3.11
 PYTHON_MAX=3.14
 # torch's Linux wheels are manylinux_2_28: glibc 2.28 or newer, x86_64 or aarch64.
@@ -33,8 +33,9 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 deps=${NSRL_DEPS:-$root/.deps}
 wheels="$deps/wheels"
 site="$deps/site"
-# The loader's Python environment: a venv of its own beside site/ (which is a pip
-# --target folder of libraries for the build, not an environment to run Python in).
+# The Python environment of load_run.py and the Foxglove test: a venv beside site/
+# (which is a pip --target folder of libraries for the build, not an environment to
+# run Python in).
 pyenv="$deps/py"
 py_requirements="$root/launch/python-requirements.txt"
 mode=${NSRL_TORCH:-cpu}
@@ -242,28 +243,15 @@ ls "$site"/nvidia/*/lib/libcupti.so.* >/dev/null 2>&1 || die "libcupti missing f
 echo "${packages[*]}" > "$stamp"
 say "MuJoCo $MUJOCO_VERSION and libtorch $torch_version ($mode) ready in .deps/site"
 
-# The loader's Python environment (.deps/py): a venv with the pinned packages of
-# launch/python-requirements.txt, remade only when they or the Python change. Its
-# stamp is written last, so a half-made one is made again.
-py_stamp="$pyenv/.nsrl-installed"
-py_want="$("$python" --version 2>&1) $(grep -v -e '^#' -e '^[[:space:]]*$' "$py_requirements" | tr '\n' ' ')"
-if [ "$(cat "$py_stamp" 2>/dev/null)" != "$py_want" ]; then
-  say "making the Python environment of launch/load_run.py in .deps/py"
-  rm -rf "$pyenv"
-  mkdir -p "$deps/logs"
-  "$python" -m venv "$pyenv" >"$deps/logs/venv.log" 2>&1 \
-    || die "$python -m venv $pyenv failed: $(tail -n 1 "$deps/logs/venv.log") (its output: $deps/logs/venv.log)"
-  log="$deps/logs/pip-install.log"
-  "$pyenv/bin/python" -m pip install -vv --no-deps --only-binary=:all: --requirement "$py_requirements" >"$log" 2>&1 \
-    || pip_failed "the packages of launch/python-requirements.txt" "$log"
-  "$pyenv/bin/python" -c 'import numpy, pandas, mcap, lz4, zstandard' 2>"$log" \
-    || die "the Python environment in .deps/py cannot import its packages: $(tail -n 1 "$log")"
-  echo "$py_want" > "$py_stamp"
-fi
-say "Python environment for launch/load_run.py ready: .deps/py/bin/python"
+# The Python environment (.deps/py) of launch/load_run.py and of the Foxglove test's
+# checker (tests/foxglove_check.py): a venv of the pinned packages of
+# launch/python-requirements.txt, remade only when they or the Python change. The
+# modules named are the ones the two scripts import, and mcap's decompressors.
+PYTHON="$python" "$root/launch/setup-python.sh" "$py_requirements" "$pyenv" \
+  numpy pandas mcap lz4 zstandard mujoco mcap_protobuf foxglove_schemas_protobuf google.protobuf
+say "Python environment for launch/load_run.py and tests/foxglove_check.py ready: .deps/py/bin/python"
 
 if [ "${NSRL_SKIP_BUILD:-0}" != 1 ]; then
   say "building release binaries"
   (cd "$root" && cargo build --release --workspace --bins --quiet) || die "cargo build failed (see above)"
 fi
-"$root/launch/setup-python.sh" "$root/launch/requirements-foxglove.txt" "$deps/py-foxglove"

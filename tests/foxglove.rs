@@ -31,9 +31,10 @@ const SETS: &[&str] = &[
 /// The scene's poses are MuJoCo's forward kinematics of the same qpos, computed by
 /// the same library version: they agree to rounding.
 const FK_TOLERANCE: f64 = 1e-9;
-/// The venv of the check's Python packages (launch/setup.sh makes it).
-const VENV: &str = ".deps/py-foxglove";
-const REQUIREMENTS: &str = "launch/requirements-foxglove.txt";
+/// The venv of the check's Python packages, shared with launch/load_run.py
+/// (launch/setup.sh makes it).
+const VENV: &str = ".deps/py";
+const REQUIREMENTS: &str = "launch/python-requirements.txt";
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
 /// The check's Python. launch/setup.sh makes its venv; the script does nothing

@@ -5,7 +5,7 @@ the env's MJCF (`sim-pool mjcf`), MuJoCo's own forward kinematics (its Python
 bindings) of the recorded qpos, metrics.jsonl, and the shipped Foxglove layout.
 
 Prints one JSON object of what it found; tests/foxglove.rs asserts on it. Run by
-that test with the venv of launch/requirements-foxglove.txt.
+that test with the venv .deps/py (launch/python-requirements.txt).
 """
 
 import argparse

@@ -26,14 +26,20 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
     let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
     for (dir, sims) in dirs.iter().zip(["1", "2"]) {
         let run_dir = dir.path().join("run");
-        let out = run_sh(&[
-            "ant-maze", "--algo", "ns-rl", "--sims", sims, "--generations", "3", "--seed", "7", "--no-record",
+        let mut args = vec![
+            "ant-maze", "--algo", "ns-rl", "--sims", sims, "--generations", "3", "--seed", "7",
             "--run-dir", run_dir.to_str().unwrap(),
             // Exact counts: no sim may be taken for dead and run a job twice.
             "--set", STEADY_PEER_TIMEOUT,
-        ]);
+        ];
+        // The two-sim run has a recorder too, so every kind of process leaves a log.
+        if sims == "1" {
+            args.push("--no-record");
+        }
+        let out = run_sh(&args);
         assert!(out.status.success(), "{sims} sim(s): {}", stderr(&out));
     }
+    assert_logs_are_timestamped(&dirs[1].path().join("run"), &["evolver", "sim-0", "sim-1", "learner-0", "recorder"]);
     let runs: Vec<_> = dirs.iter().map(|d| d.path().join("run")).collect();
     let metrics: Vec<Vec<serde_json::Value>> =
         runs.iter().map(|r| read(r, "metrics.jsonl").lines().map(|l| serde_json::from_str(l).unwrap()).collect()).collect();
@@ -52,6 +58,26 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
     for r in &runs {
         let summary = read(r, "logs/learner-0.log");
         assert!(summary.contains("\"slabs\":180,") && summary.contains("\"lost_slabs\":0"), "{summary}");
+    }
+}
+
+/// Every line a process logged in RUN_DIR/logs is a tracing line, "<UTC RFC 3339
+/// time> <LEVEL> <message>", apart from run.sh's own "== run.sh" markers and the JSON
+/// lines a process prints as its result on stdout (which run.sh keeps in the same file).
+fn assert_logs_are_timestamped(run_dir: &Path, processes: &[&str]) {
+    for process in processes {
+        let text = read(run_dir, &format!("logs/{process}.log"));
+        let mut logged = 0;
+        for line in text.lines().filter(|l| !l.is_empty() && !l.starts_with("== run.sh") && !l.starts_with('{')) {
+            let (time, rest) = line.split_once(' ').unwrap_or_else(|| panic!("{process}: {line:?}"));
+            let b = time.as_bytes();
+            let shaped = b.len() >= 20 && b[4] == b'-' && b[7] == b'-' && b[10] == b'T' && b[13] == b':' && b[16] == b':' && time.ends_with('Z');
+            assert!(shaped && time[..4].parse::<u32>().is_ok_and(|y| y >= 2024), "{process}: no timestamp: {line:?}");
+            let level = rest.trim_start().split(' ').next().unwrap();
+            assert!(["ERROR", "WARN", "INFO", "DEBUG", "TRACE"].contains(&level), "{process}: no level: {line:?}");
+            logged += 1;
+        }
+        assert!(logged > 0, "{process} logged nothing: {text}");
     }
 }
 

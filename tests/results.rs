@@ -11,7 +11,7 @@ use std::process::Output;
 use std::time::Duration;
 
 use common::*;
-use evolver::figures::{archive_grid_panel, archive_grid_size, pixels_of, pixels_of_within, read_png, ARCHIVE_SHARES_PCT, POPULATION};
+use recorder::figures::{archive_grid_panel, archive_grid_size, pixels_of, pixels_of_within, read_png, ARCHIVE_SHARES_PCT, POPULATION};
 
 const TIMEOUT: Duration = Duration::from_secs(180);
 const EXIT_BAD_INPUT: i32 = 2;

@@ -9,15 +9,14 @@
 //! Every float is kept with shared::json_float: a run interrupted before any goal
 //! distance was seen has `+inf`, which plain JSON cannot hold.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
-use shared::cli::OrBadInput;
 use shared::json_float::{JsonF32, JsonF64};
 use shared::policy::Policy;
-pub use shared::run_dir::{Progress, CHECKPOINT_FILE, PREVIOUS_CHECKPOINT_FILE, UNREADABLE_CHECKPOINT_FILE};
+pub use shared::run_dir::{checkpoint_path, LoadedCheckpoint, Progress, CHECKPOINT_FILE, PREVIOUS_CHECKPOINT_FILE, UNREADABLE_CHECKPOINT_FILE};
 
 use crate::novelty::{ArchiveEntry, Origin};
 
@@ -122,79 +121,7 @@ impl<S: Serialize> Checkpoint<S> {
     /// Writes the checkpoint durably and atomically; the one it replaces becomes the previous.
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_vec(self).context("serialise checkpoint")?;
-        shared::atomic_file::write_keeping_previous(&path(run_dir), &text, &run_dir.join(PREVIOUS_CHECKPOINT_FILE))
-    }
-}
-
-fn path(run_dir: &Path) -> PathBuf {
-    run_dir.join(CHECKPOINT_FILE)
-}
-
-/// A checkpoint as read from disk, before the method that reads its own part is
-/// known: JSON with the common part checked, the rest as it is.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LoadedCheckpoint {
-    pub progress: Progress,
-    pub json: serde_json::Value,
-}
-
-impl LoadedCheckpoint {
-    /// The whole checkpoint, the method's part as `S`.
-    pub fn typed<S: serde::de::DeserializeOwned>(&self) -> serde_json::Result<Checkpoint<S>> {
-        serde_json::from_value(self.json.clone())
-    }
-
-    /// Whether the run has checkpointed: it has run and can only be resumed.
-    pub fn exists(run_dir: &Path) -> bool {
-        path(run_dir).exists() || run_dir.join(PREVIOUS_CHECKPOINT_FILE).exists()
-    }
-
-    fn read(path: &Path) -> anyhow::Result<LoadedCheckpoint> {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {} (the run has no checkpoint to resume from)", path.display()))?;
-        let json: serde_json::Value = serde_json::from_slice(&bytes).with_context(|| format!("{} is corrupt", path.display()))?;
-        let progress = Progress::deserialize(&json).with_context(|| format!("{} is corrupt", path.display()))?;
-        Ok(LoadedCheckpoint { progress, json })
-    }
-
-    /// The newest checkpoint or, when it is unreadable, the previous one (with a
-    /// one-line warning); whether the previous one it is.
-    fn load_either(run_dir: &Path) -> anyhow::Result<(LoadedCheckpoint, bool)> {
-        let newest = match LoadedCheckpoint::read(&path(run_dir)) {
-            Ok(c) => return Ok((c, false)),
-            Err(e) => e,
-        };
-        let previous_path = run_dir.join(PREVIOUS_CHECKPOINT_FILE);
-        // Neither readable: the run directory given cannot be resumed (bad input).
-        if !previous_path.exists() {
-            return Err(newest).or_bad_input();
-        }
-        let previous = LoadedCheckpoint::read(&previous_path).with_context(|| format!("{newest:#}; and the previous checkpoint is unreadable too")).or_bad_input()?;
-        eprintln!("warning: {newest:#}; going on from {} (generation {})", previous_path.display(), previous.progress.generation);
-        Ok((previous, true))
-    }
-
-    /// The checkpoint a resume goes on from: the newest, else the previous one.
-    pub fn load(run_dir: &Path) -> anyhow::Result<LoadedCheckpoint> {
-        LoadedCheckpoint::load_either(run_dir).map(|(c, _)| c)
-    }
-
-    /// [`Checkpoint::load`] for the run's owner (the evolver, holding the run's lock):
-    /// when it falls back on the previous checkpoint, the unreadable newest is moved
-    /// aside and the previous one put in its place, so the next save keeps a good
-    /// previous and every reader of the run directory sees the checkpoint the run
-    /// goes on from.
-    pub fn load_to_resume(run_dir: &Path) -> anyhow::Result<LoadedCheckpoint> {
-        let (checkpoint, fell_back) = LoadedCheckpoint::load_either(run_dir)?;
-        if fell_back {
-            let newest = path(run_dir);
-            if newest.exists() {
-                let aside = run_dir.join(UNREADABLE_CHECKPOINT_FILE);
-                std::fs::rename(&newest, &aside).with_context(|| format!("cannot move {} aside to {}", newest.display(), aside.display()))?;
-            }
-            let bytes = std::fs::read(run_dir.join(PREVIOUS_CHECKPOINT_FILE)).context("cannot read the previous checkpoint again")?;
-            shared::atomic_file::write(&newest, &bytes)?;
-        }
-        Ok(checkpoint)
+        shared::atomic_file::write_keeping_previous(&checkpoint_path(run_dir), &text, &run_dir.join(PREVIOUS_CHECKPOINT_FILE))
     }
 }
 

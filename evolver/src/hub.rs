@@ -113,7 +113,7 @@ impl Members {
                 // A new process under a known id: the old one is gone (killed and
                 // restarted by hand or by a supervisor), and whatever it held goes
                 // back in line.
-                eprintln!("{} {} restarted: process {} replaces process {}", role.as_str(), beat.worker_id, beat.pid, known.pid);
+                tracing::info!("{} {} restarted: process {} replaces process {}", role.as_str(), beat.worker_id, beat.pid, known.pid);
                 self.drop_member(key, known.incarnation, changes);
             } else if beat.leaving != 0 {
                 self.drop_member(key, known.incarnation, changes);
@@ -254,13 +254,13 @@ impl Hub {
             self.members.see(role, beat, now, &mut changes);
         }
         if let Some(gap) = paused {
-            eprintln!("evolver: did not run for {:.1} s (stopped?); giving every worker a fresh {:.1} s to be heard", gap.as_secs_f64(), timeout.as_secs_f64());
+            tracing::warn!("evolver: did not run for {:.1} s (stopped?); giving every worker a fresh {:.1} s to be heard", gap.as_secs_f64(), timeout.as_secs_f64());
             self.members.forgive_silence(now);
             changes.paused = Some(gap);
         }
         self.members.expire(now, timeout, &mut changes);
         for &(change, role, id) in &changes.events {
-            eprintln!("{} {id} {}", role.as_str(), if change == Change::Joined { "attached" } else { "left" });
+            tracing::info!("{} {id} {}", role.as_str(), if change == Change::Joined { "attached" } else { "left" });
         }
         if changes.left().next().is_some() || self.last_cleanup.elapsed() > CLEANUP_EVERY {
             // Dead processes leave shared memory behind; sweeping also unblocks ports they held.
@@ -279,7 +279,7 @@ impl Hub {
         let Some(waited) = dispatch.report_due(Instant::now(), WAIT_REPORT_EVERY) else { return };
         let others: Vec<(Role, Vec<u32>)> =
             [Role::Sim, Role::Learner].into_iter().filter(|r| *r != role).map(|r| (r, self.peers(r).map(|p| p.id).collect())).collect();
-        eprintln!("{}", wait_report(generation, waited, what, role, dispatch, &others));
+        tracing::info!("{}", wait_report(generation, waited, what, role, dispatch, &others));
     }
 
     /// Sends the control heartbeat now and wakes everyone to read it.

@@ -115,7 +115,7 @@ fn wait_for_expected(hub: &mut Hub, expected: Expected, run_dir: &std::path::Pat
             );
         }
         if last_report.elapsed() >= evolver::hub::WAIT_REPORT_EVERY {
-            eprintln!("waiting {:.0} s for the run's processes to join: {} so far", waited.as_secs_f64(), still.join(", "));
+            tracing::info!("waiting {:.0} s for the run's processes to join: {} so far", waited.as_secs_f64(), still.join(", "));
             last_report = std::time::Instant::now();
         }
         hub.wait(std::time::Duration::from_millis(50));
@@ -233,7 +233,7 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
     let iox = transport::load_iceoryx_config(&args.run_dir)?;
     let cleaned = transport::cleanup_dead_nodes(iox)?;
     if cleaned > 0 {
-        eprintln!("cleaned {cleaned} dead node(s) of an earlier run with id {}", run_id.hex());
+        tracing::info!("cleaned {cleaned} dead node(s) of an earlier run with id {}", run_id.hex());
     }
     println!("{}", run_id.hex());
     Ok(())
@@ -264,7 +264,7 @@ fn run_search(run_dir: &std::path::Path, resume: bool, expected: Expected) -> an
         }
         None => RunLog::open(run_dir)?,
     };
-    eprintln!(
+    tracing::info!(
         "run {} in {}: {} {} on {}, preset {}, seed {}{}",
         run_id.hex(),
         run_dir.display(),
@@ -310,14 +310,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Feed { run_dir, seconds, sims } => evolver::feed::run(&run_dir, seconds, sims)?,
         Command::Cleanup { stale: true, .. } => {
             for run in transport::sweep_stale_runs()? {
-                eprintln!("removed the shared memory left by crashed run {}", run.hex());
+                tracing::info!("removed the shared memory left by crashed run {}", run.hex());
             }
         }
         Command::Cleanup { run_dir: Some(run_dir), .. } => {
             let config = shared::config::RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
             let removed = transport::remove_run_leftovers(iox, config.run.run_id()?)?;
-            eprintln!("run {}: removed {removed} leftover file(s) from /dev/shm", config.run.run_id);
+            tracing::info!("run {}: removed {removed} leftover file(s) from /dev/shm", config.run.run_id);
         }
         Command::Cleanup { run_dir: None, stale: false } => unreachable!("clap requires one"),
         Command::Bench(args) => {
@@ -352,7 +352,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.is::<Interrupted>() => {
-            eprintln!("evolver: {e:#}; the logs in the run directory are complete up to the last generation");
+            tracing::warn!("evolver: {e:#}; the logs in the run directory are complete up to the last generation");
             ExitCode::from(130)
         }
         Err(e) => shared::cli::fail(&e),

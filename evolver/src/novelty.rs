@@ -26,37 +26,9 @@
 
 use std::cmp::Ordering;
 
-use serde::{Deserialize, Serialize};
-
 use shared::config::{NoveltyConfig, NoveltyDistance};
 
-/// Final torso (x, y).
-pub type Bc = [f64; 2];
-
-/// Where an archive point came from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Origin {
-    /// Generation 0's random policies.
-    Initial,
-    /// A tournament winner's child (mutated or, under alpha < 1, a plain copy).
-    GaChild,
-    /// One of the E most novel, carried over unchanged and evaluated again.
-    Elite,
-    /// A policy after NS-RL's DDPG improvement step.
-    RlImproved,
-    /// NS-ES: a meta-population member after its ES step.
-    EsUpdate,
-    /// NS-ES: one of the mirrored perturbations of the parent.
-    EsPerturbation,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ArchiveEntry {
-    pub bc: Bc,
-    pub generation: u32,
-    pub origin: Origin,
-}
+pub use shared::run_dir::{ArchiveEntry, Bc, Origin};
 
 /// Points per k-d tree leaf: small enough to prune well, large enough that the
 /// tree's node overhead stays below the distance computations.

@@ -271,7 +271,7 @@ impl SimPool {
             let h = &sample.payload().header;
             if h.run_id != run_id {
                 if self.totals.foreign_slabs == 0 {
-                    eprintln!(
+                    tracing::warn!(
                         "evolver: a slab of run {:08x} (job {}, from sim {}) reached run {run_id:08x}: slabs of another run are counted (foreign_slabs) and ignored",
                         h.run_id, h.job_id, h.sim_id
                     );

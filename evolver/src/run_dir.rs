@@ -14,28 +14,15 @@ use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use serde::de::IntoDeserializer;
-use serde::{Deserialize, Serialize};
-use shared::cli::OrBadInput;
+use serde::Serialize;
 
-use crate::novelty::{ArchiveEntry, Origin};
+use crate::novelty::ArchiveEntry;
 
-pub use shared::run_dir::{ARCHIVE_FILE, ARCHIVE_HEADER, LOCK_FILE, METRICS_FILE};
+pub use shared::run_dir::{read_archive, ARCHIVE_FILE, ARCHIVE_HEADER, LOCK_FILE, METRICS_FILE};
 /// Mode of a run directory `evolver init` creates: others may read the results, not write.
 const RUN_DIR_MODE: u32 = 0o755;
 /// Write permission for users outside the owner's group.
 const OTHERS_WRITE_BIT: u32 = 0o002;
-
-fn origin_name(origin: Origin) -> &'static str {
-    match origin {
-        Origin::Initial => "initial",
-        Origin::GaChild => "ga-child",
-        Origin::Elite => "elite",
-        Origin::RlImproved => "rl-improved",
-        Origin::EsUpdate => "es-update",
-        Origin::EsPerturbation => "es-perturbation",
-    }
-}
 
 pub struct RunLog {
     dir: PathBuf,
@@ -165,7 +152,7 @@ impl RunLog {
     /// Appends a generation: its archive rows (with the novelty each scored) and its metrics line.
     pub fn generation(&mut self, joined: &[(ArchiveEntry, f64)], metrics: &impl Serialize) -> anyhow::Result<()> {
         for (e, novelty) in joined {
-            writeln!(self.archive, "{},{},{},{},{}", e.bc[0], e.bc[1], e.generation, origin_name(e.origin), novelty)?;
+            writeln!(self.archive, "{}", e.csv_row(*novelty))?;
         }
         self.archive.flush().context("write archive.csv")?;
         serde_json::to_writer(&mut self.metrics, metrics)?;
@@ -173,41 +160,6 @@ impl RunLog {
         self.metrics.flush().context("write metrics.jsonl")?;
         Ok(())
     }
-}
-
-/// archive.csv as [`RunLog::generation`] wrote it: each row's BC, generation and
-/// origin (its novelty is checked to be a number and left out). A last row without its
-/// newline was being written (a generation in progress) and is left out. What else is
-/// wrong with the file is bad input, naming it and the line.
-pub fn read_archive(dir: &Path) -> anyhow::Result<Vec<ArchiveEntry>> {
-    let path = dir.join(ARCHIVE_FILE);
-    let bad = |line: usize, why: String| shared::cli::bad_input(format!("{} line {line}: {why}", path.display()));
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display())).or_bad_input()?;
-    let mut lines: Vec<&str> = text.split_inclusive('\n').collect();
-    if lines.last().is_some_and(|l| !l.ends_with('\n')) {
-        lines.pop();
-    }
-    let mut rows = lines.into_iter().map(|l| l.trim_end_matches(['\n', '\r']));
-    match rows.next() {
-        Some(ARCHIVE_HEADER) => {}
-        Some(other) => return Err(bad(1, format!("not archive.csv's header {ARCHIVE_HEADER:?} but {other:?}"))),
-        None => return Err(shared::cli::bad_input(format!("{} is empty: not even its header {ARCHIVE_HEADER:?}", path.display()))),
-    }
-    let columns = ARCHIVE_HEADER.split(',').count();
-    rows.enumerate()
-        .map(|(i, row)| {
-            let line = i + 2;
-            let f: Vec<&str> = row.split(',').collect();
-            if f.len() != columns {
-                return Err(bad(line, format!("{} columns, not {columns} ({ARCHIVE_HEADER})", f.len())));
-            }
-            let number = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| bad(line, format!("{s:?} is not a finite number")));
-            let generation = f[2].parse::<u32>().map_err(|e| bad(line, format!("generation {:?}: {e}", f[2])))?;
-            let origin = Origin::deserialize(f[3].into_deserializer()).map_err(|e: serde::de::value::Error| bad(line, format!("origin: {e}")))?;
-            number(f[4])?;
-            Ok(ArchiveEntry { bc: [number(f[0])?, number(f[1])?], generation, origin })
-        })
-        .collect()
 }
 
 #[cfg(test)]
@@ -253,38 +205,6 @@ mod tests {
         drop(lock);
         // The file stays; the lock went with its holder.
         let _again = RunLock::acquire(dir.path()).unwrap();
-    }
-
-    #[test]
-    fn the_archive_reads_back_as_written_less_a_row_in_progress() {
-        let dir = tempfile::tempdir().unwrap();
-        let origins = [Origin::Initial, Origin::GaChild, Origin::Elite, Origin::RlImproved, Origin::EsUpdate, Origin::EsPerturbation];
-        let joined: Vec<(ArchiveEntry, f64)> =
-            origins.iter().enumerate().map(|(i, &origin)| (ArchiveEntry { bc: [i as f64 * 0.1, -1.0 / 3.0], generation: i as u32 / 2, origin }, 0.5)).collect();
-        let mut log = RunLog::open(dir.path()).unwrap();
-        log.generation(&joined, &serde_json::json!({})).unwrap();
-        drop(log);
-        let written: Vec<ArchiveEntry> = joined.iter().map(|(e, _)| *e).collect();
-        assert_eq!(read_archive(dir.path()).unwrap(), written);
-        // A row being written when it was read: left out.
-        let path = dir.path().join(ARCHIVE_FILE);
-        let whole = std::fs::read_to_string(&path).unwrap();
-        std::fs::write(&path, format!("{whole}1.5,2.5,3,ga-ch")).unwrap();
-        assert_eq!(read_archive(dir.path()).unwrap(), written);
-
-        let refused = |text: &str, says: &str| {
-            std::fs::write(&path, text).unwrap();
-            let err = read_archive(dir.path()).unwrap_err();
-            assert!(shared::cli::is_bad_input(&err) && format!("{err:#}").contains(says), "{text:?}: {err:#}");
-        };
-        refused("", "empty");
-        refused("x,y\n", "line 1");
-        refused(&format!("{ARCHIVE_HEADER}\n1,2,0,initial,0\n1,2,0,mutant,0\n3,4,1,elite,1\n"), "line 3: origin");
-        refused(&format!("{ARCHIVE_HEADER}\n1,2,-1,initial,0\n"), "line 2: generation");
-        refused(&format!("{ARCHIVE_HEADER}\n1,NaN,0,initial,0\n"), "line 2");
-        refused(&format!("{ARCHIVE_HEADER}\n1,2,0,initial\n"), "4 columns");
-        std::fs::remove_file(&path).unwrap();
-        assert!(shared::cli::is_bad_input(&read_archive(dir.path()).unwrap_err()));
     }
 
     #[test]

@@ -116,7 +116,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // --device and --threads are the user's: a device that is not usable here is bad input.
             let device = settings.apply().or_bad_input()?;
             let mut learner = Learner::join(&run_dir, id, device)?;
-            eprintln!(
+            tracing::info!(
                 "learner {id}: joined run {:08x} on {} with {} torch thread(s), replay capacity {} ({:?})",
                 learner.run_id(),
                 device::device_name(device),
@@ -129,7 +129,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // The summary also goes out when the learner stops on an error.
             println!("{}", serde_json::to_string(&summary)?);
             let exit = served?;
-            eprintln!("learner {id}: {exit:?}");
+            tracing::info!("learner {id}: {exit:?}");
         }
     }
     Ok(())

@@ -405,7 +405,7 @@ impl SlabIngest {
             }
             let (&lowest, _) = self.pending.first_key_value().expect("over the limit");
             if self.early == 0 {
-                eprintln!("{}: more than {MAX_PENDING_EPISODES} episodes wait for a job: the oldest enter the replay ahead of it", self.me);
+                tracing::warn!("{}: more than {MAX_PENDING_EPISODES} episodes wait for a job: the oldest enter the replay ahead of it", self.me);
             }
             self.early += 1;
             self.enter(ddpg, lowest + 1)?;
@@ -649,10 +649,10 @@ impl Learner {
         // Before the first heartbeat: the evolver sends no job until we are warm.
         let warm = learner.warm_up(run_dir)?;
         if warm.slabs > 0 {
-            eprintln!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
+            tracing::info!("learner {learner_id}: warmed the replay from {} recording(s): {} slabs, {} transitions", warm.files, warm.slabs, warm.transitions);
         } else if warm.files > 0 {
             // A fresh run: the recorder made its file before any episode ended.
-            eprintln!("learner {learner_id}: the run's recording holds no episode yet; the replay fills from live slabs");
+            tracing::info!("learner {learner_id}: the run's recording holds no episode yet; the replay fills from live slabs");
         }
         learner.warm = warm;
         Ok(learner)
@@ -671,7 +671,7 @@ impl Learner {
             let recording = match Recording::open(path) {
                 Ok(r) => r,
                 Err(e) => {
-                    eprintln!("learner {}: skipping {} for the warm-up: {e}", self.id, path.display());
+                    tracing::warn!("learner {}: skipping {} for the warm-up: {e}", self.id, path.display());
                     continue;
                 }
             };
@@ -680,7 +680,7 @@ impl Learner {
                 let recorded = match entry {
                     Ok(r) => r,
                     Err(e) => {
-                        eprintln!("learner {}: stopped reading {} at damaged data: {e}", self.id, path.display());
+                        tracing::warn!("learner {}: stopped reading {} at damaged data: {e}", self.id, path.display());
                         break;
                     }
                 };
@@ -881,7 +881,7 @@ impl Learner {
                 if self.wire.link.signalled() {
                     return Ok(false);
                 }
-                eprintln!(
+                tracing::warn!(
                     "learner {}: job {} goes on without {} episode(s) of job ids below {through} that neither arrived within {MISSING_EPISODE_WAIT:?} nor reached the recording within {CATCH_UP_WAIT:?} (counted in missing_episodes)",
                     self.id,
                     job.job_id,
@@ -893,7 +893,7 @@ impl Learner {
             wait_for_wake(&self.wire.wake_me, (deadline - now).min(heartbeat));
         }
         if through < self.ingest.next_job() {
-            eprintln!(
+            tracing::warn!(
                 "learner {}: job {} asks for the replay through job {through}, which already holds episodes through job {}: it trains on what it holds",
                 self.id,
                 job.job_id,
@@ -914,7 +914,7 @@ impl Learner {
             return Ok(false);
         };
         let missing = self.ingest.missing_below(through);
-        eprintln!("learner {}: job {} waits for {missing} episode(s) below job {through} that live slabs did not bring; reading them from {}", self.id, job.job_id, newest.display());
+        tracing::info!("learner {}: job {} waits for {missing} episode(s) below job {through} that live slabs did not bring; reading them from {}", self.id, job.job_id, newest.display());
         let until = Instant::now() + CATCH_UP_WAIT;
         loop {
             if let Ok(recording) = Recording::open(&newest) {
@@ -930,7 +930,7 @@ impl Learner {
             }
             self.ingest.receive(&self.wire.slabs)?;
             if self.ingest.ready(through) {
-                eprintln!("learner {}: job {} found the {missing} episode(s) it waited for", self.id, job.job_id);
+                tracing::info!("learner {}: job {} found the {missing} episode(s) it waited for", self.id, job.job_id);
                 return Ok(true);
             }
             if self.wire.link.signalled() || Instant::now() >= until {
@@ -954,7 +954,7 @@ impl Learner {
         self.told_unseen = true;
         let unseen = self.ingest.unseen();
         if self.warm.slabs > 0 || unseen > 0 {
-            eprintln!("learner {}: {unseen} slab(s) of the run were published before it subscribed and are not in the recording (unseen_slabs)", self.id);
+            tracing::warn!("learner {}: {unseen} slab(s) of the run were published before it subscribed and are not in the recording (unseen_slabs)", self.id);
         }
     }
 
@@ -964,7 +964,7 @@ impl Learner {
         let start = Instant::now();
         if let Some(snapshots) = &mut self.snapshots {
             if let Some(j) = snapshots.before_job(&mut self.ddpg, job.job_id)? {
-                eprintln!("learner {}: continues with the critic and Adam state it had before learn job {j} (job {} of generation {} in hand)", self.id, job.job_id, job.generation);
+                tracing::info!("learner {}: continues with the critic and Adam state it had before learn job {j} (job {} of generation {} in hand)", self.id, job.job_id, job.generation);
                 self.restored_from = Some(j);
             }
         }
@@ -977,7 +977,7 @@ impl Learner {
             // DDPG cannot sample from nothing; the evolver still gets an answer,
             // with NaN losses and replay_size 0 saying no update ran.
             self.jobs_without_data += 1;
-            eprintln!("learner {}: job {} arrived before any episode: policy {} returned unchanged", self.id, job.job_id, job.policy_id);
+            tracing::warn!("learner {}: job {} arrived before any episode: policy {} returned unchanged", self.id, job.job_id, job.policy_id);
             (None, NO_UPDATE)
         } else {
             let (ingest, wire) = (&mut self.ingest, &mut self.wire);
@@ -995,7 +995,7 @@ impl Learner {
                 JobOutcome::Improved(params, stats) => (Some(params), stats),
                 JobOutcome::Diverged => {
                     self.diverged_jobs += 1;
-                    eprintln!(
+                    tracing::warn!(
                         "learner {}: job {} (policy {}) turned a weight non-finite: its updates are undone and the policy goes back unchanged with NaN losses",
                         self.id, job.job_id, job.policy_id
                     );

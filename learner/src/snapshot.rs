@@ -163,7 +163,7 @@ impl Snapshots {
                         restored = Some(j);
                         break;
                     }
-                    Err(e) => eprintln!("learner {}: passing over a snapshot it cannot load: {e:#}", self.learner_id),
+                    Err(e) => tracing::warn!("learner {}: passing over a snapshot it cannot load: {e:#}", self.learner_id),
                 }
             }
         }

@@ -43,11 +43,15 @@ pub fn is_bad_input(e: &anyhow::Error) -> bool {
     e.chain().any(|c| c.is::<BadInput>())
 }
 
-/// Parses the command line; on bad input prints one line (clap's message with its
+/// Parses the command line and starts the process's logging ([`crate::logging`]);
+/// on bad input prints one line (clap's message with its
 /// details folded in) and returns the exit code to leave with.
 pub fn parse_args<C: clap::Parser>(program: &str) -> Result<C, ExitCode> {
     match C::try_parse() {
-        Ok(cli) => Ok(cli),
+        Ok(cli) => match crate::logging::init() {
+            Ok(()) => Ok(cli),
+            Err(e) => Err(fail(&e)),
+        },
         Err(e) if !e.use_stderr() => {
             // --help and --version.
             let _ = e.print();

@@ -9,7 +9,9 @@
 //! - [`recording`]: the MCAP format of recordings, its writer and reader.
 //! - [`run_episodes`]: which of a run's recorded episodes the run counted.
 //! - [`validate`]: checks of every message where it enters a process.
-//! - [`run_dir`]: the run directory's contract: its files and the metrics line.
+//! - [`run_dir`]: the run directory's contract: its files (archive.csv, checkpoint.json's
+//!   common part) and the metrics line.
+//! - [`logging`]: timestamped, levelled log lines (tracing) for every process.
 //! - [`metrics_doc`]: docs/metrics.md, every metrics key's reference, from `run_dir`'s docs.
 //! - [`json_float`]: floats that survive JSON (checkpoints).
 //! - [`atomic_file`]: durable, atomic replacement of run-directory files.
@@ -21,6 +23,7 @@ pub mod cli;
 pub mod config;
 pub mod env;
 pub mod json_float;
+pub mod logging;
 pub mod messages;
 pub mod metrics_doc;
 pub mod policy;

@@ -387,7 +387,7 @@ pub fn cleanup_dead_nodes(config: &Config) -> anyhow::Result<u64> {
             let id = *view.id();
             match view.blocking_remove_stale_resources(Duration::from_millis(500)) {
                 Ok(()) => cleaned += 1,
-                Err(e) => eprintln!("warning: could not clean dead iceoryx2 node {id:?}: {e:?}"),
+                Err(e) => tracing::warn!("could not clean dead iceoryx2 node {id:?}: {e:?}"),
             }
         }
         CallbackProgression::Continue
@@ -470,7 +470,7 @@ fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<R
         let path = entry.path();
         let meta = std::fs::symlink_metadata(&path).with_context(|| format!("cannot inspect {}", path.display()))?;
         if meta.file_type().is_symlink() {
-            eprintln!("warning: removing the symlink {} planted in the iceoryx2 user root (its target is left alone)", path.display());
+            tracing::warn!("removing the symlink {} planted in the iceoryx2 user root (its target is left alone)", path.display());
             std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
         } else if meta.is_dir() {
             ids.extend(RunId::parse(&entry.file_name().to_string_lossy()).ok());

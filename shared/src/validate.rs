@@ -195,7 +195,7 @@ impl Refusals {
     pub fn refuse(&mut self, me: &str, what: &str, sender: (Role, u32), why: &Invalid) {
         self.count += 1;
         if self.logged.insert((sender.0 as u32, sender.1)) {
-            eprintln!(
+            tracing::warn!(
                 "{me}: refused a {what} from {} {}: {why} (later bad ones from it are counted, not logged)",
                 sender.0.as_str(),
                 sender.1

@@ -97,7 +97,7 @@ impl WorkerLink {
             let c = *sample.payload();
             if c.run_id == self.run_id {
                 if let (true, Some(t)) = (self.said_waiting, self.last_control) {
-                    eprintln!("{}: the evolver is back after {:.1} s of silence", self.name(), t.elapsed().as_secs_f64());
+                    tracing::info!("{}: the evolver is back after {:.1} s of silence", self.name(), t.elapsed().as_secs_f64());
                 }
                 self.said_waiting = false;
                 self.last_control = Some(Instant::now());
@@ -129,7 +129,7 @@ impl WorkerLink {
             }
             if !self.said_waiting {
                 self.said_waiting = true;
-                eprintln!(
+                tracing::warn!(
                     "{}: the evolver has been silent for {:.1} s but its process is alive (stopped?); waiting up to {} s for it",
                     self.name(),
                     silent.as_secs_f64(),

@@ -141,7 +141,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let spec = args.env.env.spec().with_success_threshold(args.success_threshold);
             let traj = rollout::rollout(spec, args.seed, &controller)?;
             rollout::write_csv_file(&args.out, &traj)?;
-            eprintln!(
+            tracing::info!(
                 "final torso ({:.3}, {:.3}, {:.3}), distance to goal {:.3}, success {}",
                 traj.end.torso[0], traj.end.torso[1], traj.end.torso[2], traj.end.goal_distance, traj.end.success
             );
@@ -156,7 +156,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let sim_id = args.sim_id.unwrap_or_else(std::process::id);
             let mut worker = worker::SimWorker::join(&args.run_dir, sim_id)?;
             let exit = worker.serve()?;
-            eprintln!("sim {sim_id}: {exit:?}, {} job(s) refused", worker.refused_jobs());
+            tracing::info!("sim {sim_id}: {exit:?}, {} job(s) refused", worker.refused_jobs());
         }
         Command::Scene(args) => {
             if let Some(png) = &args.preview {
@@ -167,7 +167,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let files = scene::recording_files(&args.recording)?;
             let summary = scene::export(&files, &args.out)?;
-            eprintln!(
+            tracing::info!(
                 "scene: {}: {} generation(s), {} path(s) ({} population, {} improved), {} best episode(s) as the ant",
                 summary.out, summary.generations, summary.episodes, summary.population_paths, summary.improved_paths, summary.best_episodes
             );

@@ -75,7 +75,7 @@ impl SimWorker {
         let run_id = cfg.run.run_id()?.0;
         let link = WorkerLink::new(ep, run_id, Role::Sim, sim_id)?;
         // Scripts that start sims (launch/attach-sim.sh) wait for this line.
-        eprintln!("sim {sim_id}: joined run {run_id:08x} (process {}, incarnation {:016x})", std::process::id(), link.beat.incarnation);
+        tracing::info!("sim {sim_id}: joined run {run_id:08x} (process {}, incarnation {:016x})", std::process::id(), link.beat.incarnation);
         Ok(SimWorker {
             sim_id,
             run_id,

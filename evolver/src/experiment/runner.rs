@@ -7,7 +7,6 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::OpenOptions;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -57,10 +56,10 @@ pub enum Ending {
     Failed(Vec<String>),
 }
 
-/// A line on stderr; a terminal that has gone (SIGHUP) fails the write, which must
-/// not end the grid before its cells have stopped.
+/// A log line of the grid (a terminal that has gone, SIGHUP, drops it: it must not
+/// end the grid before its cells have stopped).
 pub fn say(line: &str) {
-    let _ = writeln!(std::io::stderr().lock(), "experiment: {line}");
+    tracing::info!("experiment: {line}");
 }
 
 fn signal_name(signal: i32) -> &'static str {

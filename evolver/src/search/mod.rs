@@ -563,7 +563,7 @@ struct Pace {
 
 /// One progress line per generation on stderr.
 fn report<M>(m: &GenerationMetrics<M>, method_note: &str, pace: &Pace) {
-    eprintln!(
+    tracing::info!(
         "gen {:>4} | episodes {:>7} | best dist {:>6.2}{} | novelty max {:>6.2} mean {:>6.2}{method_note} | {:>6.0} steps/s | sims {} learners {} | busy {} | {} elapsed, ETA {}",
         m.generation,
         m.episodes,

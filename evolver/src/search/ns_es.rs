@@ -396,7 +396,7 @@ mod tests {
             utilisation: Default::default(),
         };
         Checkpoint::new(progress, &[], &ChaCha8Rng::seed_from_u64(2), ns.save()).save(dir.path()).unwrap();
-        let saved: SavedMetaPopulation = LoadedCheckpoint::load(dir.path()).unwrap().typed().unwrap().method;
+        let saved: SavedMetaPopulation = LoadedCheckpoint::load(dir.path()).unwrap().typed::<Checkpoint<SavedMetaPopulation>>().unwrap().method;
         assert_eq!(saved, ns.save());
         let back = NsEs::from_saved(&cfg, &saved).unwrap();
         assert_eq!(back.members.len(), 3);

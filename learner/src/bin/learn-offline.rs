@@ -117,7 +117,7 @@ struct Candidate {
 fn run(cli: &Cli) -> anyhow::Result<()> {
     let rec = Recording::open(&cli.recording).or_bad_input()?;
     if !rec.is_complete() {
-        eprintln!("learn-offline: {} was not closed (its recorder was killed?): using it up to its last finished chunk", cli.recording.display());
+        tracing::warn!("learn-offline: {} was not closed (its recorder was killed?): using it up to its last finished chunk", cli.recording.display());
     }
     let info = rec.run_info();
     let run_config = info

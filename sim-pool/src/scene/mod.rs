@@ -190,7 +190,7 @@ fn read_run(files: &[PathBuf]) -> anyhow::Result<Run> {
                     let h = &s.slab.header;
                     let Some(kind) = run_episodes::search_kind(h.job_kind) else { continue };
                     if let Err(why) = validate::slab(&s.slab) {
-                        eprintln!("scene: {}: slab of job {} left out: {why}", rec.path(), h.job_id);
+                        tracing::warn!("scene: {}: slab of job {} left out: {why}", rec.path(), h.job_id);
                         invalid += 1;
                         continue;
                     }
@@ -464,7 +464,7 @@ fn write_scene<W: Write + Seek>(run: &Run, w: W) -> anyhow::Result<ExportSummary
                 (Some(resim.extra_qpos), &all_bodies)
             } else {
                 summary.resim_mismatches += 1;
-                eprintln!(
+                tracing::warn!(
                     "scene: generation {g}, job {}: running it again differs from the recording by {} (more than {}): its blocks' poses are left out",
                     slab.header.job_id,
                     resim.max_obs_diff,

@@ -23,7 +23,7 @@
 //! Training a learner from a recording is `learn-offline` in the learner crate
 //! (launch/replay.sh --to-learner runs it).
 //!
-//! The figures are drawn by `evolver::figures`.
+//! The figures are drawn by `recorder::figures`.
 //!
 //! Exit codes: 2 for bad input (flags, a recording that is missing or damaged, a run
 //! directory that is not one or whose run cannot take the recording), 1 for a failure
@@ -38,7 +38,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{ArgGroup, Parser, ValueEnum};
-use evolver::figures::{draw_archive, draw_k_novelty, generations_at_share, ArchivePoint, ARCHIVE_SHARES_PCT};
+use recorder::figures::{draw_archive, draw_k_novelty, generations_at_share, ArchivePoint, ARCHIVE_SHARES_PCT};
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use shared::cli::{bad_input, OrBadInput};
@@ -116,7 +116,7 @@ fn main() -> ExitCode {
 fn open(path: &Path) -> anyhow::Result<Recording> {
     let rec = Recording::open(path).or_bad_input()?;
     if !rec.is_complete() {
-        eprintln!("replay: {} was not closed (its recorder was killed?): reading it up to its last finished chunk", path.display());
+        tracing::warn!("replay: {} was not closed (its recorder was killed?): reading it up to its last finished chunk", path.display());
     }
     Ok(rec)
 }
@@ -228,7 +228,7 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
     for entry in rec.entries() {
         let Entry::Slab(recorded) = entry.or_bad_input()? else { continue };
         if ep.node.wait(Duration::ZERO).is_err() {
-            eprintln!("replay: interrupted after {sent} slabs");
+            tracing::info!("replay: interrupted after {sent} slabs");
             break;
         }
         if pace == Pace::Recorded {
@@ -265,7 +265,7 @@ fn republish(path: &Path, run_dir: &Path, pace: Pace) -> anyhow::Result<()> {
     beat.jobs_done = sent;
     beat.leaving = 1;
     send(&heartbeats, &beat)?;
-    eprintln!("replay: published {sent} slabs into run {} in {:.2} s", cfg.run.run_id, start.elapsed().as_secs_f64());
+    tracing::info!("replay: published {sent} slabs into run {} in {:.2} s", cfg.run.run_id, start.elapsed().as_secs_f64());
     println!("{}", serde_json::json!({ "republished": sent, "run_id": cfg.run.run_id, "seconds": start.elapsed().as_secs_f64() }));
     Ok(())
 }
@@ -546,7 +546,7 @@ fn report(path: &Path, out: &Path) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use evolver::figures::{pixels_of as count, read_png, BLOCK, CHASM, IMPROVED, INK, POPULATION, WALL};
+    use recorder::figures::{pixels_of as count, read_png, BLOCK, CHASM, IMPROVED, INK, POPULATION, WALL};
     use shared::recording::{RecordingWriter, WriterOptions};
     use shared::slab::{env_code, SlabHeader};
 

@@ -45,8 +45,7 @@ use shared::services::{wait_for_wake, Endpoint, Sub, Wake};
 use shared::sequence::SequenceGaps;
 use shared::slab::{env_code, JobKind, SlabHeader, TrajectorySlab, REPLAY_STREAM_BASE};
 use shared::validate::{self, Invalid, Refusals};
-use evolver::checkpoint::{LoadedCheckpoint, CHECKPOINT_FILE};
-use evolver::run_dir::METRICS_FILE;
+use shared::run_dir::{LoadedCheckpoint, CHECKPOINT_FILE, METRICS_FILE};
 use shared::transport;
 use shared::worker_link::{Exit as WorkerExit, WorkerLink};
 
@@ -234,7 +233,7 @@ impl MetricsTail {
         if replaced || meta.len() < self.offset {
             // A resumed evolver cut the file at its checkpoint: read it again from the
             // start; lines recorded already are skipped by generation.
-            eprintln!("recorder: {} was rewritten; reading it again", self.path.display());
+            tracing::info!("recorder: {} was rewritten; reading it again", self.path.display());
             (self.offset, self.stale_below) = (0, 0);
         }
         self.inode = Some(meta.ino());
@@ -324,11 +323,11 @@ impl Recorder {
         let (population_key, max_population) = cfg.published_population();
         let record_populations = max_population <= MAX_POPULATION_MEMBERS;
         if !record_populations {
-            eprintln!(
+            tracing::warn!(
                 "recorder: {population_key} = {max_population} is more than a recording's population holds ({MAX_POPULATION_MEMBERS}): populations are not recorded"
             );
         }
-        eprintln!(
+        tracing::info!(
             "recorder: recording run {} to {} ({}, chunks of {} KiB or {} s)",
             cfg.run.run_id,
             path.display(),
@@ -420,7 +419,7 @@ impl Recorder {
         for line in self.metrics.poll()? {
             if let Err(e) = self.writer.write_summary(&line, now_ns()) {
                 // A line we cannot parse is the evolver's business; say so and go on.
-                eprintln!("recorder: skipped a line of {}: {e}", self.metrics.path.display());
+                tracing::warn!("recorder: skipped a line of {}: {e}", self.metrics.path.display());
                 self.bad_summaries += 1;
             }
         }
@@ -440,11 +439,11 @@ impl Recorder {
     fn close(mut self, exit: Exit) -> anyhow::Result<Report> {
         self.update_beat();
         if let Err(e) = self.link.leave() {
-            eprintln!("recorder: could not send the leaving heartbeat: {e:#}");
+            tracing::warn!("recorder: could not send the leaving heartbeat: {e:#}");
         }
         let incomplete = self.populations.incomplete + self.populations.open.len() as u64;
         if self.metrics.unfinished > 0 {
-            eprintln!(
+            tracing::warn!(
                 "recorder: {} ends with {} bytes of an unfinished line (torn by a crash?): not recorded",
                 self.metrics.path.display(),
                 self.metrics.unfinished
@@ -484,15 +483,15 @@ fn record(cli: &Cli) -> anyhow::Result<()> {
         Err(e) => {
             let path = recorder.path.display().to_string();
             match recorder.close(Exit::Error) {
-                Ok(_) => eprintln!("recorder: closed {path} after an error"),
-                Err(close) => eprintln!("recorder: could not close {path} either: {close:#}"),
+                Ok(_) => tracing::error!("recorder: closed {path} after an error"),
+                Err(close) => tracing::error!("recorder: could not close {path} either: {close:#}"),
             }
             return Err(e);
         }
     };
     let grace_ms = recorder.link.ep.cfg.evolver_grace_ms;
     let report = recorder.close(exit)?;
-    eprintln!(
+    tracing::info!(
         "recorder: {} slabs, {} generation summaries, {} populations in {} ({:.1} MB); missed {} slabs{}; refused {} bad slabs and {} bad population members",
         report.written.slabs,
         report.written.summaries,
@@ -730,12 +729,12 @@ mod tests {
         let metrics = dir.path().join(METRICS_FILE);
         // The first session ran generations 0-4; its checkpoint is at generation 3.
         append(&metrics, &(0..5).map(|g| line(g, "old")).collect::<String>());
-        std::fs::write(dir.path().join(evolver::run_dir::ARCHIVE_FILE), "x,y,generation,origin,novelty\n").unwrap();
-        let mut tail = MetricsTail::new(dir.path(), Some(3));
+                let mut tail = MetricsTail::new(dir.path(), Some(3));
         assert!(tail.poll().unwrap().is_empty(), "every line there is in the earlier recording or replaced");
         // The resumed evolver cuts the file at its checkpoint and writes generations 3-5
         // before the tail looks again: the file is as long as before, only replaced.
-        drop(evolver::run_dir::RunLog::open_resumed(dir.path(), 3, 0).unwrap());
+        // (as the evolver's RunLog::open_resumed does: the cut file renamed over the old)
+        shared::atomic_file::write(&metrics, (0..3).map(|g| line(g, "old")).collect::<String>().as_bytes()).unwrap();
         append(&metrics, &(line(3, "new") + &line(4, "new") + &line(5, "new")));
         assert_eq!(tags(tail.poll().unwrap()), ["new", "new", "new"]);
         append(&metrics, &line(6, "new"));

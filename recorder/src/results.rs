@@ -16,9 +16,7 @@ use shared::config::{Algo, RunConfig, CONFIG_FILE};
 use shared::env::{EnvName, EnvSpec};
 
 use crate::figures::{generations_at_share, shown_after, ArchivePoint, ArchiveRow, EpisodesBox, ARCHIVE_SHARES_PCT};
-use crate::novelty::Origin;
-use crate::run_dir::read_archive;
-use shared::run_dir::{AnyGenerationMetrics, METRICS_FILE};
+use shared::run_dir::{read_archive, AnyGenerationMetrics, Origin, METRICS_FILE};
 
 /// One cell of the paper's Table 1 (means of 5 runs, population 50).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

@@ -25,9 +25,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use evolver::figures::{draw_archive_grid, draw_episodes_to_goal};
-use evolver::results::{archive_rows, episode_boxes, figure_sections, find_runs, group, markdown, EnvFigures, Group, RunOutcome};
-use evolver::run_dir::METRICS_FILE;
+use recorder::figures::{draw_archive_grid, draw_episodes_to_goal};
+use recorder::results::{archive_rows, episode_boxes, figure_sections, find_runs, group, markdown, EnvFigures, Group, RunOutcome};
+use shared::run_dir::METRICS_FILE;
 use serde::Serialize;
 use shared::env::EnvName;
 use shared::run_dir::{archive_figure, episodes_to_goal_figure, RESULTS_JSON_FILE, RESULTS_MARKDOWN_FILE};
@@ -66,7 +66,7 @@ fn results(cli: &Cli) -> anyhow::Result<()> {
     let dirs = find_runs(&cli.runs)?;
     let runs = dirs.iter().map(|d| RunOutcome::read(d)).collect::<anyhow::Result<Vec<_>>>()?;
     for (run, line) in runs.iter().filter_map(|r| Some((r, r.torn_line?))) {
-        eprintln!("results: {}: line {line}, the last, is torn (the run stopped while writing it): left out", run.dir.join(METRICS_FILE).display());
+        tracing::warn!("results: {}: line {line}, the last, is torn (the run stopped while writing it): left out", run.dir.join(METRICS_FILE).display());
     }
     let groups = group(&runs);
     // Every input is read before anything is written: bad input leaves no output.
@@ -98,7 +98,7 @@ fn results(cli: &Cli) -> anyhow::Result<()> {
     let file = cli.out.join(RESULTS_JSON_FILE);
     std::fs::write(&file, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("cannot write {}", file.display()))?;
     for f in figures.iter().chain([&md.display().to_string(), &file.display().to_string()]) {
-        eprintln!("wrote {f}");
+        tracing::info!("wrote {f}");
     }
     Ok(())
 }

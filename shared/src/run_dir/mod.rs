@@ -23,6 +23,11 @@ use crate::env::EnvName;
 pub use crate::config::CONFIG_FILE;
 pub use crate::transport::ICEORYX_CONFIG_FILE;
 
+mod archive;
+mod checkpoint;
+pub use archive::{read_archive, ArchiveEntry, Bc, Origin};
+pub use checkpoint::{checkpoint_path, LoadedCheckpoint};
+
 /// A line per generation ([`GenerationMetrics`]).
 pub const METRICS_FILE: &str = "metrics.jsonl";
 /// A row per BC, in the order they joined the archive, with the novelty it scored.
