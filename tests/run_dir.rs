@@ -134,7 +134,7 @@ fn a_truncated_checkpoint_resumes_from_the_previous_one() {
     let out = run_all(&cut, true);
     assert!(out.status.success(), "{}", stderr(&out));
     let err = stderr(&out);
-    assert!(err.contains("warning") && err.contains("checkpoint.prev.json"), "{err}");
+    assert!(err.contains(" WARN ") && err.contains("checkpoint.prev.json"), "{err}");
     assert!(err.contains(&format!("resumed at generation {}", previous["generation"])), "{err}");
     assert_eq!(cut.archive(), whole.archive());
     assert_eq!(generations_of(&cut.metrics()), (0..u64::from(generations)).collect::<Vec<_>>());
