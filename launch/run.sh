@@ -9,7 +9,7 @@ bin="$root/target/release"
 usage() {
   cat <<'USAGE'
 usage: launch/run.sh ENV [options]
-       launch/run.sh --resume RUN_DIR [--sims N] [--learners N] [--no-record]
+       launch/run.sh --resume RUN_DIR [--sims N] [--learners N] [--no-record] [--listen ENDPOINT]
 
 ENV                  ant-maze, ant-push or ant-fall
 --resume RUN_DIR     continue a stopped run from its last checkpoint, as if it had
@@ -25,6 +25,10 @@ options:
   --seed S           seed of the whole run (default 1)
   --run-dir DIR      where the run lives (default runs/DATE-ENV-ALGO)
   --no-record        do not record the slabs to RUN_DIR/recording.mcap
+  --listen ENDPOINT  let sims and learners of other machines join (launch/join.sh),
+                     e.g. tcp/0.0.0.0:7447; they present RUN_DIR/join-token. With
+                     it, --sims 0 is allowed (every sim remote). Default: off, nothing
+                     listens
   --set KEY=VALUE    override any config.toml field, e.g. --set ga.population=20 (repeatable)
   -h, --help         this text
 
@@ -55,14 +59,14 @@ case "$env_name" in
   *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
 esac
 
-algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1
+algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen=
 overrides=() room=() sims_given=0 learners_given=0
 while [ $# -gt 0 ]; do
   opt=$1
   case "$opt" in
     -h|--help) usage; exit 0 ;;
     --no-record) record=0; shift; continue ;;
-    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set)
+    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set|--listen)
       [ $# -ge 2 ] || die "$opt needs a value"
       val=$2; shift 2 ;;
     *) die "unknown option '$opt'" ;;
@@ -72,7 +76,8 @@ while [ $# -gt 0 ]; do
       [ -z "$resume" ] || die "$opt cannot change a resumed run (edit nothing: it continues as configured)" ;;&
     --algo) case "$val" in ns-ga|ns-rl|ns-es|ns-lc) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl, ns-es, ns-lc" ;; esac ;;
     --preset) case "$val" in paper|authors-code|nsrl+) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code, nsrl+" ;; esac ;;
-    --sims) is_count "$val" && [ "$val" -ge 1 ] || die "--sims must be a whole number >= 1, got '$val'"; sims=$val sims_given=1; room+=(--sims "$val") ;;
+    --sims) is_count "$val" || die "--sims must be a whole number >= 1 (0 with --listen), got '$val'"; sims=$val sims_given=1; [ "$val" = 0 ] || room+=(--sims "$val") ;;
+    --listen) [[ "$val" =~ ^(tcp|tls)/[^/]+:[0-9]+$ ]] || die "--listen takes a Zenoh endpoint like tcp/0.0.0.0:7447, got '$val'"; listen=$val ;;
     --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1; room+=(--learners "$val") ;;
     --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;
     --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
@@ -80,6 +85,7 @@ while [ $# -gt 0 ]; do
     --set) overrides+=(--set "$val") ;;
   esac
 done
+[ "$sims" != 0 ] || [ -n "$listen" ] || die "--sims must be a whole number >= 1, got '0' (0 only with --listen: every sim joins from another machine)"
 if [ -n "$resume" ]; then
   run_dir=$resume
   algo=$(sed -n 's/^algo = "\(.*\)"$/\1/p' "$run_dir/config.toml" | head -n 1)
@@ -173,6 +179,23 @@ fi
 if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
   "$bin/recorder" --run-dir "$run_dir" >>"$(log_of recorder)" 2>&1 &
   pids+=($!)
+fi
+if [ -n "$listen" ]; then
+  # Joiners' sims and learners get ids above this machine's.
+  "$bin/bridge" listen --run-dir "$run_dir" --endpoint "$listen" --first-sim-id "$sims" --first-learner-id "$learners" \
+    >>"$(log_of bridge)" 2>&1 &
+  bridge_pid=$!
+  pids+=($bridge_pid)
+  for _ in $(seq 100); do [ -s "$run_dir/join-token" ] || ! kill -0 "$bridge_pid" 2>/dev/null && break; sleep 0.05; done
+  if ! kill -0 "$bridge_pid" 2>/dev/null; then
+    say "run.sh: the bridge could not listen on $listen: $(tail -n 1 "$run_dir/logs/bridge.log")"
+    on_signal
+  else
+    host=${listen#*/} port=${host##*:} host=${host%:*}
+    [ "$host" != 0.0.0.0 ] || host=$(hostname -I 2>/dev/null | awk '{print $1}')
+    say "  listening on $listen; on another machine (with a copy of $run_dir/join-token, mode 600):"
+    say "    launch/join.sh ${listen%%/*}/${host:-HOST}:$port --token join-token --sims N"
+  fi
 fi
 
 # The evolver waits for the learners and the recorder started here before its first

@@ -142,6 +142,26 @@ impl RunId {
     pub fn root_path(self) -> PathBuf {
         PathBuf::from(format!("{}/{}/", user_root().display(), self.hex()))
     }
+
+    /// The file-name prefix of the iceoryx2 domain a joined host keeps for this run
+    /// (launch/join.sh: its sims and learners and its bridge). Not a prefix of the
+    /// run's own [`RunId::prefix`], so neither side's cleanup touches the other's files
+    /// when both are on one machine.
+    pub fn joined_prefix(self, tag: &str) -> String {
+        format!("{SHM_PREFIX}{}j{tag}_", self.hex())
+    }
+
+    /// Whether an iceoryx2 prefix names this run's domain: its own, or a joined host's.
+    pub fn names_domain(self, prefix: &str) -> bool {
+        let joined_tag = prefix.strip_prefix(&format!("{SHM_PREFIX}{}j", self.hex())).and_then(|rest| rest.strip_suffix('_'));
+        prefix == self.prefix() || joined_tag.is_some_and(|tag| !tag.is_empty() && tag.bytes().all(|b| b.is_ascii_alphanumeric()))
+    }
+
+    /// The root path of a joined host's domain (see [`RunId::joined_prefix`]). Not a
+    /// run id's name: the sweep of crashed runs leaves it alone.
+    pub fn joined_root_path(self, tag: &str) -> PathBuf {
+        PathBuf::from(format!("{}/{}j{tag}/", user_root().display(), self.hex()))
+    }
 }
 
 /// Limits and timings of the transport between processes.
@@ -226,13 +246,22 @@ impl TransportConfig {
 /// Writes the run's iceoryx2 configuration into `run_dir`, its root path in this
 /// user's root (made private first, refused if it cannot be).
 pub fn write_iceoryx_config(run_dir: &Path, run: RunId) -> anyhow::Result<PathBuf> {
+    write_domain_config(run_dir, run, &run.root_path(), &run.prefix())
+}
+
+/// [`write_iceoryx_config`] for a joined host's domain of the run, named by `tag`
+/// (see [`RunId::joined_prefix`]).
+pub fn write_joined_iceoryx_config(run_dir: &Path, run: RunId, tag: &str) -> anyhow::Result<PathBuf> {
+    write_domain_config(run_dir, run, &run.joined_root_path(tag), &run.joined_prefix(tag))
+}
+
+fn write_domain_config(run_dir: &Path, run: RunId, root: &Path, prefix: &str) -> anyhow::Result<PathBuf> {
     ensure_private_dir(&user_root())?;
     let path = run_dir.join(ICEORYX_CONFIG_FILE);
     let text = format!(
         "# iceoryx2 settings of nsrl run {hex}: every process of the run loads this file.\n[global]\nroot-path = \"{root}\"\nprefix = \"{prefix}\"\n",
         hex = run.hex(),
-        root = run.root_path().display(),
-        prefix = run.prefix(),
+        root = root.display(),
     );
     crate::atomic_file::write(&path, text.as_bytes())?;
     Ok(path)
@@ -399,12 +428,16 @@ pub fn cleanup_dead_nodes(config: &Config) -> anyhow::Result<u64> {
 /// Files of this run, and of this user, still in /dev/shm (empty once every process
 /// has ended cleanly). /dev/shm is everyone's: another user's files are never ours to remove.
 pub fn leftover_shm_files(run: RunId) -> Vec<PathBuf> {
-    let prefix = run.prefix();
+    files_with_prefix(&run.prefix())
+}
+
+/// This user's files in /dev/shm whose names start with `prefix`.
+fn files_with_prefix(prefix: &str) -> Vec<PathBuf> {
     let me = effective_uid();
     std::fs::read_dir("/dev/shm")
         .map(|dir| {
             dir.filter_map(Result::ok)
-                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
                 .filter(|e| std::fs::symlink_metadata(e.path()).is_ok_and(|m| m.uid() == me))
                 .map(|e| e.path())
                 .collect()
@@ -434,7 +467,8 @@ pub fn remove_run_leftovers(config: &Config, run: RunId) -> anyhow::Result<usize
     if alive > 0 {
         bail!("run {} still has {alive} live process(es); stop them first", run.hex());
     }
-    let files = leftover_shm_files(run);
+    // The domain's own prefix: the run's, or a joined host's (launch/join.sh).
+    let files = files_with_prefix(config.global.prefix.as_str());
     for f in &files {
         std::fs::remove_file(f).with_context(|| format!("cannot remove {}", f.display()))?;
     }
@@ -510,6 +544,11 @@ mod tests {
         assert_eq!(RunId::parse("deadbeef").unwrap(), run);
         assert!(RunId::parse("xyz").is_err());
         assert_eq!(run.prefix(), "nsrl_deadbeef_");
+        // A joined host's domain of the run: named by it, not a prefix of the run's own.
+        assert_eq!(run.joined_prefix("3a"), "nsrl_deadbeefj3a_");
+        assert!(run.names_domain(&run.prefix()) && run.names_domain(&run.joined_prefix("3a")));
+        assert!(!run.joined_prefix("3a").starts_with(&run.prefix()));
+        assert!(!run.names_domain("nsrl_deadbeefj_") && !run.names_domain("nsrl_deadbeefjx/_") && !run.names_domain("nsrl_deadbee0_"));
         // The user root, the id and the slashes.
         assert!(run.root_path().as_os_str().len() <= MAX_USER_ROOT_LEN.max("/tmp/nsrl-4294967295".len()) + 10);
         assert!(run.root_path().starts_with(user_root()));

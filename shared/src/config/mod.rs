@@ -254,7 +254,7 @@ impl RunConfig {
         let prefix = toml::from_str::<toml::Table>(&text)
             .ok()
             .and_then(|t| t.get("global")?.get("prefix")?.as_str().map(str::to_string));
-        if prefix.as_deref() != Some(expected.as_str()) {
+        if !prefix.as_deref().is_some_and(|p| self.run.run_id().is_ok_and(|run| run.names_domain(p))) {
             return Err(bad_input(format!(
                 "{} is not one run: config.toml has run.run_id = {:?} but {} has prefix {:?} (expected {expected:?}); the run id is fixed by `evolver init`",
                 run_dir.display(),

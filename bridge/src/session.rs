@@ -1,0 +1,122 @@
+//! The Zenoh session of a bridge and what a joiner must present. Nothing listens
+//! unless the run was started with `--listen`; a listening bridge accepts only peers
+//! that give the run's token (Zenoh's user/password authentication, the token as the
+//! password of user [`JOIN_USER`]); multicast scouting and gossip are off, so a
+//! bridge meets only the endpoints it was given.
+
+use std::io::Write;
+use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use shared::cli::{bad_input, OrBadInput};
+use zenoh::{Config, Session, Wait};
+
+/// The run's join token, in its run directory, readable by its owner only.
+pub const TOKEN_FILE: &str = "join-token";
+/// Zenoh's user/password dictionary of a listening bridge (owner only).
+const USERS_FILE: &str = "join-users";
+/// The user name every joiner authenticates as; the token is the secret.
+pub const JOIN_USER: &str = "nsrl";
+/// How long a joiner tries to reach the run before it gives up.
+pub const CONNECT_TIMEOUT_MS: u64 = 10_000;
+/// Hex digits of a token: 128 random bits.
+const TOKEN_HEX: usize = 32;
+
+fn insert(config: &mut Config, key: &str, json5: &str) -> anyhow::Result<()> {
+    config.insert_json5(key, json5).map_err(|e| anyhow::anyhow!("zenoh config {key} = {json5}: {e}"))
+}
+
+/// A peer that meets only the endpoints it is given.
+fn base_config() -> anyhow::Result<Config> {
+    let mut config = Config::default();
+    insert(&mut config, "mode", r#""peer""#)?;
+    insert(&mut config, "scouting/multicast/enabled", "false")?;
+    insert(&mut config, "scouting/gossip/enabled", "false")?;
+    Ok(config)
+}
+
+/// The run's token: made (owner-only) on the first `--listen`, the same afterwards,
+/// so a resumed run takes the joiners it had.
+pub fn token_of_run(run_dir: &Path) -> anyhow::Result<String> {
+    let path = run_dir.join(TOKEN_FILE);
+    if !path.exists() {
+        let token: String = (0..TOKEN_HEX / 8).map(|_| format!("{:08x}", rand::random::<u32>())).collect();
+        write_private(&path, format!("{token}\n").as_bytes())?;
+    }
+    read_token(&path)
+}
+
+/// A token file as `--token` gives it: one line of hex digits, not readable by others.
+pub fn read_token(path: &Path) -> anyhow::Result<String> {
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read the token {}", path.display())).or_bad_input()?;
+    if meta.permissions().mode() & 0o077 != 0 {
+        return Err(bad_input(format!("{} is readable by others (mode {:o}): chmod 600 it", path.display(), meta.permissions().mode() & 0o777)));
+    }
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the token {}", path.display())).or_bad_input()?;
+    let token = text.trim();
+    if token.len() != TOKEN_HEX || !token.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(bad_input(format!("{} does not hold a join token ({TOKEN_HEX} hex digits)", path.display())));
+    }
+    Ok(token.to_string())
+}
+
+fn write_private(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    // An existing file keeps its mode: make sure it is the owner's only.
+    file.set_permissions(std::fs::Permissions::from_mode(0o600))?;
+    file.write_all(bytes).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The session of the run's own bridge: listens on `endpoint`, takes peers that
+/// give `token`.
+pub fn listen(run_dir: &Path, endpoint: &str, token: &str) -> anyhow::Result<Session> {
+    let users: PathBuf = run_dir.join(USERS_FILE);
+    write_private(&users, format!("{JOIN_USER}:{token}\n").as_bytes())?;
+    let mut config = base_config()?;
+    insert(&mut config, "listen/endpoints", &serde_json::to_string(&[endpoint])?)?;
+    insert(&mut config, "transport/auth/usrpwd/dictionary_file", &serde_json::to_string(&users)?)?;
+    zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot listen on {endpoint}: {e}"))
+}
+
+/// The session of a joining host's bridge: connects to `endpoint` with `token`, and
+/// fails (rather than retrying for ever) when the run cannot be reached or refuses it.
+pub fn join(endpoint: &str, token: &str) -> anyhow::Result<Session> {
+    let mut config = base_config()?;
+    insert(&mut config, "connect/endpoints", &serde_json::to_string(&[endpoint])?)?;
+    // A joiner listens on nothing.
+    insert(&mut config, "listen/endpoints", "[]")?;
+    insert(&mut config, "connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string())?;
+    insert(&mut config, "connect/exit_on_failure", "true")?;
+    insert(&mut config, "transport/auth/usrpwd/user", &serde_json::to_string(JOIN_USER)?)?;
+    insert(&mut config, "transport/auth/usrpwd/password", &serde_json::to_string(token)?)?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot join the run at {endpoint} (unreachable, or it refused the token): {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_keeps_its_token_and_others_cannot_read_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let token = token_of_run(dir.path()).unwrap();
+        assert_eq!(token.len(), TOKEN_HEX);
+        assert_eq!(token_of_run(dir.path()).unwrap(), token);
+        let path = dir.path().join(TOKEN_FILE);
+        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        assert!(read_token(&path).unwrap_err().to_string().contains("readable by others"));
+        std::fs::write(&path, "not a token\n").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        assert!(shared::cli::is_bad_input(&read_token(&path).unwrap_err()));
+    }
+}

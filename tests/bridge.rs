@@ -1,0 +1,123 @@
+//! Runs across hosts, on one machine: the joiner is another iceoryx2 domain of the
+//! run (its own root and prefix, in its own `XDG_RUNTIME_DIR`, as a second host has),
+//! bridged to the run's over Zenoh on loopback TCP (`launch/run.sh --listen`,
+//! `launch/join.sh`).
+
+mod common;
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use common::*;
+
+const RUN_TIMEOUT: Duration = Duration::from_secs(240);
+const GENERATIONS: &str = "3";
+const SEED: &str = "5";
+
+/// A loopback port no one listens on now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// NS-GA, small, exact: every test run is this one, with its sims where it says.
+fn run_args<'a>(sims: &'a str, sets: &'a [&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["ant-maze", "--algo", "ns-ga", "--sims", sims, "--generations", GENERATIONS, "--seed", SEED, "--no-record"];
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    args
+}
+
+/// `launch/join.sh` as another host runs it: its own runtime dir (so its own user
+/// root), its own directory of the run.
+fn join(endpoint: &str, token: &Path, host: &Path, sims: &str) -> Command {
+    let runtime = host.join("runtime");
+    std::fs::create_dir_all(&runtime).unwrap();
+    std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o700)).unwrap();
+    let mut cmd = launch("join.sh");
+    cmd.args([endpoint, "--sims", sims, "--token"]).arg(token).arg("--dir").arg(host.join("run"));
+    cmd.env(RUNTIME_DIR_VAR, &runtime).stdin(Stdio::null());
+    cmd
+}
+
+/// The run's token as a joiner keeps it: a copy, owner-only.
+fn token_copy(run: &ShRun, to: &Path) -> PathBuf {
+    let original = run.path().join("join-token");
+    for _ in 0..200 {
+        if std::fs::metadata(&original).is_ok_and(|m| m.len() > 0) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let copy = to.join("join-token");
+    std::fs::copy(&original, &copy).unwrap_or_else(|e| panic!("{}: {e}; run.sh said: {}", original.display(), run.log("run.log")));
+    std::fs::set_permissions(&copy, std::fs::Permissions::from_mode(0o600)).unwrap();
+    copy
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Every sim remote: the run (no sim of its own) and a joined host with two give the
+/// archive a local two-sim run of the same seed gives, with exact counts; a joiner
+/// without the run's token is refused and changes nothing.
+#[test]
+fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
+    let _serial = serial();
+    let sets = steady();
+    let local = ShRun::new();
+    let (code, log) = local.run(&run_args("2", &sets), "run.log", RUN_TIMEOUT);
+    assert_eq!(code, Some(0), "{log}");
+
+    let remote = ShRun::new();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut args = run_args("0", &sets);
+    args.extend(["--listen", endpoint.as_str()]);
+    let run = remote.spawn(&args, "run.log");
+    let host = tempfile::tempdir().unwrap();
+    let token = token_copy(&remote, host.path());
+
+    // A wrong token: refused at the door, the run goes on waiting for sims.
+    let wrong = host.path().join("wrong-token");
+    std::fs::write(&wrong, "0123456789abcdef0123456789abcdef\n").unwrap();
+    std::fs::set_permissions(&wrong, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let refused: Output = join(&endpoint, &wrong, &host.path().join("intruder"), "1").output().unwrap();
+    assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
+    assert!(stderr(&refused).contains("could not join"), "{}", stderr(&refused));
+    assert!(remote.metrics().is_empty(), "nothing ran without sims");
+
+    let joined = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+    let run = wait_with_timeout(run, Duration::from_secs(30));
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    assert!(joined.status.success(), "join: {}", stderr(&joined));
+
+    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    assert_eq!(m_remote.len(), 3);
+    for key in ["episodes", "env_steps", "best_goal_distance", "lost_slabs", "reissued_jobs"] {
+        assert_eq!(m_remote[2][key], m_local[2][key], "{key}");
+    }
+    assert_eq!(m_remote[2]["episodes"], 3 * 8);
+    // The sims were the joined host's, with ids the run handed out; its log is tracing's.
+    let joined_logs = host.path().join("run/logs");
+    for sim in ["sim-0", "sim-1"] {
+        let log = read(&joined_logs.join(format!("{sim}.log")));
+        assert!(log.contains("joined run") && log.contains(" INFO "), "{sim}: {log}");
+    }
+    // Slabs crossed once each: the run's bridge received every episode.
+    let report: serde_json::Value =
+        serde_json::from_str(read(&remote.path().join("logs/bridge.log")).lines().rev().find(|l| l.starts_with('{')).expect("bridge report")).unwrap();
+    assert_eq!(report["lanes"]["slabs"]["received"], 24, "{report}");
+    assert_eq!(report["lanes"]["slabs"]["refused"], 0, "{report}");
+    // Each side cleaned its own domain's shared memory (the run's and the joined one's).
+    let run_files = format!("nsrl_{}", remote.config().run.run_id);
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|name| name.starts_with(&run_files))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
