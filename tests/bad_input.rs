@@ -120,6 +120,14 @@ const ROWS: &[Row] = &[
         .after(resumable)
         .creates_nothing_at("{dir}/run/logs"),
     row("run.sh: resume nothing", "run.sh --resume {dir}/none", 2, "is not a run directory"),
+    row("run.sh: bad --listen", "run.sh ant-maze --listen 7447 --run-dir {dir}/run", 2, "--listen takes a Zenoh endpoint like tcp/0.0.0.0:7447")
+        .creates_nothing_at("{dir}/run"),
+    // Joining a run of another machine.
+    row("join.sh: bad endpoint", "join.sh localhost --sims 1", 2, "ENDPOINT must look like tcp/HOST:PORT"),
+    row("join.sh: no token", "join.sh tcp/127.0.0.1:1 --sims 1 --token {dir}/none", 2, "no token file"),
+    row("bridge: nothing to join with", "bridge join --endpoint tcp/127.0.0.1:1 --token {dir}/t --run-dir {dir}/j", 2, "at least one sim or learner"),
+    row("bridge: token open to others", "bridge join --endpoint tcp/127.0.0.1:1 --token {dir}/p.f32 --run-dir {dir}/j --sims 1", 2, "readable by others")
+        .after(short_policy),
     // Files another tool or a crash left (item 3, 8): a clear line, never an abort.
     row("not an MCAP file", "replay --check {dir}/bad.mcap", 2, "not an MCAP file").after(garbage_mcap),
     row("a record claiming 2^62 bytes", "replay --check {dir}/big.mcap", 0, "the last 73 bytes (an unfinished chunk or index) are lost").after(oversized_mcap),
@@ -224,8 +232,8 @@ fn run_row(row: &Row) -> Option<String> {
     let dir_text = dir.path().to_str().unwrap();
     (row.setup)(dir.path());
     let words: Vec<String> = row.command.split(' ').map(|w| w.replace("{dir}", dir_text)).collect();
-    let script = words[0] == "run.sh";
-    let mut cmd = if script { launch("run.sh") } else { Command::new(bin(&words[0])) };
+    let script = words[0].ends_with(".sh");
+    let mut cmd = if script { launch(&words[0]) } else { Command::new(bin(&words[0])) };
     cmd.args(&words[1..]).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     let out = wait_with_timeout(cmd.spawn().unwrap(), Duration::from_secs(60));
     let err = stderr(&out);

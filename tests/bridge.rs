@@ -13,7 +13,7 @@ use std::time::Duration;
 use common::*;
 
 const RUN_TIMEOUT: Duration = Duration::from_secs(240);
-const GENERATIONS: &str = "3";
+const GENERATIONS: &str = "4";
 const SEED: &str = "5";
 
 /// A loopback port no one listens on now.
@@ -96,11 +96,11 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
 
     assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
     let (m_remote, m_local) = (remote.metrics(), local.metrics());
-    assert_eq!(m_remote.len(), 3);
+    assert_eq!(m_remote.len(), 4);
     for key in ["episodes", "env_steps", "best_goal_distance", "lost_slabs", "reissued_jobs"] {
-        assert_eq!(m_remote[2][key], m_local[2][key], "{key}");
+        assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
     }
-    assert_eq!(m_remote[2]["episodes"], 3 * 8);
+    assert_eq!(m_remote[3]["episodes"], 4 * 8);
     // The sims were the joined host's, with ids the run handed out; its log is tracing's.
     let joined_logs = host.path().join("run/logs");
     for sim in ["sim-0", "sim-1"] {
@@ -110,7 +110,7 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     // Slabs crossed once each: the run's bridge received every episode.
     let report: serde_json::Value =
         serde_json::from_str(read(&remote.path().join("logs/bridge.log")).lines().rev().find(|l| l.starts_with('{')).expect("bridge report")).unwrap();
-    assert_eq!(report["lanes"]["slabs"]["received"], 24, "{report}");
+    assert_eq!(report["lanes"]["slabs"]["received"], 32, "{report}");
     assert_eq!(report["lanes"]["slabs"]["refused"], 0, "{report}");
     // Each side cleaned its own domain's shared memory (the run's and the joined one's).
     let run_files = format!("nsrl_{}", remote.config().run.run_id);
@@ -120,4 +120,61 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
         .filter(|name| name.starts_with(&run_files))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+}
+
+/// The pid of the bridge launch/join.sh started on `host`.
+fn joined_bridge_pid(host: &Path) -> i32 {
+    let dir = host.join("run");
+    for _ in 0..400 {
+        for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+            let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+            let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+            let args: Vec<String> = cmdline.split(|&b| b == 0).map(|a| String::from_utf8_lossy(a).into_owned()).collect();
+            if args.first().is_some_and(|a| a.ends_with("/bridge")) && args.get(1).is_some_and(|a| a == "join") && args.iter().any(|a| Path::new(a) == dir) {
+                return pid;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    panic!("no bridge joined from {}", host.display());
+}
+
+/// kill -9 of a joined host's bridge mid-run: its sim is a dead member, its jobs go
+/// to the run's own sim, and the run ends with the archive and counts of an
+/// undisturbed one.
+#[test]
+fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
+    let _serial = serial();
+    // Quick to notice the lost host, slow enough that a busy machine's stall is not one.
+    let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
+    let undisturbed = ShRun::new();
+    let (code, log) = undisturbed.run(&run_args("1", &sets), "run.log", RUN_TIMEOUT);
+    assert_eq!(code, Some(0), "{log}");
+
+    let remote = ShRun::new();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut args = run_args("1", &sets);
+    args.extend(["--listen", endpoint.as_str()]);
+    let run = remote.spawn(&args, "run.log");
+    let host = tempfile::tempdir().unwrap();
+    let token = token_copy(&remote, host.path());
+    let joined = join(&endpoint, &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let bridge = joined_bridge_pid(host.path());
+    remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| !m.is_empty());
+    // SAFETY: kill(2) of the bridge process found above.
+    assert_eq!(unsafe { libc::kill(bridge, libc::SIGKILL) }, 0);
+
+    let run = wait_with_timeout(run, RUN_TIMEOUT);
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    // The joined sim leaves on its own once the run is silent for the peer timeout.
+    let joined = wait_with_timeout(joined, Duration::from_secs(60));
+    assert!(joined.status.code().is_some(), "join.sh: {}", stderr(&joined));
+
+    assert_eq!(read(&remote.path().join("archive.csv")), read(&undisturbed.path().join("archive.csv")), "the archive differs from the undisturbed run's");
+    let m = remote.metrics();
+    assert_eq!(m.len(), 4);
+    assert_eq!(m[3]["episodes"], 4 * 8, "{:?}", m[3]);
+    assert_eq!(m[3]["sims"], 1, "the joined sim was dropped: {:?}", m[3]);
+    let evolver = remote.process_log("evolver.log");
+    assert!(evolver.contains("sim 1 attached") && evolver.contains("sim 1 left"), "{evolver}");
 }
