@@ -61,24 +61,39 @@ fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// The same run twice: one with `reference_sims` sims of its own, to its end (what
+/// the bridged run must equal), and one listening with `own_sims` sims, started; a
+/// joining host's folder and its copy of the token.
+struct Bridged {
+    reference: ShRun,
+    remote: ShRun,
+    run: std::process::Child,
+    endpoint: String,
+    host: tempfile::TempDir,
+    token: PathBuf,
+}
+
+fn bridged(sets: &[&str], reference_sims: &str, own_sims: &str) -> Bridged {
+    let reference = ShRun::new();
+    let (code, log) = reference.run(&run_args(reference_sims, sets), "run.log", RUN_TIMEOUT);
+    assert_eq!(code, Some(0), "{log}");
+    let remote = ShRun::new();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut args = run_args(own_sims, sets);
+    args.extend(["--listen", endpoint.as_str()]);
+    let run = remote.spawn(&args, "run.log");
+    let host = tempfile::tempdir().unwrap();
+    let token = token_copy(&remote, host.path());
+    Bridged { reference, remote, run, endpoint, host, token }
+}
+
 /// Every sim remote: the run (no sim of its own) and a joined host with two give the
 /// archive a local two-sim run of the same seed gives, with exact counts; a joiner
 /// without the run's token is refused and changes nothing.
 #[test]
 fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     let _serial = serial();
-    let sets = steady();
-    let local = ShRun::new();
-    let (code, log) = local.run(&run_args("2", &sets), "run.log", RUN_TIMEOUT);
-    assert_eq!(code, Some(0), "{log}");
-
-    let remote = ShRun::new();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut args = run_args("0", &sets);
-    args.extend(["--listen", endpoint.as_str()]);
-    let run = remote.spawn(&args, "run.log");
-    let host = tempfile::tempdir().unwrap();
-    let token = token_copy(&remote, host.path());
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(&steady(), "2", "0");
 
     // A wrong token: refused at the door, the run goes on waiting for sims.
     let wrong = host.path().join("wrong-token");
@@ -147,17 +162,7 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
     let _serial = serial();
     // Quick to notice the lost host, slow enough that a busy machine's stall is not one.
     let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
-    let undisturbed = ShRun::new();
-    let (code, log) = undisturbed.run(&run_args("1", &sets), "run.log", RUN_TIMEOUT);
-    assert_eq!(code, Some(0), "{log}");
-
-    let remote = ShRun::new();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut args = run_args("1", &sets);
-    args.extend(["--listen", endpoint.as_str()]);
-    let run = remote.spawn(&args, "run.log");
-    let host = tempfile::tempdir().unwrap();
-    let token = token_copy(&remote, host.path());
+    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(&sets, "1", "1");
     let joined = join(&endpoint, &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let bridge = joined_bridge_pid(host.path());
     remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| !m.is_empty());
