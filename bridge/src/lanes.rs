@@ -135,11 +135,11 @@ impl<T: Message + bytemuck::Pod> TypedLane<T> {
         })
     }
 
-    fn note_control(&mut self, bytes: &[u8]) {
-        if self.topic == Topic::Control && bytes.len() == std::mem::size_of::<RunControl>() {
-            self.last_control = Some(bytemuck::pod_read_unaligned(bytes));
-        }
-    }
+}
+
+/// The run's state in a payload of `topic`, when it is the control topic's.
+fn control_in(topic: Topic, bytes: &[u8]) -> Option<RunControl> {
+    (topic == Topic::Control && bytes.len() == std::mem::size_of::<RunControl>()).then(|| bytemuck::pod_read_unaligned(bytes))
 }
 
 impl<T: Message + bytemuck::Pod> Lane for TypedLane<T> {
@@ -157,8 +157,9 @@ impl<T: Message + bytemuck::Pod> Lane for TypedLane<T> {
             self.net_out.put(bytes).attachment(self.tag.as_bytes()).wait().map_err(|e| anyhow::anyhow!("Zenoh put on {:?}: {e}", self.topic))?;
             self.counts.sent += 1;
             self.counts.sent_bytes += bytes.len() as u64;
-            let bytes = bytes.to_vec();
-            self.note_control(&bytes);
+            if let Some(control) = control_in(self.topic, bytes) {
+                self.last_control = Some(control);
+            }
             sent += 1;
         }
         Ok(sent)
@@ -180,7 +181,9 @@ impl<T: Message + bytemuck::Pod> Lane for TypedLane<T> {
                 .with_context(|| format!("publish what came on {:?}", self.topic))?;
             self.counts.received += 1;
             self.counts.received_bytes += bytes.len() as u64;
-            self.note_control(&bytes);
+            if let Some(control) = control_in(self.topic, &bytes) {
+                self.last_control = Some(control);
+            }
             came += 1;
         }
         if came > 0 {
