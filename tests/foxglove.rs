@@ -8,7 +8,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
 
@@ -31,21 +31,8 @@ const SETS: &[&str] = &[
 /// The scene's poses are MuJoCo's forward kinematics of the same qpos, computed by
 /// the same library version: they agree to rounding.
 const FK_TOLERANCE: f64 = 1e-9;
-/// The venv of the check's Python packages, shared with launch/load_run.py
-/// (launch/setup.sh makes it).
-const VENV: &str = ".deps/py";
-const REQUIREMENTS: &str = "launch/python-requirements.txt";
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
-/// The check's Python. launch/setup.sh makes its venv; the script does nothing
-/// where the venv is already of the requirements, so a test run without setup
-/// gets it too.
-fn python() -> PathBuf {
-    let root = repo_root();
-    let out = Command::new(root.join("launch/setup-python.sh")).arg(root.join(REQUIREMENTS)).arg(root.join(VENV)).output().unwrap();
-    assert!(out.status.success(), "launch/setup-python.sh: {}", stderr(&out));
-    root.join(VENV).join("bin/python")
-}
 
 fn replay_sh(args: &[&str]) -> Output {
     launch("replay.sh").args(args).output().unwrap()
@@ -65,7 +52,7 @@ fn assert_refused(out: &Output, says: &str) {
 #[test]
 fn a_run_s_foxglove_scene_has_its_maze_every_path_and_the_best_ants_kinematics() {
     let _serial = serial();
-    let python = python();
+    let python = venv_python();
     let run = ShRun::new();
     let mut args = vec!["ant-push", "--algo", "ns-rl", "--seed", "5", "--generations", "2", "--sims", "1", "--learners", "1"];
     args.extend(set_flags(SETS));

@@ -12,7 +12,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, wait_with_timeout};
+use common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, venv_python, wait_with_timeout};
 use shared::env::{ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::recording::Recording;
 use shared::slab::JobKind;
@@ -111,17 +111,11 @@ fn the_quick_start_ends_with_a_png_of_the_archive() {
     assert_eq!(report["generations"], TEST_GENERATIONS.parse::<u64>().unwrap(), "{report}");
 }
 
-/// The loader's Python: the venv launch/setup.sh makes.
-fn loader_python() -> PathBuf {
-    let python = repo_root().join(".deps/py/bin/python");
-    assert!(python.exists(), "{} is missing: run launch/setup.sh (launch/test.sh does)", python.display());
-    python
-}
 
 fn python(code_or_args: &[&str]) -> serde_json::Value {
     // Output into a file, not a pipe, which a large answer would fill while we wait.
     let out_file = tempfile::NamedTempFile::new().unwrap();
-    let child = Command::new(loader_python())
+    let child = Command::new(venv_python())
         .args(code_or_args)
         // No launch/__pycache__ left in the checkout by importing load_run.
         .env("PYTHONDONTWRITEBYTECODE", "1")

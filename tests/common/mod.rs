@@ -48,6 +48,15 @@ pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The Python of the project's one venv (launch/load_run.py, tests/foxglove_check.py):
+/// launch/setup.sh makes it from launch/python-requirements.txt, and is its only
+/// maker, since tests that run at once share it.
+pub fn venv_python() -> PathBuf {
+    let python = repo_root().join(".deps/py/bin/python");
+    assert!(python.exists(), "{} is missing: run launch/setup.sh (launch/test.sh does)", python.display());
+    python
+}
+
 /// Where the launch/ scripts take their binaries from.
 const SCRIPTS_BIN_DIR: &str = "target/release";
 
