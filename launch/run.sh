@@ -10,6 +10,7 @@ usage() {
   cat <<'USAGE'
 usage: launch/run.sh ENV [options]
        launch/run.sh --resume RUN_DIR [--sims N] [--learners N] [--no-record] [--listen ENDPOINT]
+                     [--remote-learners N]
 
 ENV                  ant-maze, ant-push or ant-fall
 --resume RUN_DIR     continue a stopped run from its last checkpoint, as if it had
@@ -29,6 +30,9 @@ options:
                      e.g. tcp/0.0.0.0:7447; they present RUN_DIR/join-token. With
                      it, --sims 0 is allowed (every sim remote). Default: off, nothing
                      listens
+  --remote-learners N  with --listen, NS-RL: N more learners join from other machines
+                     (launch/join.sh --learners N); the first generation waits for
+                     them (up to an hour), so that none misses an episode
   --set KEY=VALUE    override any config.toml field, e.g. --set ga.population=20 (repeatable)
   -h, --help         this text
 
@@ -59,14 +63,14 @@ case "$env_name" in
   *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
 esac
 
-algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen=
+algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen= remote_learners=0
 overrides=() room=() sims_given=0 learners_given=0
 while [ $# -gt 0 ]; do
   opt=$1
   case "$opt" in
     -h|--help) usage; exit 0 ;;
     --no-record) record=0; shift; continue ;;
-    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set|--listen)
+    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set|--listen|--remote-learners)
       [ $# -ge 2 ] || die "$opt needs a value"
       val=$2; shift 2 ;;
     *) die "unknown option '$opt'" ;;
@@ -78,7 +82,8 @@ while [ $# -gt 0 ]; do
     --preset) case "$val" in paper|authors-code|nsrl+) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code, nsrl+" ;; esac ;;
     --sims) is_count "$val" || die "--sims must be a whole number >= 1 (0 with --listen), got '$val'"; sims=$val sims_given=1; [ "$val" = 0 ] || room+=(--sims "$val") ;;
     --listen) [[ "$val" =~ ^(tcp|tls)/[^/]+:[0-9]+$ ]] || die "--listen takes a Zenoh endpoint like tcp/0.0.0.0:7447, got '$val'"; listen=$val ;;
-    --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1; room+=(--learners "$val") ;;
+    --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1 ;;
+    --remote-learners) is_count "$val" || die "--remote-learners must be a whole number >= 0, got '$val'"; remote_learners=$val ;;
     --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;
     --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
     --run-dir) run_dir=$val ;;
@@ -93,6 +98,12 @@ fi
 if [ -z "$learners" ]; then
   if [ "$algo" = ns-rl ]; then learners=1; else learners=0; fi
 fi
+if [ "$remote_learners" != 0 ]; then
+  [ -n "$listen" ] || die "--remote-learners needs --listen: the learners join from other machines through it"
+  [ "$algo" = ns-rl ] || die "--remote-learners: only NS-RL has learners, this run is $algo"
+fi
+# The run's room for learner ids covers the joined ones too.
+[ "$learners_given" = 0 ] && [ "$remote_learners" = 0 ] || room+=(--learners "$((learners + remote_learners))")
 [ -n "$run_dir" ] || run_dir="$root/runs/$(date +%Y%m%d-%H%M%S)-$env_name-$algo"
 [ -z "$resume" ] && [ -e "$run_dir/config.toml" ] && die "$run_dir already holds a run; pick another --run-dir (or --resume it)"
 
@@ -127,6 +138,7 @@ max_sims=$(config_count max_sims) max_learners=$(config_count max_learners)
 [ "$learners_given" = 1 ] || [ "$learners" -le "$max_learners" ] || learners=$max_learners
 [ "$sims" -le "$max_sims" ] || die "--sims $sims is more than the run has room for: transport.max_sims = $max_sims"
 [ "$learners" -le "$max_learners" ] || die "--learners $learners is more than the run has room for: transport.max_learners = $max_learners"
+[ $((learners + remote_learners)) -le "$max_learners" ] || die "--learners $learners and --remote-learners $remote_learners are more than the run has room for: transport.max_learners = $max_learners"
 mkdir -p "$run_dir/logs"
 echo "run $run_id lives in $run_dir" >&2
 echo "  $sims sim(s), $learners learner(s), recording $([ "$record" = 1 ] && echo on || echo off); logs in $run_dir/logs/" >&2
@@ -194,7 +206,7 @@ if [ -n "$listen" ]; then
     host=${listen#*/} port=${host##*:} host=${host%:*}
     [ "$host" != 0.0.0.0 ] || host=$(hostname -I 2>/dev/null | awk '{print $1}')
     say "  listening on $listen; on another machine (with a copy of $run_dir/join-token, mode 600):"
-    say "    launch/join.sh ${listen%%/*}/${host:-HOST}:$port --token join-token --sims N"
+    say "    launch/join.sh ${listen%%/*}/${host:-HOST}:$port --token join-token --sims N$([ "$remote_learners" = 0 ] || echo " --learners $remote_learners")"
   fi
 fi
 
@@ -205,7 +217,9 @@ fi
 # closes the pipe) and keeps writing the log when the terminal is gone, so that the
 # evolver never writes to a dead pipe (eprintln! panics on a failed write, before the
 # final checkpoint).
-expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$learners" || echo 0)")
+expect=(--expect-learners "$([ "$algo" = ns-rl ] && echo "$((learners + remote_learners))" || echo 0)")
+# Learners of other machines come when their user starts join.sh.
+[ "$remote_learners" = 0 ] || expect+=(--join-timeout-s 3600)
 [ "$record" = 1 ] && [ -x "$bin/recorder" ] && expect+=(--expect-recorder)
 "$bin/evolver" run --run-dir "$run_dir" $resume_flag "${expect[@]}" \
   2> >(trap '' INT TERM HUP; exec tee --output-error=warn -a "$(log_of evolver)" >&2 2>/dev/null) \

@@ -21,9 +21,14 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// NS-GA, small, exact: every test run is this one, with its sims where it says.
+/// Small and exact: every test run is this one (NS-GA unless `sets` says `--algo`
+/// first), with its sims where it says.
 fn run_args<'a>(sims: &'a str, sets: &'a [&'a str]) -> Vec<&'a str> {
-    let mut args = vec!["ant-maze", "--algo", "ns-ga", "--sims", sims, "--generations", GENERATIONS, "--seed", SEED, "--no-record"];
+    let (algo, sets) = match sets {
+        ["--algo", algo, rest @ ..] => (*algo, rest),
+        _ => ("ns-ga", sets),
+    };
+    let mut args = vec!["ant-maze", "--algo", algo, "--sims", sims, "--generations", GENERATIONS, "--seed", SEED, "--no-record"];
     for set in sets {
         args.extend(["--set", set]);
     }
@@ -33,11 +38,15 @@ fn run_args<'a>(sims: &'a str, sets: &'a [&'a str]) -> Vec<&'a str> {
 /// `launch/join.sh` as another host runs it: its own runtime dir (so its own user
 /// root), its own directory of the run.
 fn join(endpoint: &str, token: &Path, host: &Path, sims: &str) -> Command {
+    join_with(endpoint, token, host, sims, "0")
+}
+
+fn join_with(endpoint: &str, token: &Path, host: &Path, sims: &str, learners: &str) -> Command {
     let runtime = host.join("runtime");
     std::fs::create_dir_all(&runtime).unwrap();
     std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o700)).unwrap();
     let mut cmd = launch("join.sh");
-    cmd.args([endpoint, "--sims", sims, "--token"]).arg(token).arg("--dir").arg(host.join("run"));
+    cmd.args([endpoint, "--sims", sims, "--learners", learners, "--token"]).arg(token).arg("--dir").arg(host.join("run"));
     cmd.env(RUNTIME_DIR_VAR, &runtime).stdin(Stdio::null());
     cmd
 }
@@ -74,12 +83,20 @@ struct Bridged {
 }
 
 fn bridged(sets: &[&str], reference_sims: &str, own_sims: &str) -> Bridged {
+    bridged_with(sets, (reference_sims, &[]), (own_sims, &[]))
+}
+
+/// [`bridged`] with more launch/run.sh options for each run.
+fn bridged_with(sets: &[&str], (reference_sims, reference_args): (&str, &[&str]), (own_sims, own_args): (&str, &[&str])) -> Bridged {
     let reference = ShRun::new();
-    let (code, log) = reference.run(&run_args(reference_sims, sets), "run.log", RUN_TIMEOUT);
+    let mut args = run_args(reference_sims, sets);
+    args.extend(reference_args);
+    let (code, log) = reference.run(&args, "run.log", RUN_TIMEOUT);
     assert_eq!(code, Some(0), "{log}");
     let remote = ShRun::new();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut args = run_args(own_sims, sets);
+    args.extend(own_args);
     args.extend(["--listen", endpoint.as_str()]);
     let run = remote.spawn(&args, "run.log");
     let host = tempfile::tempdir().unwrap();
@@ -182,4 +199,40 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
     assert_eq!(m[3]["sims"], 1, "the joined sim was dropped: {:?}", m[3]);
     let evolver = remote.process_log("evolver.log");
     assert!(evolver.contains("sim 1 attached") && evolver.contains("sim 1 left"), "{evolver}");
+}
+
+/// NS-RL with its learner on the joined host and its sims on the run's: the first
+/// generation waits for the learner (--remote-learners), which then sees every
+/// episode through the bridge, so the run equals a local one with learner 0 (the
+/// joined learner gets id 0 from the run: the same critic seed).
+#[test]
+fn a_learner_behind_the_bridge_gives_the_archive_of_a_local_one() {
+    let _serial = serial();
+    let sets = ["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(&sets, ("2", &["--learners", "1"]), ("2", &["--learners", "0", "--remote-learners", "1"]));
+    let said = wait_for_text(&remote.parent().join("run.log"), "launch/join.sh", Duration::from_secs(30));
+    assert!(said.lines().any(|l| l.contains("launch/join.sh") && l.ends_with("--learners 1")), "the join command names the learners: {said}");
+
+    let joined = wait_with_timeout(join_with(&endpoint, &token, host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+    let run = wait_with_timeout(run, Duration::from_secs(30));
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    assert!(joined.status.success(), "join: {}", stderr(&joined));
+
+    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    assert_eq!(m_remote.len(), 4);
+    for g in 0..4 {
+        for key in ["episodes", "env_steps", "best_goal_distance", "k_novelty_before", "k_novelty_after", "replaced", "critic_loss", "replay_size", "lost_slabs", "reissued_jobs"] {
+            assert_eq!(m_remote[g][key], m_local[g][key], "generation {g}: {key}");
+        }
+        assert_eq!(m_remote[g]["learners"], 1, "generation {g}");
+    }
+    assert_eq!(m_remote[3]["episodes"], 4 * (8 + 3));
+    // The learner was the joined host's and lost nothing on the way.
+    let learner = read(&host.path().join("run/logs/learner-0.log"));
+    let summary: serde_json::Value = serde_json::from_str(learner.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("learner summary: {learner}"))).unwrap();
+    for key in ["lost_slabs", "missing_episodes", "bad_slabs", "bad_jobs"] {
+        assert_eq!(summary[key], 0, "{key}: {summary}");
+    }
+    assert_eq!(summary["jobs_done"], 4 * 3, "{summary}");
 }

@@ -3,25 +3,25 @@
 //! through a planted symlink), are synced, renamed over the old name, and the
 //! directory is synced so the rename itself survives.
 
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-/// A temp file beside `path`, of a name no other writer uses, created exclusively.
+/// A temp file beside `path`, of a name no other writer uses, created exclusively
+/// (O_EXCL: never through a planted symlink).
 fn create_aside(path: &Path) -> anyhow::Result<(PathBuf, File)> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().with_context(|| format!("{} names no file", path.display()))?.to_string_lossy();
-    for _ in 0..16 {
-        let aside = dir.join(format!(".{name}.{}.{:016x}.tmp", std::process::id(), rand::random::<u64>()));
-        match OpenOptions::new().write(true).create_new(true).open(&aside) {
-            Ok(file) => return Ok((aside, file)),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(e).with_context(|| format!("cannot create {}", aside.display())),
-        }
-    }
-    anyhow::bail!("cannot find a free temp name beside {}", path.display())
+    let aside = tempfile::Builder::new()
+        .prefix(&format!(".{name}.{}.", std::process::id()))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .with_context(|| format!("cannot create a temp file beside {}", path.display()))?;
+    // Kept on disk: `replace` renames it into place or removes it itself.
+    let (file, aside) = aside.keep().with_context(|| format!("cannot keep a temp file beside {}", path.display()))?;
+    Ok((aside, file))
 }
 
 /// Syncs a directory, so that a rename or a new entry in it is durable.
