@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use shared::cli::{bad_input, OrBadInput};
 use shared::config::{RunConfig, CONFIG_FILE};
 use shared::messages::RunState;
-use shared::services::Endpoint;
+use shared::services::{Endpoint, Wake};
 use shared::transport::{self, RunId};
 use zenoh::query::Queryable;
 use zenoh::Wait;
@@ -238,7 +238,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 max_learners: config.transport.max_learners as u32,
                 joins: 0,
             };
-            let mut lanes = lanes::open_all(&ep, &zenoh, run)?;
+            // The run's host has every role (its evolver and recorder, maybe sims and learners).
+            let mut lanes = lanes::open_all(&ep, &zenoh, run, &[Wake::Evolver, Wake::Recorder, Wake::Sims, Wake::Learners])?;
             tracing::info!("bridge: run {} listens on {endpoint}; joiners give the token in {}", run.hex(), run_dir.join(session::TOKEN_FILE).display());
             forward(&ep, &mut lanes, || answer(&queryable, &mut offers))?;
             report(run, &lanes)
@@ -251,7 +252,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let config = RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
             let ep = Endpoint::new(transport::create_node(iox, "bridge")?, config.transport.clone());
-            let mut lanes = lanes::open_all(&ep, &zenoh, run)?;
+            let here: Vec<Wake> = [(Wake::Sims, sims), (Wake::Learners, learners)].into_iter().filter(|&(_, n)| n > 0).map(|(w, _)| w).collect();
+            let mut lanes = lanes::open_all(&ep, &zenoh, run, &here)?;
             tracing::info!("bridge: joined run {} at {endpoint}: sims from id {}, learners from id {}", run.hex(), offer.first_sim_id, offer.first_learner_id);
             forward(&ep, &mut lanes, || Ok(()))?;
             report(run, &lanes)
