@@ -5,9 +5,12 @@
 
 mod common;
 
+use std::net::{Shutdown, TcpListener, TcpStream};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use common::*;
@@ -235,4 +238,92 @@ fn a_learner_behind_the_bridge_gives_the_archive_of_a_local_one() {
         assert_eq!(summary[key], 0, "{key}: {summary}");
     }
     assert_eq!(summary["jobs_done"], 4 * 3, "{summary}");
+}
+
+/// The network between a joined host and the run's: a TCP relay from a loopback port
+/// of its own to the run's. [`Network::cut`] breaks every connection through it and
+/// refuses new ones (as a lost link does) until [`Network::restore`].
+struct Network {
+    port: u16,
+    down: Arc<AtomicBool>,
+    open: Arc<Mutex<Vec<TcpStream>>>,
+}
+
+impl Network {
+    fn to(run_port: u16) -> Network {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let (down, open) = (Arc::new(AtomicBool::new(false)), Arc::new(Mutex::new(Vec::new())));
+        let (down_in, open_in) = (down.clone(), open.clone());
+        std::thread::spawn(move || {
+            for joiner in listener.incoming().flatten() {
+                let Ok(run) = TcpStream::connect(("127.0.0.1", run_port)) else { continue };
+                if down_in.load(Ordering::SeqCst) {
+                    continue; // both dropped: the connection closes at once
+                }
+                let mut open = open_in.lock().unwrap();
+                for (from, to) in [(&joiner, &run), (&run, &joiner)] {
+                    let (mut from, mut to) = (from.try_clone().unwrap(), to.try_clone().unwrap());
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from, &mut to);
+                        let _ = to.shutdown(Shutdown::Both);
+                    });
+                }
+                open.extend([joiner, run]);
+            }
+        });
+        Network { port, down, open }
+    }
+
+    fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
+
+    fn cut(&self) {
+        self.down.store(true, Ordering::SeqCst);
+        for stream in self.open.lock().unwrap().drain(..) {
+            let _ = stream.shutdown(Shutdown::Both);
+        }
+    }
+
+    fn restore(&self) {
+        self.down.store(false, Ordering::SeqCst);
+    }
+}
+
+/// A joined host that loses the network for longer than the peer timeout (but less
+/// than `transport.evolver_grace_ms`): the run drops its sim and re-issues its jobs to
+/// its own; the joined sim waits, heartbeating; when the network is back Zenoh
+/// reconnects and the sim is taken back. The run ends with the archive and counts
+/// of an undisturbed one.
+#[test]
+fn a_joined_host_that_loses_the_network_comes_back() {
+    let _serial = serial();
+    let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
+    let longer = ["--generations", "12"];
+    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged_with(&sets, ("1", &longer), ("1", &longer));
+    let run_port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let network = Network::to(run_port);
+    let joined = join(&network.endpoint(), &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| m.len() >= 2 && m.last().unwrap()["sims"] == 2);
+
+    network.cut();
+    let evolver_log = remote.path().join("logs/evolver.log");
+    wait_for_text(&evolver_log, "sim 1 left", Duration::from_secs(30));
+    let sim_log = host.path().join("run/logs/sim-1.log");
+    wait_for_text(&sim_log, "waiting up to", Duration::from_secs(30));
+    network.restore();
+    wait_for_text(&sim_log, "the evolver is back", Duration::from_secs(60));
+
+    let run = wait_with_timeout(run, RUN_TIMEOUT);
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    let joined = wait_with_timeout(joined, Duration::from_secs(60));
+    assert!(joined.status.success(), "join.sh: {}", stderr(&joined));
+
+    assert_eq!(read(&remote.path().join("archive.csv")), read(&undisturbed.path().join("archive.csv")), "the archive differs from the undisturbed run's");
+    let m = remote.metrics();
+    assert_eq!(m.len(), 12);
+    assert_eq!(m[11]["episodes"], 12 * 8, "{:?}", m[11]);
+    let evolver = remote.process_log("evolver.log");
+    assert_eq!(evolver.matches("sim 1 attached").count(), 2, "attached, lost, attached again: {evolver}");
 }

@@ -20,6 +20,7 @@ use shared::config::{RunConfig, CONFIG_FILE};
 use shared::messages::RunState;
 use shared::services::{Endpoint, Wake};
 use shared::transport::{self, RunId};
+use shared::worker_link::BRIDGE_NODE;
 use zenoh::query::Queryable;
 use zenoh::Wait;
 
@@ -225,7 +226,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let run = config.run.run_id()?;
             let token = session::token_of_run(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
-            let ep = Endpoint::new(transport::create_node(iox, "bridge")?, config.transport.clone());
+            let ep = Endpoint::new(transport::create_node(iox, BRIDGE_NODE)?, config.transport.clone());
             let zenoh = session::listen(&run_dir, &endpoint, &token)?;
             let queryable = zenoh.declare_queryable(JOIN_KEY).wait().map_err(|e| anyhow::anyhow!("cannot serve joins: {e}"))?;
             let text = std::fs::read_to_string(run_dir.join(CONFIG_FILE))?;
@@ -251,7 +252,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let run = make_joined_run_dir(&run_dir, &offer)?;
             let config = RunConfig::load(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
-            let ep = Endpoint::new(transport::create_node(iox, "bridge")?, config.transport.clone());
+            let ep = Endpoint::new(transport::create_node(iox, BRIDGE_NODE)?, config.transport.clone());
             let here: Vec<Wake> = [(Wake::Sims, sims), (Wake::Learners, learners)].into_iter().filter(|&(_, n)| n > 0).map(|(w, _)| w).collect();
             let mut lanes = lanes::open_all(&ep, &zenoh, run, &here)?;
             tracing::info!("bridge: joined run {} at {endpoint}: sims from id {}, learners from id {}", run.hex(), offer.first_sim_id, offer.first_learner_id);

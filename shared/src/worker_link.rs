@@ -5,7 +5,11 @@
 //! An evolver silent for the peer timeout is either dead (its process is gone: leave
 //! at once) or stopped (SIGSTOP, a suspend, a long pause: wait for it up to
 //! `transport.evolver_grace_ms`, heartbeating all along, so that it finds everyone
-//! still attached when it wakes).
+//! still attached when it wakes). On a joined host (another machine's domain of
+//! the run, see `transport::write_joined_iceoryx_config`) the evolver runs elsewhere:
+//! its bridge stands for it, so a network loss shorter than the grace is waited out
+//! (Zenoh reconnects, the evolver takes the workers back) and a dead bridge is left
+//! at once.
 
 use std::time::{Duration, Instant};
 
@@ -21,6 +25,8 @@ use crate::transport;
 
 /// The node name of a run's evolver (`evolver run`, `evolver feed`).
 pub const EVOLVER_NODE: &str = "evolver";
+/// The node name of a host's bridge (`bridge listen`, `bridge join`).
+pub const BRIDGE_NODE: &str = "bridge";
 
 /// How long a worker waits for the evolver's first word before it gives up.
 pub const STARTUP_GRACE: Duration = Duration::from_secs(60);
@@ -124,13 +130,14 @@ impl WorkerLink {
         // Listing the run's nodes reads a few files per node: once a heartbeat is plenty.
         if self.last_liveness_check.is_none_or(|t| t.elapsed() >= cfg.heartbeat()) {
             self.last_liveness_check = Some(Instant::now());
-            if !evolver_alive(&self.ep.node)? {
-                bail!("the evolver has been silent for {:.1} s and its process is gone: leaving", silent.as_secs_f64());
+            let (stand_in, what) = evolver_stand_in(&self.ep.node, self.run_id);
+            if live_node_named(self.ep.node.config(), stand_in)?.is_none() {
+                bail!("the evolver has been silent for {:.1} s and {what} is gone: leaving", silent.as_secs_f64());
             }
             if !self.said_waiting {
                 self.said_waiting = true;
                 tracing::warn!(
-                    "{}: the evolver has been silent for {:.1} s but its process is alive (stopped?); waiting up to {} s for it",
+                    "{}: the evolver has been silent for {:.1} s but {what} is alive (stopped, or the network lost?); waiting up to {} s for it",
                     self.name(),
                     silent.as_secs_f64(),
                     cfg.evolver_grace().as_secs()
@@ -179,9 +186,14 @@ fn new_incarnation() -> u64 {
     rand::random::<u64>().max(1)
 }
 
-/// Whether a live process holds the run's evolver node.
-fn evolver_alive(node: &Node<ipc::Service>) -> anyhow::Result<bool> {
-    Ok(live_node_named(node.config(), EVOLVER_NODE)?.is_some())
+/// What stands for the evolver in this domain, by node name and in words: its own
+/// node, or on a joined host the bridge that carries the run's evolver here.
+fn evolver_stand_in(node: &Node<ipc::Service>, run_id: u64) -> (&'static str, &'static str) {
+    if node.config().global.prefix.as_str() == transport::RunId(run_id).prefix() {
+        (EVOLVER_NODE, "its process")
+    } else {
+        (BRIDGE_NODE, "this host's bridge to it")
+    }
 }
 
 /// The process id of a live node of the run named `name`, if there is one.
