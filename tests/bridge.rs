@@ -327,3 +327,31 @@ fn a_joined_host_that_loses_the_network_comes_back() {
     let evolver = remote.process_log("evolver.log");
     assert_eq!(evolver.matches("sim 1 attached").count(), 2, "attached, lost, attached again: {evolver}");
 }
+
+/// Two joined hosts, one with every sim and one with the learner: the learner's
+/// slabs come from the other joined host, relayed by the run's bridge (a Zenoh
+/// router), and the run equals a local one.
+#[test]
+fn a_joined_learner_learns_from_another_joined_hosts_sims() {
+    let _serial = serial();
+    let sets = ["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(&sets, ("2", &["--learners", "1"]), ("0", &["--learners", "0", "--remote-learners", "1"]));
+    let learner_host = tempfile::tempdir().unwrap();
+    let learner = join_with(&endpoint, &token, learner_host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let sims = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+    let run = wait_with_timeout(run, Duration::from_secs(30));
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    assert!(sims.status.success(), "sims' join: {}", stderr(&sims));
+    let learner = wait_with_timeout(learner, Duration::from_secs(30));
+    assert!(learner.status.success(), "learner's join: {}", stderr(&learner));
+
+    let log = read(&learner_host.path().join("run/logs/learner-0.log"));
+    let summary: serde_json::Value = serde_json::from_str(log.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("learner summary: {log}"))).unwrap();
+    assert_eq!(summary["missing_episodes"], 0, "{summary}");
+    assert_eq!(summary["slabs"], 4 * (8 + 3), "every episode reached the learner once: {summary}");
+    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    for key in ["episodes", "env_steps", "k_novelty_after", "critic_loss", "replay_size"] {
+        assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
+    }
+}

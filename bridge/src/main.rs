@@ -33,6 +33,8 @@ const JOIN_FILE: &str = "join.json";
 /// How long a bridge goes on forwarding after the run ended, so the end reaches
 /// every host before the bridge goes.
 const RUN_OVER_LINGER: Duration = Duration::from_secs(3);
+/// The pause between two join queries that found no run to answer.
+const JOIN_RETRY: Duration = Duration::from_millis(200);
 /// The pause of an idle forwarding loop: well under an episode's time on a sim.
 const IDLE_POLL: Duration = Duration::from_micros(500);
 
@@ -150,20 +152,29 @@ fn answer(queryable: &Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query
     Ok(())
 }
 
-/// Asks the run for a place; the reply, or why there is none.
+/// Asks the run for a place; the reply, or why there is none. A run whose bridge is
+/// still starting (its session up, its join queryable not yet) gives no answer: asked
+/// again until [`session::CONNECT_TIMEOUT_MS`] has passed.
 fn ask_to_join(session: &zenoh::Session, want: &JoinRequest) -> anyhow::Result<JoinOffer> {
-    let replies = session
-        .get(JOIN_KEY)
-        .payload(serde_json::to_vec(want)?)
-        .timeout(Duration::from_millis(session::CONNECT_TIMEOUT_MS))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot ask the run to join: {e}"))?;
-    match replies.recv() {
-        Ok(reply) => match reply.result() {
-            Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).context("the run's answer is not a join offer"),
-            Err(e) => Err(anyhow::anyhow!("the run refused: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
-        },
-        Err(_) => Err(anyhow::anyhow!("no run answered within {} ms", session::CONNECT_TIMEOUT_MS)),
+    let deadline = Instant::now() + Duration::from_millis(session::CONNECT_TIMEOUT_MS);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let replies = session
+            .get(JOIN_KEY)
+            .payload(serde_json::to_vec(want)?)
+            .timeout(left)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot ask the run to join: {e}"))?;
+        match replies.recv() {
+            Ok(reply) => {
+                return match reply.result() {
+                    Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).context("the run's answer is not a join offer"),
+                    Err(e) => Err(anyhow::anyhow!("the run refused: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
+                };
+            }
+            Err(_) if Instant::now() + JOIN_RETRY < deadline => std::thread::sleep(JOIN_RETRY),
+            Err(_) => return Err(anyhow::anyhow!("no run answered within {} ms", session::CONNECT_TIMEOUT_MS)),
+        }
     }
 }
 

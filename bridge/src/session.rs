@@ -80,6 +80,9 @@ pub fn listen(run_dir: &Path, endpoint: &str, token: &str) -> anyhow::Result<Ses
     let users: PathBuf = run_dir.join(USERS_FILE);
     write_private(&users, format!("{JOIN_USER}:{token}\n").as_bytes())?;
     let mut config = base_config()?;
+    // A router relays between the joined hosts (their slabs to each other's learners),
+    // which, with gossip off, know only the run's host.
+    insert(&mut config, "mode", r#""router""#)?;
     insert(&mut config, "listen/endpoints", &serde_json::to_string(&[endpoint])?)?;
     insert(&mut config, "transport/auth/usrpwd/dictionary_file", &serde_json::to_string(&users)?)?;
     zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot listen on {endpoint}: {e}"))
@@ -89,8 +92,10 @@ pub fn listen(run_dir: &Path, endpoint: &str, token: &str) -> anyhow::Result<Ses
 /// fails (rather than retrying for ever) when the run cannot be reached or refuses it.
 pub fn join(endpoint: &str, token: &str) -> anyhow::Result<Session> {
     let mut config = base_config()?;
+    // A client of the run's router: it listens on nothing and the router routes all
+    // its traffic (to the run's host and to the other joined hosts).
+    insert(&mut config, "mode", r#""client""#)?;
     insert(&mut config, "connect/endpoints", &serde_json::to_string(&[endpoint])?)?;
-    // A joiner listens on nothing.
     insert(&mut config, "listen/endpoints", "[]")?;
     insert(&mut config, "connect/timeout_ms", &CONNECT_TIMEOUT_MS.to_string())?;
     insert(&mut config, "connect/exit_on_failure", "true")?;
