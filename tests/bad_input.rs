@@ -122,6 +122,12 @@ const ROWS: &[Row] = &[
     row("run.sh: resume nothing", "run.sh --resume {dir}/none", 2, "is not a run directory"),
     row("run.sh: bad --listen", "run.sh ant-maze --listen 7447 --run-dir {dir}/run", 2, "--listen takes a Zenoh endpoint like tcp/0.0.0.0:7447")
         .creates_nothing_at("{dir}/run"),
+    row("run.sh: remote learners without --listen", "run.sh ant-maze --remote-learners 1 --run-dir {dir}/run", 2, "--remote-learners needs --listen")
+        .creates_nothing_at("{dir}/run"),
+    row("run.sh: remote learners for NS-GA", "run.sh ant-maze --algo ns-ga --listen tcp/127.0.0.1:1 --remote-learners 1 --run-dir {dir}/run", 2, "only NS-RL has learners")
+        .creates_nothing_at("{dir}/run"),
+    row("run.sh: remote learners beyond the room", "run.sh ant-maze --listen tcp/127.0.0.1:1 --learners 1 --remote-learners 40 --run-dir {dir}/run", 2, "--learners 41 is more than the run has room for")
+        .creates_nothing_at("{dir}/run"),
     // Joining a run of another machine.
     row("join.sh: bad endpoint", "join.sh localhost --sims 1", 2, "ENDPOINT must look like tcp/HOST:PORT"),
     row("join.sh: no token", "join.sh tcp/127.0.0.1:1 --sims 1 --token {dir}/none", 2, "no token file"),
