@@ -31,6 +31,9 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
             "--run-dir", run_dir.to_str().unwrap(),
             // Exact counts: no sim may be taken for dead and run a job twice.
             "--set", STEADY_PEER_TIMEOUT,
+            // Small: every process and the RL step in each generation, quick on 2 cores.
+            "--set", "ga.population=8", "--set", "ga.elites=2", "--set", "rl.k=3",
+            "--set", "ddpg.steps_per_improvement=20", "--set", "ddpg.batch_size=32",
         ];
         // The two-sim run has a recorder too, so every kind of process leaves a log.
         if sims == "1" {
@@ -46,8 +49,8 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
     for m in &metrics {
         assert_eq!(m.len(), 3);
         // The RL step ran in every generation, with the one learner.
-        assert!(m.iter().all(|g| g["rl_step"] == "ran" && g["learner_jobs"]["0"] == 10), "{m:?}");
-        assert_eq!(m[2]["episodes"], 3 * 60);
+        assert!(m.iter().all(|g| g["rl_step"] == "ran" && g["learner_jobs"]["0"] == 3), "{m:?}");
+        assert_eq!(m[2]["episodes"], 3 * (8 + 3));
         assert_eq!(m[2]["lost_slabs"], 0);
     }
     assert_eq!(read(&runs[0], "archive.csv"), read(&runs[1], "archive.csv"), "archives differ between 1 and 2 sims");
@@ -57,7 +60,7 @@ fn ns_rl_with_one_learner_gives_the_same_archive_with_one_and_two_sims() {
     // The learner saw every slab of the run from its first.
     for r in &runs {
         let summary = read(r, "logs/learner-0.log");
-        assert!(summary.contains("\"slabs\":180,") && summary.contains("\"lost_slabs\":0"), "{summary}");
+        assert!(summary.contains("\"slabs\":33,") && summary.contains("\"lost_slabs\":0"), "{summary}");
     }
 }
 
