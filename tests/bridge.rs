@@ -355,3 +355,40 @@ fn a_joined_learner_learns_from_another_joined_hosts_sims() {
         assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
     }
 }
+
+/// A learner that joins an NS-RL run already going from another host warms its
+/// replay from the run's recording, copied by its bridge, and takes the rest live:
+/// it ends holding every episode the run's own learner holds, none missing.
+#[test]
+fn a_learner_joining_a_running_run_from_another_host_warms_up_from_the_recording() {
+    let _serial = serial();
+    let remote = ShRun::new();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut args = vec!["ant-maze", "--algo", "ns-rl", "--sims", "2", "--learners", "1", "--generations", "8", "--seed", SEED, "--listen", endpoint.as_str()];
+    for set in ["ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"] {
+        args.extend(["--set", set]);
+    }
+    let run = remote.spawn(&args, "run.log");
+    let host = tempfile::tempdir().unwrap();
+    let token = token_copy(&remote, host.path());
+    // Late enough that the recorder has ended chunks with the first generations' slabs.
+    remote.wait_metrics("generation 2", RUN_TIMEOUT, |m| m.len() >= 3);
+    let joined = join_with(&endpoint, &token, host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let run = wait_with_timeout(run, RUN_TIMEOUT);
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    let joined = wait_with_timeout(joined, Duration::from_secs(60));
+    assert!(joined.status.success(), "join: {}", stderr(&joined));
+
+    let summary = |log: &str| -> serde_json::Value {
+        serde_json::from_str(log.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("learner summary: {log}"))).unwrap()
+    };
+    let joined_log = read(&host.path().join("run/logs/learner-1.log"));
+    assert!(joined_log.contains("warmed the replay from 1 recording(s)"), "{joined_log}");
+    let (own, joined) = (summary(&remote.process_log("learner-0.log")), summary(&joined_log));
+    assert_eq!(joined["missing_episodes"], 0, "{joined}");
+    assert!(joined["already_recorded"].as_u64().unwrap() + joined["slabs"].as_u64().unwrap() > 0, "{joined}");
+    for key in ["transitions", "replay"] {
+        assert_eq!(joined[key], own[key], "{key}: joined {joined}, the run's own {own}");
+    }
+    assert!(remote.metrics().last().unwrap()["learners"] == 2, "the joined learner was attached at the end: {:?}", remote.metrics().last());
+}

@@ -6,6 +6,7 @@
 //! run. Both then forward every topic between their domain and Zenoh ([`lanes`]).
 
 mod lanes;
+mod recordings;
 mod session;
 
 use std::path::{Path, PathBuf};
@@ -178,17 +179,21 @@ fn ask_to_join(session: &zenoh::Session, want: &JoinRequest) -> anyhow::Result<J
     }
 }
 
-/// Writes the joined host's run directory: the run's config, this host's own
-/// iceoryx2 domain of it, and what the run gave (join.json, read by launch/join.sh).
+/// Writes the joined host's run directory: the run's config and this host's own
+/// iceoryx2 domain of it.
 fn make_joined_run_dir(dir: &Path, offer: &JoinOffer) -> anyhow::Result<RunId> {
     let run = RunId::parse(&offer.run_id)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot make {}", dir.display())).or_bad_input()?;
     shared::atomic_file::write(&dir.join(CONFIG_FILE), offer.config.as_bytes())?;
     RunConfig::load(dir).context("the run's config")?;
     transport::write_joined_iceoryx_config(dir, run, &offer.tag)?;
-    let given = serde_json::json!({ "run_id": offer.run_id, "first_sim_id": offer.first_sim_id, "first_learner_id": offer.first_learner_id, "tag": offer.tag });
-    shared::atomic_file::write(&dir.join(JOIN_FILE), format!("{given}\n").as_bytes())?;
     Ok(run)
+}
+
+/// What the run gave (join.json): launch/join.sh starts the workers once it exists.
+fn write_join_file(dir: &Path, offer: &JoinOffer) -> anyhow::Result<()> {
+    let given = serde_json::json!({ "run_id": offer.run_id, "first_sim_id": offer.first_sim_id, "first_learner_id": offer.first_learner_id, "tag": offer.tag });
+    shared::atomic_file::write(&dir.join(JOIN_FILE), format!("{given}\n").as_bytes())
 }
 
 /// What a bridge did, printed as one JSON line when it ends.
@@ -252,8 +257,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             // The run's host has every role (its evolver and recorder, maybe sims and learners).
             let mut lanes = lanes::open_all(&ep, &zenoh, run, &[Wake::Evolver, Wake::Recorder, Wake::Sims, Wake::Learners])?;
+            let recordings = recordings::Server::open(&zenoh, run, &run_dir)?;
             tracing::info!("bridge: run {} listens on {endpoint}; joiners give the token in {}", run.hex(), run_dir.join(session::TOKEN_FILE).display());
-            forward(&ep, &mut lanes, || answer(&queryable, &mut offers))?;
+            forward(&ep, &mut lanes, || {
+                answer(&queryable, &mut offers)?;
+                recordings.answer()
+            })?;
             report(run, &lanes)
         }
         Command::Join { endpoint, token, run_dir, sims, learners } => {
@@ -266,8 +275,35 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let ep = Endpoint::new(transport::create_node(iox, BRIDGE_NODE)?, config.transport.clone());
             let here: Vec<Wake> = [(Wake::Sims, sims), (Wake::Learners, learners)].into_iter().filter(|&(_, n)| n > 0).map(|(w, _)| w).collect();
             let mut lanes = lanes::open_all(&ep, &zenoh, run, &here)?;
+            // Learners warm up from the run's recordings before they heartbeat: copy
+            // them first (the slabs published meanwhile arrive live), then keep the
+            // copies growing for the learners' catch-up.
+            let mut copies = (learners > 0).then(|| recordings::Copies::new(&zenoh, run, &run_dir));
+            if let Some(copies) = &mut copies {
+                let bytes = copies.sync().context("cannot copy the run's recordings for this host's learners")?;
+                tracing::info!("bridge: copied {bytes} bytes of the run's recordings into {} for this host's learners", run_dir.display());
+            }
+            write_join_file(&run_dir, &offer)?;
             tracing::info!("bridge: joined run {} at {endpoint}: sims from id {}, learners from id {}", run.hex(), offer.first_sim_id, offer.first_learner_id);
-            forward(&ep, &mut lanes, || Ok(()))?;
+            let mut copy_failing = false;
+            forward(&ep, &mut lanes, || {
+                if let Some(copies) = &mut copies {
+                    // A lost network or a slow run's host stops the copies, not the bridge.
+                    match copies.sync_if_due() {
+                        Ok(_) if copy_failing => {
+                            copy_failing = false;
+                            tracing::info!("bridge: copying the run's recordings again");
+                        }
+                        Ok(_) => {}
+                        Err(e) if !copy_failing => {
+                            copy_failing = true;
+                            tracing::warn!("bridge: cannot copy the run's recordings now ({e:#}); trying again every {:?}", recordings::COPY_EVERY);
+                        }
+                        Err(_) => {}
+                    }
+                }
+                Ok(())
+            })?;
             report(run, &lanes)
         }
     }

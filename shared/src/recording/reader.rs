@@ -186,6 +186,18 @@ impl Recording {
         self.scan.complete
     }
 
+    /// How many of the file's first bytes will not change: the whole file once it is
+    /// closed; while it is written, up to the end of its last complete record (the
+    /// writer patches a chunk's header once the chunk is whole, so what lies past it
+    /// may still be rewritten). A copy of that much is a readable recording.
+    pub fn settled_len(&self) -> usize {
+        if self.scan.complete {
+            self.bytes.len()
+        } else {
+            self.scan.data_end
+        }
+    }
+
     /// The MCAP header's profile ("nsrl" for recordings the recorder wrote).
     pub fn profile(&self) -> &str {
         &self.scan.profile
