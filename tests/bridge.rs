@@ -69,6 +69,21 @@ fn token_copy(run: &ShRun, to: &Path) -> PathBuf {
     copy
 }
 
+/// NS-RL, small and exact: k = 3 improvements of 20 DDPG steps a generation.
+const NS_RL: &[&str] = &["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
+
+/// Runs a joiner to its end, then waits for the listening run: both succeed.
+fn join_until_done(mut joiner: Command, run: std::process::Child, remote: &ShRun) {
+    let joined = wait_with_timeout(joiner.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+    let run = wait_with_timeout(run, Duration::from_secs(30));
+    assert!(run.status.success(), "run: {}", remote.log("run.log"));
+    assert!(joined.status.success(), "join: {}", stderr(&joined));
+}
+
+fn assert_same_archive(bridged: &ShRun, reference: &ShRun) {
+    assert_eq!(read(&bridged.path().join("archive.csv")), read(&reference.path().join("archive.csv")), "the archive differs from the reference run's");
+}
+
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
@@ -124,12 +139,8 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     assert!(stderr(&refused).contains("could not join"), "{}", stderr(&refused));
     assert!(remote.metrics().is_empty(), "nothing ran without sims");
 
-    let joined = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
-    let run = wait_with_timeout(run, Duration::from_secs(30));
-    assert!(run.status.success(), "run: {}", remote.log("run.log"));
-    assert!(joined.status.success(), "join: {}", stderr(&joined));
-
-    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    join_until_done(join(&endpoint, &token, host.path(), "2"), run, &remote);
+    assert_same_archive(&remote, &local);
     let (m_remote, m_local) = (remote.metrics(), local.metrics());
     assert_eq!(m_remote.len(), 4);
     for key in ["episodes", "env_steps", "best_goal_distance", "lost_slabs", "reissued_jobs"] {
@@ -195,7 +206,7 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
     let joined = wait_with_timeout(joined, Duration::from_secs(60));
     assert!(joined.status.code().is_some(), "join.sh: {}", stderr(&joined));
 
-    assert_eq!(read(&remote.path().join("archive.csv")), read(&undisturbed.path().join("archive.csv")), "the archive differs from the undisturbed run's");
+    assert_same_archive(&remote, &undisturbed);
     let m = remote.metrics();
     assert_eq!(m.len(), 4);
     assert_eq!(m[3]["episodes"], 4 * 8, "{:?}", m[3]);
@@ -211,17 +222,12 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
 #[test]
 fn a_learner_behind_the_bridge_gives_the_archive_of_a_local_one() {
     let _serial = serial();
-    let sets = ["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
-    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(&sets, ("2", &["--learners", "1"]), ("2", &["--learners", "0", "--remote-learners", "1"]));
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(NS_RL, ("2", &["--learners", "1"]), ("2", &["--learners", "0", "--remote-learners", "1"]));
     let said = wait_for_text(&remote.parent().join("run.log"), "launch/join.sh", Duration::from_secs(30));
     assert!(said.lines().any(|l| l.contains("launch/join.sh") && l.ends_with("--learners 1")), "the join command names the learners: {said}");
 
-    let joined = wait_with_timeout(join_with(&endpoint, &token, host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
-    let run = wait_with_timeout(run, Duration::from_secs(30));
-    assert!(run.status.success(), "run: {}", remote.log("run.log"));
-    assert!(joined.status.success(), "join: {}", stderr(&joined));
-
-    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    join_until_done(join_with(&endpoint, &token, host.path(), "0", "1"), run, &remote);
+    assert_same_archive(&remote, &local);
     let (m_remote, m_local) = (remote.metrics(), local.metrics());
     assert_eq!(m_remote.len(), 4);
     for g in 0..4 {
@@ -320,7 +326,7 @@ fn a_joined_host_that_loses_the_network_comes_back() {
     let joined = wait_with_timeout(joined, Duration::from_secs(60));
     assert!(joined.status.success(), "join.sh: {}", stderr(&joined));
 
-    assert_eq!(read(&remote.path().join("archive.csv")), read(&undisturbed.path().join("archive.csv")), "the archive differs from the undisturbed run's");
+    assert_same_archive(&remote, &undisturbed);
     let m = remote.metrics();
     assert_eq!(m.len(), 12);
     assert_eq!(m[11]["episodes"], 12 * 8, "{:?}", m[11]);
@@ -334,8 +340,7 @@ fn a_joined_host_that_loses_the_network_comes_back() {
 #[test]
 fn a_joined_learner_learns_from_another_joined_hosts_sims() {
     let _serial = serial();
-    let sets = ["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
-    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(&sets, ("2", &["--learners", "1"]), ("0", &["--learners", "0", "--remote-learners", "1"]));
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(NS_RL, ("2", &["--learners", "1"]), ("0", &["--learners", "0", "--remote-learners", "1"]));
     let learner_host = tempfile::tempdir().unwrap();
     let learner = join_with(&endpoint, &token, learner_host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let sims = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
@@ -349,7 +354,7 @@ fn a_joined_learner_learns_from_another_joined_hosts_sims() {
     let summary: serde_json::Value = serde_json::from_str(log.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("learner summary: {log}"))).unwrap();
     assert_eq!(summary["missing_episodes"], 0, "{summary}");
     assert_eq!(summary["slabs"], 4 * (8 + 3), "every episode reached the learner once: {summary}");
-    assert_eq!(read(&remote.path().join("archive.csv")), read(&local.path().join("archive.csv")), "the archive differs from the local run's");
+    assert_same_archive(&remote, &local);
     let (m_remote, m_local) = (remote.metrics(), local.metrics());
     for key in ["episodes", "env_steps", "k_novelty_after", "critic_loss", "replay_size"] {
         assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
@@ -365,7 +370,7 @@ fn a_learner_joining_a_running_run_from_another_host_warms_up_from_the_recording
     let remote = ShRun::new();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut args = vec!["ant-maze", "--algo", "ns-rl", "--sims", "2", "--learners", "1", "--generations", "8", "--seed", SEED, "--listen", endpoint.as_str()];
-    for set in ["ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"] {
+    for set in &NS_RL[2..] {
         args.extend(["--set", set]);
     }
     let run = remote.spawn(&args, "run.log");

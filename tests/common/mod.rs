@@ -300,6 +300,14 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
             return child.wait_with_output().unwrap();
         }
         if start.elapsed() > timeout {
+            // SIGTERM first: a launch script stops and cleans up the processes it
+            // started (SIGKILL would leave them running past the test).
+            // SAFETY: plain kill(2) on a child we started.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            let grace = Instant::now();
+            while child.try_wait().unwrap().is_none() && grace.elapsed() < Duration::from_secs(15) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
             let _ = child.kill();
             let out = child.wait_with_output().unwrap();
             panic!("process did not finish within {timeout:?}: {}", stderr(&out));
