@@ -198,7 +198,6 @@ impl<T: Message + bytemuck::Pod> TypedLane<T> {
             _message: PhantomData,
         })
     }
-
 }
 
 /// The run's state in a payload of `topic`, when it is the control topic's.
@@ -218,9 +217,7 @@ impl<T: Message + bytemuck::Pod> Lane for TypedLane<T> {
                 continue;
             }
             let bytes = bytemuck::bytes_of(sample.payload());
-            if let Some(control) = control_in(self.topic, bytes) {
-                self.last_control = Some(control);
-            }
+            self.last_control = control_in(self.topic, bytes).or(self.last_control);
             // No other host reads this topic now: Zenoh would not send it; counted as not sent.
             if !self.net_out.matching_status().wait().map_or(true, |m| m.matching()) {
                 continue;
@@ -253,9 +250,7 @@ impl<T: Message + bytemuck::Pod> Lane for TypedLane<T> {
             }
             self.counts.received += 1;
             self.counts.received_bytes += bytes.len() as u64;
-            if let Some(control) = control_in(self.topic, &bytes) {
-                self.last_control = Some(control);
-            }
+            self.last_control = control_in(self.topic, &bytes).or(self.last_control);
             came += 1;
         }
         if came > 0 {

@@ -160,21 +160,10 @@ fn ask_to_join(session: &zenoh::Session, want: &JoinRequest) -> anyhow::Result<J
     let deadline = Instant::now() + Duration::from_millis(session::CONNECT_TIMEOUT_MS);
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
-        let replies = session
-            .get(JOIN_KEY)
-            .payload(serde_json::to_vec(want)?)
-            .timeout(left)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("cannot ask the run to join: {e}"))?;
-        match replies.recv() {
-            Ok(reply) => {
-                return match reply.result() {
-                    Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).context("the run's answer is not a join offer"),
-                    Err(e) => Err(anyhow::anyhow!("the run refused: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
-                };
-            }
-            Err(_) if Instant::now() + JOIN_RETRY < deadline => std::thread::sleep(JOIN_RETRY),
-            Err(_) => return Err(anyhow::anyhow!("no run answered within {} ms", session::CONNECT_TIMEOUT_MS)),
+        match session::ask(session, JOIN_KEY, serde_json::to_vec(want)?, left)? {
+            Some(offer) => return serde_json::from_slice(&offer).context("the run's answer is not a join offer"),
+            None if Instant::now() + JOIN_RETRY < deadline => std::thread::sleep(JOIN_RETRY),
+            None => anyhow::bail!("no run answered within {} ms", session::CONNECT_TIMEOUT_MS),
         }
     }
 }
@@ -257,7 +246,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             // The run's host has every role (its evolver and recorder, maybe sims and learners).
             let mut lanes = lanes::open_all(&ep, &zenoh, run, &[Wake::Evolver, Wake::Recorder, Wake::Sims, Wake::Learners])?;
-            let recordings = recordings::Server::open(&zenoh, run, &run_dir)?;
+            let mut recordings = recordings::Server::open(&zenoh, run, &run_dir)?;
             tracing::info!("bridge: run {} listens on {endpoint}; joiners give the token in {}", run.hex(), run_dir.join(session::TOKEN_FILE).display());
             forward(&ep, &mut lanes, || {
                 answer(&queryable, &mut offers)?;

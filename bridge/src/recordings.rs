@@ -24,6 +24,8 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
+use crate::session;
+
 /// The most bytes one answer carries.
 const PIECE_BYTES: u64 = 4 << 20;
 /// How long a joined bridge waits for one answer.
@@ -55,16 +57,19 @@ fn is_recording_name(name: &str) -> bool {
 pub struct Server {
     run_dir: PathBuf,
     queryable: Queryable<FifoChannelHandler<Query>>,
+    /// Each file's settled length at the last list: bytes below it never change, so
+    /// pieces are served up to it without scanning the file again for each.
+    settled: BTreeMap<String, u64>,
 }
 
 impl Server {
     pub fn open(session: &Session, run: RunId, run_dir: &Path) -> anyhow::Result<Server> {
         let queryable = session.declare_queryable(key(run)).wait().map_err(|e| anyhow::anyhow!("cannot serve the recordings: {e}"))?;
-        Ok(Server { run_dir: run_dir.to_path_buf(), queryable })
+        Ok(Server { run_dir: run_dir.to_path_buf(), queryable, settled: BTreeMap::new() })
     }
 
     /// Answers what has been asked since the last call.
-    pub fn answer(&self) -> anyhow::Result<()> {
+    pub fn answer(&mut self) -> anyhow::Result<()> {
         while let Ok(Some(query)) = self.queryable.try_recv() {
             let asked = query.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
             let reply = serde_json::from_slice::<Ask>(&asked).map_err(anyhow::Error::from).and_then(|ask| self.reply_to(&ask));
@@ -80,7 +85,7 @@ impl Server {
         Ok(())
     }
 
-    fn reply_to(&self, ask: &Ask) -> anyhow::Result<Vec<u8>> {
+    fn reply_to(&mut self, ask: &Ask) -> anyhow::Result<Vec<u8>> {
         match ask {
             Ask::List => {
                 let mut listed = Vec::new();
@@ -88,6 +93,7 @@ impl Server {
                     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
                     // One the recorder has just created may not hold its header yet.
                     let settled = Recording::open(&path).map_or(0, |r| r.settled_len() as u64);
+                    self.settled.insert(name.clone(), settled);
                     listed.push((name, settled));
                 }
                 Ok(serde_json::to_vec(&listed)?)
@@ -95,7 +101,10 @@ impl Server {
             Ask::Piece { file, from } => {
                 anyhow::ensure!(is_recording_name(file), "{file:?} is not a recording's name");
                 let path = self.run_dir.join(file);
-                let settled = Recording::open(&path).with_context(|| format!("cannot read {}", path.display()))?.settled_len() as u64;
+                let settled = match self.settled.get(file) {
+                    Some(&settled) => settled,
+                    None => Recording::open(&path).with_context(|| format!("cannot read {}", path.display()))?.settled_len() as u64,
+                };
                 let len = settled.saturating_sub(*from).min(PIECE_BYTES);
                 let mut piece = vec![0; len as usize];
                 std::fs::File::open(&path)?.read_exact_at(&mut piece, *from).with_context(|| format!("cannot read {}", path.display()))?;
@@ -120,18 +129,8 @@ impl Copies {
     }
 
     fn ask(&self, ask: &Ask) -> anyhow::Result<Vec<u8>> {
-        let replies = self
-            .session
-            .get(&self.key)
-            .payload(serde_json::to_vec(ask)?)
-            .timeout(ASK_TIMEOUT)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("cannot ask for the run's recordings: {e}"))?;
-        let reply = replies.recv().map_err(|_| anyhow::anyhow!("the run did not answer for its recordings within {ASK_TIMEOUT:?}"))?;
-        match reply.result() {
-            Ok(sample) => Ok(sample.payload().to_bytes().to_vec()),
-            Err(e) => Err(anyhow::anyhow!("the run refused: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
-        }
+        session::ask(&self.session, &self.key, serde_json::to_vec(ask)?, ASK_TIMEOUT)?
+            .ok_or_else(|| anyhow::anyhow!("the run did not answer for its recordings within {ASK_TIMEOUT:?}"))
     }
 
     /// Brings every copy up to the run's settled bytes; the bytes fetched.
@@ -141,9 +140,12 @@ impl Copies {
         let mut fetched = 0;
         for (file, settled) in listed {
             anyhow::ensure!(is_recording_name(&file), "the run listed {file:?}, which is not a recording's name");
+            let mut have = self.have.get(&file).copied().unwrap_or(0);
+            if have >= settled {
+                continue;
+            }
             let path = self.dir.join(&file);
             let mut out = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("cannot write {}", path.display()))?;
-            let mut have = self.have.get(&file).copied().unwrap_or(0);
             while have < settled {
                 let piece = self.ask(&Ask::Piece { file: file.clone(), from: have })?;
                 if piece.is_empty() {

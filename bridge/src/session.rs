@@ -7,6 +7,7 @@
 use std::io::Write;
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::Context;
 use shared::cli::{bad_input, OrBadInput};
@@ -86,6 +87,17 @@ pub fn listen(run_dir: &Path, endpoint: &str, token: &str) -> anyhow::Result<Ses
     insert(&mut config, "listen/endpoints", &serde_json::to_string(&[endpoint])?)?;
     insert(&mut config, "transport/auth/usrpwd/dictionary_file", &serde_json::to_string(&users)?)?;
     zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot listen on {endpoint}: {e}"))
+}
+
+/// Asks the run's bridge the Zenoh query `key` with `payload`: its answer, None when
+/// no answer came within `timeout`, or an error saying why the run refused.
+pub fn ask(session: &Session, key: &str, payload: Vec<u8>, timeout: Duration) -> anyhow::Result<Option<Vec<u8>>> {
+    let replies = session.get(key).payload(payload).timeout(timeout).wait().map_err(|e| anyhow::anyhow!("cannot ask the run ({key}): {e}"))?;
+    let Ok(reply) = replies.recv() else { return Ok(None) };
+    match reply.result() {
+        Ok(sample) => Ok(Some(sample.payload().to_bytes().to_vec())),
+        Err(e) => Err(anyhow::anyhow!("the run refused: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
+    }
 }
 
 /// The session of a joining host's bridge: connects to `endpoint` with `token`, and
