@@ -33,7 +33,6 @@ const SETS: &[&str] = &[
 const FK_TOLERANCE: f64 = 1e-9;
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
 
-
 fn replay_sh(args: &[&str]) -> Output {
     launch("replay.sh").args(args).output().unwrap()
 }

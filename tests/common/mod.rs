@@ -301,9 +301,9 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
         }
         if start.elapsed() > timeout {
             // SIGTERM first: a launch script stops and cleans up the processes it
-            // started (SIGKILL would leave them running past the test).
-            // SAFETY: plain kill(2) on a child we started.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            // started (SIGKILL would leave them running past the test). A child not
+            // yet waited for is still there to signal, even if it has just ended.
+            kill(&child, libc::SIGTERM);
             let grace = Instant::now();
             while child.try_wait().unwrap().is_none() && grace.elapsed() < Duration::from_secs(15) {
                 std::thread::sleep(Duration::from_millis(50));
