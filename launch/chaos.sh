@@ -17,12 +17,17 @@ usage() {
 usage: launch/chaos.sh [options]
 
 options:
-  --minutes M        length of the soak: half for the NS-GA pair, half for the
-                     NS-RL pair (default 30)
+  --minutes M        rough length of the soak, half for the NS-GA pair and half
+                     for the NS-RL pair (default 30): it sets the default
+                     --generations
   --fault-every S    seconds between two sim kills (default 20)
   --generations G    generations of each run (default: one per 6 s of its share
-                     of the soak, which outlasts it at the default population on
-                     2 cores; faults stop when the window or the run ends)
+                     of --minutes, about a generation's time at the default
+                     population on 2 cores). The faults follow the disturbed
+                     run's progress, so every kind is injected whatever the
+                     machine's speed: the learner kill at a quarter of G, the
+                     evolver SIGSTOP at half, its kill -9 at three quarters, sim
+                     kills until nine tenths
   --env ENV          ant-maze (default), ant-push or ant-fall
   --seed S           seed of every run (default 1)
   --sims N           sims per run (default 2)
@@ -68,17 +73,19 @@ while [ $# -gt 0 ]; do
   esac
 done
 read -r -a pairs <<<"${algos//,/ }"
-# Each pair gets its share of the soak.
-window=$(awk -v m="$minutes" -v n="${#pairs[@]}" 'BEGIN { printf "%d", m * 60 / n }')
-[ "$window" -ge 4 ] || die "--minutes $minutes leaves under 4 s per pair"
+# Each pair gets its share of the soak's minutes.
+share=$(awk -v m="$minutes" -v n="${#pairs[@]}" 'BEGIN { printf "%d", m * 60 / n }')
 # A generation of the default population takes 6-9 s here with the twin beside it.
-[ -n "$generations" ] || generations=$(( window / 6 + 10 ))
+[ -n "$generations" ] || generations=$(( share / 6 + 10 ))
+# A fault at each of a quarter, a half and three quarters of the run, with sim kills
+# between them: under 8 generations two would fall on one.
+[ "$generations" -ge 8 ] || die "--generations $generations is too few for every kind of fault: give 8 or more (or more --minutes)"
 
 [ "${NSRL_SKIP_SETUP:-0}" = 1 ] || "$root/launch/setup.sh"
 if [ -z "$out" ]; then out=$(mktemp -d "${TMPDIR:-/tmp}/nsrl-chaos.XXXXXX"); fi
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
-say "run directories in $out; $window s of faults per pair, a sim killed every $fault_every s"
+say "run directories in $out; $generations generations per run, a sim killed every $fault_every s"
 
 # The iceoryx2 root and shm prefix a run directory names.
 iox_root() { sed -n 's/^root-path = "\(.*\)"$/\1/p' "$1/iceoryx2.toml"; }
@@ -175,11 +182,12 @@ soak_pair() { # ALGO
   peer_timeout_ms=$(config_value "$run" peer_timeout_ms)
   max_sims=$(config_value "$run" max_sims)
   local stop_s=$(( peer_timeout_ms / 1000 + 2 ))
-  local start=$SECONDS next_sim_kill=$((SECONDS + fault_every))
-  local learner_at=$((start + window / 4)) stop_at=$((start + window / 2)) kill_at=$((start + 3 * window / 4))
+  local next_sim_kill=$((SECONDS + fault_every)) done_gens
+  # Faults at the disturbed run's generations (see --generations).
+  local learner_at=$((generations / 4)) stop_at=$((generations / 2)) kill_at=$((3 * generations / 4)) faults_end=$((9 * generations / 10))
   local learner_done=0 stop_done=0 kill_done=0
   [ "$algo" = ns-rl ] || learner_done=1
-  while [ $((SECONDS - start)) -lt "$window" ] && kill -0 "$evolver_pid" 2>/dev/null; do
+  while done_gens=$(generations_done "$run") && [ "$done_gens" -lt "$faults_end" ] && kill -0 "$evolver_pid" 2>/dev/null; do
     if [ $SECONDS -ge $next_sim_kill ] && [ ${#sim_pid[@]} -gt 0 ]; then
       local ids=("${!sim_pid[@]}") victim new_id
       victim=${ids[RANDOM % ${#ids[@]}]}
@@ -192,21 +200,21 @@ soak_pair() { # ALGO
       sim_kills=$((sim_kills + 1)); faults=$((faults + 1))
       next_sim_kill=$((SECONDS + fault_every))
     fi
-    if [ "$learner_done" = 0 ] && [ $SECONDS -ge $learner_at ]; then
+    if [ "$learner_done" = 0 ] && [ "$done_gens" -ge $learner_at ]; then
       kill -KILL "$learner_pid" 2>/dev/null || true
       wait "$learner_pid" 2>/dev/null || true
       start_learner "$run"
       say "$algo: kill -9 the learner, restarted (generation $(generations_done "$run"))"
       learner_done=1; learner_kills=$((learner_kills + 1)); faults=$((faults + 1))
     fi
-    if [ "$stop_done" = 0 ] && [ $SECONDS -ge $stop_at ]; then
+    if [ "$stop_done" = 0 ] && [ "$done_gens" -ge $stop_at ]; then
       kill -STOP "$evolver_pid"
       say "$algo: SIGSTOP the evolver for $stop_s s (peer timeout $peer_timeout_ms ms)"
       sleep "$stop_s"
       kill -CONT "$evolver_pid"
       stop_done=1; evolver_stops=$((evolver_stops + 1)); faults=$((faults + 1))
     fi
-    if [ "$kill_done" = 0 ] && [ $SECONDS -ge $kill_at ]; then
+    if [ "$kill_done" = 0 ] && [ "$done_gens" -ge $kill_at ]; then
       kill -KILL "$evolver_pid" 2>/dev/null || true
       wait "$evolver_pid" 2>/dev/null || true
       say "$algo: kill -9 the evolver at generation $(generations_done "$run"), resuming the run"
@@ -215,7 +223,7 @@ soak_pair() { # ALGO
     fi
     sleep 0.5
   done
-  [ $((SECONDS - start)) -ge "$window" ] || say "$algo: the run ended before its window did ($((SECONDS - start)) of $window s): fewer faults"
+  [ $((learner_done + stop_done + kill_done)) = 3 ] || say "$algo: the run ended at generation $(generations_done "$run") before every kind of fault was injected"
   say "$algo: faults over, waiting for both runs to finish"
   local rc=0 twin_rc=0
   wait "$evolver_pid" || rc=$?

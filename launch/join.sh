@@ -60,6 +60,9 @@ on_signal() {
 }
 trap on_signal INT TERM HUP
 
+# Shared memory left by crashed runs or joins of this machine (no live process) goes first.
+"$bin/evolver" cleanup --stale 2>>"$dir/logs/cleanup.log" || true
+
 "$bin/bridge" join --endpoint "$endpoint" --token "$token" --run-dir "$dir" --sims "$sims" --learners "$learners" \
   >>"$dir/logs/bridge.log" 2>&1 &
 bridge_pid=$!

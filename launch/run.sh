@@ -103,7 +103,8 @@ if [ "$remote_learners" != 0 ]; then
   [ "$algo" = ns-rl ] || die "--remote-learners: only NS-RL has learners, this run is $algo"
 fi
 # The run's room for learner ids covers the joined ones too.
-[ "$learners_given" = 0 ] && [ "$remote_learners" = 0 ] || room+=(--learners "$((learners + remote_learners))")
+[ "$learners_given" = 0 ] && [ "$remote_learners" = 0 ] || room+=(--learners "$learners")
+[ "$remote_learners" = 0 ] || room+=(--remote-learners "$remote_learners")
 [ -n "$run_dir" ] || run_dir="$root/runs/$(date +%Y%m%d-%H%M%S)-$env_name-$algo"
 [ -z "$resume" ] && [ -e "$run_dir/config.toml" ] && die "$run_dir already holds a run; pick another --run-dir (or --resume it)"
 

@@ -246,12 +246,19 @@ say "MuJoCo $MUJOCO_VERSION and libtorch $torch_version ($mode) ready in .deps/s
 # The Python environment (.deps/py) of launch/load_run.py and of the Foxglove test's
 # checker (tests/foxglove_check.py): a venv of the pinned packages of
 # launch/python-requirements.txt, remade only when they or the Python change. The
-# modules named are the ones the two scripts import, and mcap's decompressors.
+# modules named are the ones the two scripts import, and mcap's decompressors. It is
+# made while cargo builds (a minute of pip beside the build's quarter of an hour).
 PYTHON="$python" "$root/launch/setup-python.sh" "$py_requirements" "$pyenv" \
-  numpy pandas mcap lz4 zstandard mujoco mcap_protobuf foxglove_schemas_protobuf google.protobuf
-say "Python environment for launch/load_run.py and tests/foxglove_check.py ready: .deps/py/bin/python"
+  numpy pandas mcap lz4 zstandard mujoco mcap_protobuf foxglove_schemas_protobuf google.protobuf &
+python_pid=$!
 
 if [ "${NSRL_SKIP_BUILD:-0}" != 1 ]; then
   say "building release binaries"
-  (cd "$root" && cargo build --release --workspace --bins --quiet) || die "cargo build failed (see above)"
+  if ! (cd "$root" && cargo build --release --workspace --bins --quiet); then
+    wait "$python_pid" || true
+    die "cargo build failed (see above)"
+  fi
 fi
+# setup-python.sh has said what failed; its exit code (2 for a usage error) is set-up's.
+wait "$python_pid" || exit $?
+say "Python environment for launch/load_run.py and tests/foxglove_check.py ready: .deps/py/bin/python"

@@ -3,12 +3,10 @@
 //! heartbeats, and it does the run's improvement jobs. Every wait is on the run's
 //! files (the recording, metrics.jsonl, the learner's log), with wide margins.
 
-mod common;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 use shared::recording::Recording;
 
 /// Wide: a loaded 2-core machine, and a learner that loads libtorch before it joins.

@@ -8,13 +8,11 @@
 //! directory, written `{dir}` in the command) and `.creates_nothing_at(path)` where
 //! the refusal must come before anything is written.
 
-mod common;
-
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{bin, launch, stderr, wait_with_timeout};
+use crate::common::{bin, launch, stderr, wait_with_timeout};
 
 struct Row {
     what: &'static str,
@@ -126,7 +124,7 @@ const ROWS: &[Row] = &[
         .creates_nothing_at("{dir}/run"),
     row("run.sh: remote learners for NS-GA", "run.sh ant-maze --algo ns-ga --listen tcp/127.0.0.1:1 --remote-learners 1 --run-dir {dir}/run", 2, "only NS-RL has learners")
         .creates_nothing_at("{dir}/run"),
-    row("run.sh: remote learners beyond the room", "run.sh ant-maze --listen tcp/127.0.0.1:1 --learners 1 --remote-learners 40 --run-dir {dir}/run", 2, "--learners 41 is more than the run has room for")
+    row("run.sh: remote learners beyond the room", "run.sh ant-maze --listen tcp/127.0.0.1:1 --learners 1 --remote-learners 40 --run-dir {dir}/run", 2, "--learners 1 and --remote-learners 40 are more than the run has room for: transport.max_learners = 8")
         .creates_nothing_at("{dir}/run"),
     // Joining a run of another machine.
     row("join.sh: bad endpoint", "join.sh localhost --sims 1", 2, "ENDPOINT must look like tcp/HOST:PORT"),
@@ -265,7 +263,7 @@ fn run_row(row: &Row) -> Option<String> {
 
 #[test]
 fn every_row_exits_with_its_code_and_says_why() {
-    let _serial = common::serial();
+    let _serial = crate::common::serial();
     let failures: Vec<String> = ROWS.iter().filter_map(run_row).collect();
     assert!(failures.is_empty(), "{} of {} rows failed:\n{}", failures.len(), ROWS.len(), failures.join("\n"));
 }

@@ -3,17 +3,16 @@
 //! bridged to the run's over Zenoh on loopback TCP (`launch/run.sh --listen`,
 //! `launch/join.sh`).
 
-mod common;
-
 use std::net::{Shutdown, TcpListener, TcpStream};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const RUN_TIMEOUT: Duration = Duration::from_secs(240);
 const GENERATIONS: &str = "4";
@@ -80,19 +79,53 @@ fn join_until_done(mut joiner: Command, run: std::process::Child, remote: &ShRun
     assert!(joined.status.success(), "join: {}", stderr(&joined));
 }
 
-fn assert_same_archive(bridged: &ShRun, reference: &ShRun) {
-    assert_eq!(read(&bridged.path().join("archive.csv")), read(&reference.path().join("archive.csv")), "the archive differs from the reference run's");
+fn assert_same_archive(bridged: &ShRun, reference: &Reference) {
+    assert_eq!(read(&bridged.path().join("archive.csv")), reference.archive, "the archive differs from the reference run's");
 }
 
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// The same run twice: one with `reference_sims` sims of its own, to its end (what
-/// the bridged run must equal), and one listening with `own_sims` sims, started; a
-/// joining host's folder and its copy of the token.
+/// What a local run ended with: what a bridged run of the same seed must equal.
+#[derive(Clone)]
+struct Reference {
+    archive: String,
+    metrics: Vec<serde_json::Value>,
+}
+
+/// The local run of launch/run.sh `args`, run once per argument list: the tests that
+/// compare with the same run share it (they take `serial()` in turn, so none waits
+/// on another's).
+fn reference(args: &[&str]) -> Reference {
+    static RUNS: Mutex<BTreeMap<Vec<String>, Reference>> = Mutex::new(BTreeMap::new());
+    let key: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+    if let Some(done) = RUNS.lock().unwrap().get(&key) {
+        return done.clone();
+    }
+    let run = ShRun::new();
+    let (code, log) = run.run(args, "run.log", RUN_TIMEOUT);
+    assert_eq!(code, Some(0), "{log}");
+    let done = Reference { archive: read(&run.path().join("archive.csv")), metrics: run.metrics() };
+    RUNS.lock().unwrap().insert(key, done.clone());
+    done
+}
+
+/// The NS-GA run every NS-GA test but the longer one compares with: the archive does
+/// not depend on the sims' number or the transport's timings.
+fn ns_ga_reference() -> Reference {
+    reference(&run_args("2", &steady()))
+}
+
+/// The NS-RL run with a local learner the bridged learners' runs must equal.
+fn ns_rl_reference() -> Reference {
+    reference(&[run_args("2", NS_RL), vec!["--learners", "1"]].concat())
+}
+
+/// A run that listens, started with launch/run.sh `args` and `--listen`, beside the
+/// local run it must equal; a joining host's folder and its copy of the token.
 struct Bridged {
-    reference: ShRun,
+    reference: Reference,
     remote: ShRun,
     run: std::process::Child,
     endpoint: String,
@@ -100,22 +133,10 @@ struct Bridged {
     token: PathBuf,
 }
 
-fn bridged(sets: &[&str], reference_sims: &str, own_sims: &str) -> Bridged {
-    bridged_with(sets, (reference_sims, &[]), (own_sims, &[]))
-}
-
-/// [`bridged`] with more launch/run.sh options for each run.
-fn bridged_with(sets: &[&str], (reference_sims, reference_args): (&str, &[&str]), (own_sims, own_args): (&str, &[&str])) -> Bridged {
-    let reference = ShRun::new();
-    let mut args = run_args(reference_sims, sets);
-    args.extend(reference_args);
-    let (code, log) = reference.run(&args, "run.log", RUN_TIMEOUT);
-    assert_eq!(code, Some(0), "{log}");
+fn bridged(reference: Reference, args: &[&str]) -> Bridged {
     let remote = ShRun::new();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut args = run_args(own_sims, sets);
-    args.extend(own_args);
-    args.extend(["--listen", endpoint.as_str()]);
+    let args = [args, &["--listen", endpoint.as_str()]].concat();
     let run = remote.spawn(&args, "run.log");
     let host = tempfile::tempdir().unwrap();
     let token = token_copy(&remote, host.path());
@@ -128,7 +149,7 @@ fn bridged_with(sets: &[&str], (reference_sims, reference_args): (&str, &[&str])
 #[test]
 fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     let _serial = serial();
-    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(&steady(), "2", "0");
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(ns_ga_reference(), &run_args("0", &steady()));
 
     // A wrong token: refused at the door, the run goes on waiting for sims.
     let wrong = host.path().join("wrong-token");
@@ -141,7 +162,7 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
 
     join_until_done(join(&endpoint, &token, host.path(), "2"), run, &remote);
     assert_same_archive(&remote, &local);
-    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    let (m_remote, m_local) = (remote.metrics(), &local.metrics);
     assert_eq!(m_remote.len(), 4);
     for key in ["episodes", "env_steps", "best_goal_distance", "lost_slabs", "reissued_jobs"] {
         assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
@@ -160,11 +181,7 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     assert_eq!(report["lanes"]["slabs"]["refused"], 0, "{report}");
     // Each side cleaned its own domain's shared memory (the run's and the joined one's).
     let run_files = format!("nsrl_{}", remote.config().run.run_id);
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
-        .filter(|name| name.starts_with(&run_files))
-        .collect();
+    let left = shm_with_prefix(&run_files);
     assert!(left.is_empty(), "{left:?}");
 }
 
@@ -193,7 +210,7 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
     let _serial = serial();
     // Quick to notice the lost host, slow enough that a busy machine's stall is not one.
     let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
-    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(&sets, "1", "1");
+    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(ns_ga_reference(), &run_args("1", &sets));
     let joined = join(&endpoint, &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let bridge = joined_bridge_pid(host.path());
     remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| !m.is_empty());
@@ -222,13 +239,13 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
 #[test]
 fn a_learner_behind_the_bridge_gives_the_archive_of_a_local_one() {
     let _serial = serial();
-    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(NS_RL, ("2", &["--learners", "1"]), ("2", &["--learners", "0", "--remote-learners", "1"]));
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(ns_rl_reference(), &[run_args("2", NS_RL), vec!["--learners", "0", "--remote-learners", "1"]].concat());
     let said = wait_for_text(&remote.parent().join("run.log"), "launch/join.sh", Duration::from_secs(30));
     assert!(said.lines().any(|l| l.contains("launch/join.sh") && l.ends_with("--learners 1")), "the join command names the learners: {said}");
 
     join_until_done(join_with(&endpoint, &token, host.path(), "0", "1"), run, &remote);
     assert_same_archive(&remote, &local);
-    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    let (m_remote, m_local) = (remote.metrics(), &local.metrics);
     assert_eq!(m_remote.len(), 4);
     for g in 0..4 {
         for key in ["episodes", "env_steps", "best_goal_distance", "k_novelty_before", "k_novelty_after", "replaced", "critic_loss", "replay_size", "lost_slabs", "reissued_jobs"] {
@@ -307,7 +324,8 @@ fn a_joined_host_that_loses_the_network_comes_back() {
     let _serial = serial();
     let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
     let longer = ["--generations", "12"];
-    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged_with(&sets, ("1", &longer), ("1", &longer));
+    let undisturbed = reference(&[run_args("1", &sets), longer.to_vec()].concat());
+    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(undisturbed, &[run_args("1", &sets), longer.to_vec()].concat());
     let run_port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
     let network = Network::to(run_port);
     let joined = join(&network.endpoint(), &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
@@ -340,7 +358,7 @@ fn a_joined_host_that_loses_the_network_comes_back() {
 #[test]
 fn a_joined_learner_learns_from_another_joined_hosts_sims() {
     let _serial = serial();
-    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_with(NS_RL, ("2", &["--learners", "1"]), ("0", &["--learners", "0", "--remote-learners", "1"]));
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(ns_rl_reference(), &[run_args("0", NS_RL), vec!["--learners", "0", "--remote-learners", "1"]].concat());
     let learner_host = tempfile::tempdir().unwrap();
     let learner = join_with(&endpoint, &token, learner_host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let sims = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
@@ -355,7 +373,7 @@ fn a_joined_learner_learns_from_another_joined_hosts_sims() {
     assert_eq!(summary["missing_episodes"], 0, "{summary}");
     assert_eq!(summary["slabs"], 4 * (8 + 3), "every episode reached the learner once: {summary}");
     assert_same_archive(&remote, &local);
-    let (m_remote, m_local) = (remote.metrics(), local.metrics());
+    let (m_remote, m_local) = (remote.metrics(), &local.metrics);
     for key in ["episodes", "env_steps", "k_novelty_after", "critic_loss", "replay_size"] {
         assert_eq!(m_remote[3][key], m_local[3][key], "{key}");
     }

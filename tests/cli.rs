@@ -1,10 +1,8 @@
 //! The `sim-pool` command line as a user meets it: real binaries, real MuJoCo.
 
-mod common;
-
 use std::process::{Command, Output};
 
-use common::{bin, stderr};
+use crate::common::{bin, stderr};
 
 fn sim_pool(args: &[&str]) -> Output {
     Command::new(bin("sim-pool")).args(args).output().expect("run sim-pool")

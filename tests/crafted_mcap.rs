@@ -4,12 +4,10 @@
 //! metrics.jsonl, paths that are not what a tool needs. Bad input exits 2 with one
 //! line naming the file; a failure while running exits 1.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use shared::recording::{RecordingWriter, RunInfo, WriterOptions};
 use shared::slab::{env_code, JobKind, TrajectorySlab};

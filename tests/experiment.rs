@@ -4,13 +4,11 @@
 //! the grid; `--dry-run` lists each cell's state; bad input is refused (exit 2)
 //! before anything starts.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(300);
 const EXIT_BAD_INPUT: i32 = 2;

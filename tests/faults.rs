@@ -2,14 +2,12 @@
 //! under a dead one's id, an evolver stopped for a while, a hang-up of the terminal,
 //! a dead evolver, and sims added to a live run.
 
-mod common;
-
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(180);
 const POPULATION: u64 = 8;
@@ -30,7 +28,6 @@ fn assert_complete(run_dir: &Path, metrics: &[serde_json::Value], generations: u
 fn wait_line(run_dir: &Path, what: &str, done: impl Fn(&serde_json::Value) -> bool) {
     wait_metrics(run_dir, &format!("a line with {what}"), TIMEOUT, |m| m.iter().any(&done));
 }
-
 
 #[test]
 fn a_sim_restarted_under_a_dead_ones_id_gets_its_jobs_and_the_run_completes() {
@@ -60,11 +57,11 @@ fn a_sim_restarted_under_a_dead_ones_id_gets_its_jobs_and_the_run_completes() {
 }
 
 #[test]
-fn an_evolver_stopped_for_10_s_finds_every_worker_still_attached() {
+fn an_evolver_stopped_for_5_peer_timeouts_finds_every_worker_still_attached() {
     let _serial = serial();
-    const PAUSE: Duration = Duration::from_secs(10);
+    const PAUSE: Duration = Duration::from_secs(5);
     let generations = 4;
-    // TINY's peer timeout is 1 s: ten times shorter than the pause.
+    // TINY's peer timeout is 1 s: five times shorter than the pause.
     let run = Run::init("ant-maze", 4, generations as u32, TINY);
     let sims: Vec<Child> = (0..2).map(|i| run.sim(i)).collect();
     let recorder = Command::new(bin("recorder")).arg("--run-dir").arg(run.path()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();

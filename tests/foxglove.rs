@@ -6,13 +6,11 @@
 //! ant body's pose at each step equal to MuJoCo's forward kinematics (its Python
 //! bindings) of the recorded qpos. Bad input to the script is refused on one line.
 
-mod common;
-
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 
 const TIMEOUT: Duration = Duration::from_secs(300);

@@ -1,11 +1,9 @@
 //! Runs started the way a user starts them: through `launch/run.sh`.
 
-mod common;
-
 use std::path::Path;
 use std::process::Output;
 
-use common::*;
+use crate::common::*;
 
 /// `launch/run.sh ARGS...` with the release binaries already built, to its end.
 fn run_sh(args: &[&str]) -> Output {
@@ -84,6 +82,10 @@ fn assert_logs_are_timestamped(run_dir: &Path, processes: &[&str]) {
     }
 }
 
+/// Generations of each chaos run: enough for sim kills every 5 s between the
+/// one-off faults at a quarter, a half and three quarters of the run.
+const CHAOS_GENERATIONS: u64 = 16;
+
 /// `launch/chaos.sh`, short: NS-GA and NS-RL runs under sim kills (half restarted
 /// under the same id), a learner kill, an evolver SIGSTOP past the peer timeout and an
 /// evolver kill -9 with a resume, each equal to its undisturbed twin at the end.
@@ -92,10 +94,13 @@ fn a_short_chaos_soak_leaves_each_run_equal_to_its_undisturbed_twin() {
     let _serial = serial();
     let out_dir = tempfile::tempdir().unwrap();
     let out = launch("chaos.sh")
-        .args(["--minutes", "1.2", "--fault-every", "5", "--generations", "60", "--out"])
+        .args(["--fault-every", "5", "--generations", &CHAOS_GENERATIONS.to_string(), "--out"])
         .arg(out_dir.path().join("soak"))
         .args(["--set", "ga.population=8", "--set", "ga.elites=2", "--set", "rl.k=3"])
         .args(["--set", "ddpg.steps_per_improvement=20", "--set", "ddpg.batch_size=32", "--set", "transport.heartbeat_ms=100"])
+        // A dead sim's jobs come back within 1.5 s, and the resume after the evolver's
+        // kill repeats at most two generations: the faults, not the waits, fill the soak.
+        .args(["--set", "transport.peer_timeout_ms=1500", "--set", "run.checkpoint_every=3"])
         .output()
         .unwrap();
     let log = stderr(&out);
@@ -109,6 +114,6 @@ fn a_short_chaos_soak_leaves_each_run_equal_to_its_undisturbed_twin() {
     }
     assert_eq!(verdict["evolver_kills"], 2, "{verdict}");
     for run in verdict["runs"].as_array().unwrap() {
-        assert_eq!((run["equal"].as_bool(), run["leftovers"].as_u64(), run["generations"].as_u64()), (Some(true), Some(0), Some(60)), "{run}");
+        assert_eq!((run["equal"].as_bool(), run["leftovers"].as_u64(), run["generations"].as_u64()), (Some(true), Some(0), Some(CHAOS_GENERATIONS)), "{run}");
     }
 }

@@ -2,11 +2,9 @@
 //! iceoryx2 shared memory. (Its improvement jobs are tested against a fake evolver
 //! in learner/tests/serve.rs.) Also launch/attach-learner.sh's checks.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(120);
 const EPISODE_STEPS: u64 = 500;

@@ -5,13 +5,11 @@
 //! SIGINT and resumed equals the uninterrupted one; the search spreads out from the
 //! start; `--set es.*` on another method's run is refused.
 
-mod common;
-
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use shared::config::{EsConfig, Preset};
 
 const TIMEOUT: Duration = Duration::from_secs(180);

@@ -5,12 +5,10 @@
 //! the genes, the recorder and `replay --report` on an ns-lc run, and `--set lc.*`
 //! refused for another method. Real processes over real shared memory, tiny budgets.
 
-mod common;
-
 use std::process::Stdio;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(180);
 const EXIT_BAD_INPUT: i32 = 2;

@@ -1,10 +1,8 @@
 //! NS-RL over real processes: the improvement step with learners that come and go.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(240);
 /// k = 3 improvements of 20 DDPG steps: enough to exercise the step, quick on CPU.

@@ -3,11 +3,9 @@
 //! from the recording under the job-id rule, and each job's sampling is seeded from
 //! the job.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(240);
 const GENERATIONS: u32 = 4;

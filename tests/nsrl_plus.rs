@@ -4,11 +4,9 @@
 //! the archive once, the learner's diagnostics are finite, and one learner gives the
 //! same archive with one sim and with two.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use shared::config::{Goals, Preset, RunConfig, Schedule};
 
 const TIMEOUT: Duration = Duration::from_secs(300);

@@ -1,12 +1,10 @@
 //! The process pipeline: sims and the evolver over real iceoryx2 shared memory.
 
-mod common;
-
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const GENERATIONS: u32 = 3;
 const POPULATION: u64 = 8;
@@ -204,9 +202,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
         let text = std::fs::read_to_string(dirs.path().join(name).join("config.toml")).unwrap();
         text.lines().find_map(|l| l.strip_prefix("run_id = ")).unwrap().trim_matches('"').to_string()
     };
-    let shm_of = |id: &str| {
-        std::fs::read_dir("/dev/shm").unwrap().filter_map(Result::ok).filter(|e| e.file_name().to_string_lossy().starts_with(&format!("nsrl_{id}_"))).count()
-    };
+    let shm_of = |id: &str| shm_with_prefix(&format!("nsrl_{id}_")).len();
 
     let out = wait_with_timeout(run_sh("done", "2"), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -227,6 +223,40 @@ fn run_sh_leaves_nothing_in_shared_memory() {
     assert!(alive.stdout.is_empty(), "processes of the run are still alive: {}", String::from_utf8_lossy(&alive.stdout));
 }
 
+/// A joined host's domain of `run` (launch/join.sh's layout: prefix `nsrl_<id>j<tag>_`,
+/// root `<id>j<tag>/` beside the run's), left by a sim SIGKILLed in it.
+struct JoinedDomain {
+    prefix: String,
+    root: std::path::PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+fn crashed_joined_domain(runtime_dir: &Path, run: &Run) -> JoinedDomain {
+    let dir = tempfile::tempdir().unwrap();
+    let run_root = iceoryx_root(run.path());
+    let root = run_root.parent().unwrap().join(format!("{}j7", run.id));
+    let prefix = format!("nsrl_{}j7_", run.id);
+    std::fs::copy(run.path().join("config.toml"), dir.path().join("config.toml")).unwrap();
+    std::fs::write(dir.path().join("iceoryx2.toml"), format!("[global]\nroot-path = \"{}/\"\nprefix = \"{prefix}\"\n", root.display())).unwrap();
+    let sim = Command::new(bin("sim-pool"))
+        .args(["serve", "--sim-id", "1", "--run-dir"])
+        .arg(dir.path())
+        .env(RUNTIME_DIR_VAR, runtime_dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + TIMEOUT;
+    while shm_with_prefix(&prefix).is_empty() {
+        assert!(std::time::Instant::now() < deadline, "the joined sim made no shared memory");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    kill(&sim, libc::SIGKILL);
+    let _ = wait_with_timeout(sim, TIMEOUT);
+    assert!(root.exists());
+    JoinedDomain { prefix, root, _dir: dir }
+}
+
 /// A crashed run (every process SIGKILLed) leaves shared memory; the next run.sh's
 /// start-up sweep (`evolver cleanup --stale`) removes it, and leaves live runs alone.
 #[test]
@@ -243,6 +273,7 @@ fn stale_shared_memory_of_a_crashed_run_is_swept() {
     let _ = wait_with_timeout(evolver, TIMEOUT);
     let _ = wait_with_timeout(sim, TIMEOUT);
     assert!(!crashed.shm_files().is_empty(), "a SIGKILLed run should leave shared memory behind");
+    let joined = crashed_joined_domain(runtime_dir.path(), &crashed);
 
     let live = Run::init_rooted_in(runtime_dir.path(), "ant-maze", 1, UNTIL_STOPPED, TINY);
     let live_sim = live.sim(0);
@@ -254,6 +285,9 @@ fn stale_shared_memory_of_a_crashed_run_is_swept() {
     assert!(stderr(&out).contains(&crashed.id), "{}", stderr(&out));
     assert!(crashed.shm_files().is_empty(), "{:?}", crashed.shm_files());
     assert!(!iceoryx_root(crashed.path()).exists());
+    assert!(stderr(&out).contains(&format!("joined domain 7 of run {}", crashed.id)), "{}", stderr(&out));
+    assert!(shm_with_prefix(&joined.prefix).is_empty(), "{:?}", shm_with_prefix(&joined.prefix));
+    assert!(!joined.root.exists());
     // The live run is untouched and goes on.
     assert!(!live.shm_files().is_empty());
     let n = live.metrics().len();

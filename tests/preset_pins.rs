@@ -10,12 +10,10 @@
 //! DDPG updates' effect on the improved policies at once. It is exact on one kind of
 //! machine: MuJoCo and libtorch give the same floats for the same binaries and CPU.
 
-mod common;
-
 use std::path::PathBuf;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(300);
 const SEED: &str = "11";

@@ -4,11 +4,9 @@
 //! the learner runs the authors' DDPG (a FIFO replay of 10,000 transitions), and one
 //! learner gives the same archive with one sim and with two.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use shared::config::{Mutation, ReplayKind, Replacement, RewardBonus};
 
 const TIMEOUT: Duration = Duration::from_secs(300);

@@ -4,15 +4,13 @@
 //! launch/load_run.py (README, Python) reads the same run directory, and what it
 //! finds is held against what the Rust side reads from the same files.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, venv_python, wait_with_timeout};
+use crate::common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, venv_python, wait_with_timeout};
 use shared::env::{ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::recording::Recording;
 use shared::slab::JobKind;
@@ -110,7 +108,6 @@ fn the_quick_start_ends_with_a_png_of_the_archive() {
     assert!(report["figures"].as_array().unwrap().iter().any(|f| Path::new(f.as_str().unwrap()) == q.png), "{report}");
     assert_eq!(report["generations"], TEST_GENERATIONS.parse::<u64>().unwrap(), "{report}");
 }
-
 
 fn python(code_or_args: &[&str]) -> serde_json::Value {
     // Output into a file, not a pipe, which a large answer would fill while we wait.
@@ -226,13 +223,13 @@ fn the_python_loader_reads_what_the_rust_side_wrote() {
     // Into the middle of the last chunk that holds slabs (the last chunks may hold only
     // summaries): the slabs of the chunks before it are whole.
     let cut_path = cut.path().join("recording.mcap");
-    let chunks: Vec<_> = common::mcap_records(&bytes).into_iter().filter(|r| r.1 == common::MCAP_OP_CHUNK).collect();
+    let chunks: Vec<_> = crate::common::mcap_records(&bytes).into_iter().filter(|r| r.1 == crate::common::MCAP_OP_CHUNK).collect();
     let recovered = chunks
         .iter()
         .rev()
         .find_map(|&(at, _, len)| {
-            std::fs::write(&cut_path, &bytes[..at + common::MCAP_RECORD_PREFIX + len as usize / 2]).unwrap();
-            let recovered = common::recorded_slabs(&cut_path).expect("the Rust reader reads a cut recording");
+            std::fs::write(&cut_path, &bytes[..at + crate::common::MCAP_RECORD_PREFIX + len as usize / 2]).unwrap();
+            let recovered = crate::common::recorded_slabs(&cut_path).expect("the Rust reader reads a cut recording");
             (recovered < slabs.len() as u64).then_some(recovered)
         })
         .expect("a chunk that holds slabs");

@@ -1,8 +1,6 @@
 //! Recordings: a real recorder process over real shared memory, and the tools that
 //! read what it wrote (replay, learn-offline, launch/replay.sh).
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
@@ -10,7 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 
 const GENERATIONS: u32 = 3;

@@ -4,13 +4,11 @@
 //! every panel, and what is not a finished run directory is refused on one line
 //! (exit 2) before anything is written.
 
-mod common;
-
 use std::path::Path;
 use std::process::Output;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use recorder::figures::{archive_grid_panel, archive_grid_size, pixels_of, pixels_of_within, read_png, ARCHIVE_SHARES_PCT, POPULATION};
 
 const TIMEOUT: Duration = Duration::from_secs(180);

@@ -5,12 +5,10 @@
 //! for the timings. NS-GA, and NS-RL with one learner (whose state and replay come
 //! back from its snapshots and the recording).
 
-mod common;
-
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(240);
 /// Checkpoints before generations 2 and 4 (and at the end): the kill comes while
@@ -52,7 +50,6 @@ fn past_checkpoint(run_dir: &Path) -> Option<(u64, u64)> {
     let written = metrics_of(run_dir).len() as u64;
     (generation >= CHECKPOINT_EVERY && written > lines && written < GENERATIONS).then_some((generation, lines))
 }
-
 
 /// Waits until metrics.jsonl holds a line past a periodic checkpoint, then kills the
 /// evolver with SIGKILL. It is stopped (SIGSTOP) first and the files looked at again,

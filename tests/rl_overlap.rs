@@ -4,11 +4,9 @@
 //! sim and with two, a Ctrl-C and `--resume` give the run that never stopped, and the
 //! presets' default stays the sequential schedule.
 
-mod common;
-
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use shared::config::Schedule;
 
 const TIMEOUT: Duration = Duration::from_secs(300);

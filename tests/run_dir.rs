@@ -2,13 +2,11 @@
 //! generation, a truncated checkpoint, a second evolver, a planted symlink in the
 //! iceoryx2 user root. Real processes over real shared memory, tiny budgets.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(120);
 

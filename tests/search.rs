@@ -1,12 +1,10 @@
 //! The evolver's search over real processes: NS-GA spreads, runs are reproducible
 //! whatever the number of sims, and a resumed run equals an uninterrupted one.
 
-mod common;
-
 use std::process::Command;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 
 const TIMEOUT: Duration = Duration::from_secs(180);
 

@@ -3,13 +3,11 @@
 //! wrong type, one out of its range or against another field is refused on one line
 //! naming the key (exit 2) before anything of a run exists.
 
-mod common;
-
 use std::path::Path;
 use std::process::Stdio;
 use std::time::Duration;
 
-use common::*;
+use crate::common::*;
 use shared::config::{Preset, RunConfig};
 
 const TIMEOUT: Duration = Duration::from_secs(180);

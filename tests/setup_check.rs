@@ -5,13 +5,11 @@
 //! The tools are hidden or faked through the variables set-up reads (RUSTC, CXX,
 //! PYTHON) and a PATH with fakes in front.
 
-mod common;
-
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{repo_root, stderr};
+use crate::common::{repo_root, stderr};
 
 /// Exit code of a missing prerequisite (bad input).
 const MISSING: i32 = 2;

@@ -185,6 +185,10 @@ struct InitArgs {
     /// Learners the caller will start: refused above transport.max_learners.
     #[arg(long)]
     learners: Option<usize>,
+    /// Learners that will join from other machines (run.sh --remote-learners): they
+    /// take ids from the same room as --learners.
+    #[arg(long, requires = "learners")]
+    remote_learners: Option<usize>,
 }
 
 
@@ -217,10 +221,18 @@ fn init(args: InitArgs) -> anyhow::Result<()> {
         overrides: &args.overrides,
     }
     .config(run_id)?;
-    let room = [("--sims", args.sims, "transport.max_sims", config.transport.max_sims), ("--learners", args.learners, "transport.max_learners", config.transport.max_learners)];
-    for (flag, wanted, key, max) in room {
-        if let Some(n) = wanted.filter(|&n| n > max) {
-            return Err(shared::cli::bad_input(format!("{flag} {n} is more than the run has room for: {key} = {max}")));
+    let learners = args.learners.map(|n| {
+        let remote = args.remote_learners.unwrap_or(0);
+        let asked = if remote == 0 { format!("--learners {n} is") } else { format!("--learners {n} and --remote-learners {remote} are") };
+        (n + remote, asked)
+    });
+    let room = [
+        (args.sims.map(|n| (n, format!("--sims {n} is"))), "transport.max_sims", config.transport.max_sims),
+        (learners, "transport.max_learners", config.transport.max_learners),
+    ];
+    for (wanted, key, max) in room {
+        if let Some((_, asked)) = wanted.filter(|&(n, _)| n > max) {
+            return Err(shared::cli::bad_input(format!("{asked} more than the run has room for: {key} = {max}")));
         }
     }
     if args.run_dir.join(shared::config::CONFIG_FILE).exists() {
@@ -309,8 +321,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run { run_dir, resume, expect } => run_search(&run_dir, resume, expect)?,
         Command::Feed { run_dir, seconds, sims } => evolver::feed::run(&run_dir, seconds, sims)?,
         Command::Cleanup { stale: true, .. } => {
-            for run in transport::sweep_stale_runs()? {
-                tracing::info!("removed the shared memory left by crashed run {}", run.hex());
+            for domain in transport::sweep_stale_runs()? {
+                tracing::info!("removed the shared memory left by crashed {domain}");
             }
         }
         Command::Cleanup { run_dir: Some(run_dir), .. } => {

@@ -157,10 +157,67 @@ impl RunId {
         prefix == self.prefix() || joined_tag.is_some_and(|tag| !tag.is_empty() && tag.bytes().all(|b| b.is_ascii_alphanumeric()))
     }
 
-    /// The root path of a joined host's domain (see [`RunId::joined_prefix`]). Not a
-    /// run id's name: the sweep of crashed runs leaves it alone.
+    /// The root path of a joined host's domain (see [`RunId::joined_prefix`]).
     pub fn joined_root_path(self, tag: &str) -> PathBuf {
         PathBuf::from(format!("{}/{}j{tag}/", user_root().display(), self.hex()))
+    }
+}
+
+/// An iceoryx2 domain of a run on this machine: the run's own, or a joined host's
+/// (launch/join.sh), named in the user root by its root path's folder.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Domain {
+    pub run: RunId,
+    pub joined_tag: Option<String>,
+}
+
+impl Domain {
+    /// The domain a folder of the user root holds: `<run id>` or `<run id>j<tag>`.
+    fn from_folder(name: &str) -> Option<Domain> {
+        let run = RunId::parse(name.get(..8)?).ok()?;
+        let joined_tag = match &name[8..] {
+            "" => None,
+            rest => Some(rest.strip_prefix('j')?.to_string()),
+        };
+        let domain = Domain { run, joined_tag };
+        run.names_domain(&domain.prefix()).then_some(domain)
+    }
+
+    pub fn prefix(&self) -> String {
+        match &self.joined_tag {
+            None => self.run.prefix(),
+            Some(tag) => self.run.joined_prefix(tag),
+        }
+    }
+
+    pub fn root_path(&self) -> PathBuf {
+        match &self.joined_tag {
+            None => self.run.root_path(),
+            Some(tag) => self.run.joined_root_path(tag),
+        }
+    }
+
+    /// The domain's iceoryx2 configuration built in memory, as its run directory's file says.
+    pub fn config(&self) -> anyhow::Result<Config> {
+        let mut config = Config::default();
+        let root = self.root_path();
+        let root = iceoryx2::prelude::Path::new(root.to_string_lossy().as_bytes())
+            .map_err(|e| anyhow::anyhow!("bad iceoryx2 root path {}: {e:?}", root.display()))?;
+        config.global.set_root_path(&root);
+        let prefix = self.prefix();
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| anyhow::anyhow!("bad iceoryx2 prefix {prefix}: {e:?}"))?;
+        // Before iceoryx2 makes the root path's parents with modes of its own choosing.
+        ensure_user_root_of(&config)?;
+        Ok(config)
+    }
+}
+
+impl std::fmt::Display for Domain {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.joined_tag {
+            None => write!(f, "run {}", self.run.hex()),
+            Some(tag) => write!(f, "joined domain {tag} of run {}", self.run.hex()),
+        }
     }
 }
 
@@ -286,15 +343,7 @@ pub fn load_iceoryx_config(run_dir: &Path) -> anyhow::Result<&'static Config> {
 /// (tests playing a run's roles): iceoryx2's global config can be set only once per
 /// process, and loading a second file silently returns the first one.
 pub fn iceoryx_config(run: RunId) -> anyhow::Result<Config> {
-    let mut config = Config::default();
-    let root = run.root_path();
-    let root = iceoryx2::prelude::Path::new(root.to_string_lossy().as_bytes())
-        .map_err(|e| anyhow::anyhow!("bad iceoryx2 root path {}: {e:?}", root.display()))?;
-    config.global.set_root_path(&root);
-    config.global.prefix = FileName::new(run.prefix().as_bytes()).map_err(|e| anyhow::anyhow!("bad iceoryx2 prefix {}: {e:?}", run.prefix()))?;
-    // Before iceoryx2 makes the root path's parents with modes of its own choosing.
-    ensure_user_root_of(&config)?;
-    Ok(config)
+    Domain { run, joined_tag: None }.config()
 }
 
 /// A node of this process, named for its role, that leaves signal handling to iceoryx2
@@ -492,7 +541,7 @@ fn remove_root_path(root: &Path) -> anyhow::Result<()> {
 /// The run ids that have a root path in the user root `root`. Anything there that is
 /// a symlink was planted (nsrl makes directories only): it is removed itself, its
 /// target untouched.
-fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<RunId>> {
+fn domains_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<Domain>> {
     let mut ids = std::collections::BTreeSet::new();
     let dir = match std::fs::read_dir(root) {
         Ok(dir) => dir,
@@ -507,27 +556,26 @@ fn runs_in_user_root(root: &Path) -> anyhow::Result<std::collections::BTreeSet<R
             tracing::warn!("removing the symlink {} planted in the iceoryx2 user root (its target is left alone)", path.display());
             std::fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
         } else if meta.is_dir() {
-            ids.extend(RunId::parse(&entry.file_name().to_string_lossy()).ok());
+            ids.extend(Domain::from_folder(&entry.file_name().to_string_lossy()));
         }
     }
     Ok(ids)
 }
 
-/// This user's runs that left their root path in the user root (with their files in
-/// /dev/shm) and have no live process: a crashed run's debris. Removes it and returns
-/// the ids cleaned. Only runs rooted here: whether a run is alive is known only from
-/// its root, and a run rooted elsewhere (another `$XDG_RUNTIME_DIR`, another user)
-/// would look dead from here while it runs.
-pub fn sweep_stale_runs() -> anyhow::Result<Vec<RunId>> {
+/// This user's domains (runs' own and joined hosts') that left their root path in the
+/// user root (with their files in /dev/shm) and have no live process: a crashed run's
+/// or joiner's debris. Removes it and returns the domains cleaned. Only domains rooted
+/// here: whether one is alive is known only from its root, and one rooted elsewhere
+/// (another `$XDG_RUNTIME_DIR`, another user) would look dead from here while it runs.
+pub fn sweep_stale_runs() -> anyhow::Result<Vec<Domain>> {
     let root = user_root();
     ensure_private_dir(&root)?;
-    let ids = runs_in_user_root(&root)?;
     let mut cleaned = Vec::new();
-    for run in ids {
-        let config = iceoryx_config(run)?;
+    for domain in domains_in_user_root(&root)? {
+        let config = domain.config()?;
         if live_nodes(&config)? == 0 {
-            remove_run_leftovers(&config, run)?;
-            cleaned.push(run);
+            remove_run_leftovers(&config, domain.run)?;
+            cleaned.push(domain);
         }
     }
     Ok(cleaned)
@@ -640,8 +688,8 @@ mod tests {
         let planted = root.join("deadbeef");
         std::os::unix::fs::symlink(&victim, &planted).unwrap();
         std::fs::create_dir(root.join("0badcafe")).unwrap();
-        let ids = runs_in_user_root(&root).unwrap();
-        assert_eq!(ids.into_iter().collect::<Vec<_>>(), vec![RunId(0x0bad_cafe)], "a link is no run");
+        let ids = domains_in_user_root(&root).unwrap();
+        assert_eq!(ids.into_iter().collect::<Vec<_>>(), vec![Domain { run: RunId(0x0bad_cafe), joined_tag: None }], "a link is no run");
         assert!(std::fs::symlink_metadata(&planted).is_err(), "the link itself is gone");
         assert_eq!(std::fs::read(victim.join("precious")).unwrap(), b"keep me");
         // Removing a run's root path (named with its trailing slash) takes a link, not its target.
@@ -665,6 +713,22 @@ mod tests {
         assert_eq!(config_root(&from_file), run.root_path());
         check_private_dir(&user_root()).unwrap();
         assert_ne!(iceoryx_config(RunId(1)).unwrap(), from_file);
+        // A joined host's domain too.
+        let path = write_joined_iceoryx_config(dir.path(), run, "3a").unwrap();
+        let joined = Config::from_file(&FilePath::new(path.to_string_lossy().as_bytes()).unwrap()).unwrap();
+        assert_eq!(Domain { run, joined_tag: Some("3a".into()) }.config().unwrap(), joined);
+    }
+
+    #[test]
+    fn user_root_folders_name_runs_and_joined_domains() {
+        let run = RunId(0xdead_beef);
+        assert_eq!(Domain::from_folder("deadbeef"), Some(Domain { run, joined_tag: None }));
+        let joined = Domain::from_folder("deadbeefj3a").unwrap();
+        assert_eq!((joined.prefix(), joined.root_path()), (run.joined_prefix("3a"), run.joined_root_path("3a")));
+        assert_eq!(joined.to_string(), "joined domain 3a of run deadbeef");
+        for other in ["deadbee", "deadbeefj", "deadbeefx3a", "deadbeefj3-a", "xyzxyzxy", "deadbeef_", "deadbeéf"] {
+            assert_eq!(Domain::from_folder(other), None, "{other}");
+        }
     }
 
     #[test]

@@ -214,14 +214,13 @@ impl Run {
 
     /// Files of this run in /dev/shm.
     pub fn shm_files(&self) -> Vec<String> {
-        let prefix = format!("nsrl_{}_", self.id);
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .filter_map(Result::ok)
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with(&prefix))
-            .collect()
+        shm_with_prefix(&format!("nsrl_{}_", self.id))
     }
+}
+
+/// Files in /dev/shm whose names start with `prefix`.
+pub fn shm_with_prefix(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm").unwrap().filter_map(Result::ok).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(prefix)).collect()
 }
 
 /// A run directory's metrics.jsonl lines (none before the first generation).
