@@ -247,7 +247,7 @@ say "MuJoCo $MUJOCO_VERSION and libtorch $torch_version ($mode) ready in .deps/s
 # checker (tests/foxglove_check.py): a venv of the pinned packages of
 # launch/python-requirements.txt, remade only when they or the Python change. The
 # modules named are the ones the two scripts import, and mcap's decompressors. It is
-# made while cargo builds (a minute of pip beside the build's quarter of an hour).
+# made while cargo builds (a minute of pip beside a build of 12 minutes from scratch).
 PYTHON="$python" "$root/launch/setup-python.sh" "$py_requirements" "$pyenv" \
   numpy pandas mcap lz4 zstandard mujoco mcap_protobuf foxglove_schemas_protobuf google.protobuf &
 python_pid=$!

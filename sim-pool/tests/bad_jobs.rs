@@ -110,4 +110,8 @@ fn jobs_for_another_env_or_with_non_finite_weights_are_refused_and_the_sim_stays
     assert!(log.contains("refused a job from evolver 0: job 0 is for env code 3, this sim runs env code 1"), "{log}");
     assert!(!log.contains("parameter 100 is inf"), "{log}");
     assert!(log.contains("2 job(s) refused"), "{log}");
+    // This process played the evolver: its node's files in /dev/shm (iceoryx2 keeps a
+    // management file per prefix) and the run's root go with it.
+    drop((slabs, heartbeats, jobs, control, wake_sims, ep));
+    transport::remove_run_leftovers(&iox, run).unwrap();
 }
