@@ -303,22 +303,23 @@ impl TransportConfig {
 /// Writes the run's iceoryx2 configuration into `run_dir`, its root path in this
 /// user's root (made private first, refused if it cannot be).
 pub fn write_iceoryx_config(run_dir: &Path, run: RunId) -> anyhow::Result<PathBuf> {
-    write_domain_config(run_dir, run, &run.root_path(), &run.prefix())
+    write_domain_config(run_dir, &Domain { run, joined_tag: None })
 }
 
 /// [`write_iceoryx_config`] for a joined host's domain of the run, named by `tag`
 /// (see [`RunId::joined_prefix`]).
 pub fn write_joined_iceoryx_config(run_dir: &Path, run: RunId, tag: &str) -> anyhow::Result<PathBuf> {
-    write_domain_config(run_dir, run, &run.joined_root_path(tag), &run.joined_prefix(tag))
+    write_domain_config(run_dir, &Domain { run, joined_tag: Some(tag.to_string()) })
 }
 
-fn write_domain_config(run_dir: &Path, run: RunId, root: &Path, prefix: &str) -> anyhow::Result<PathBuf> {
+fn write_domain_config(run_dir: &Path, domain: &Domain) -> anyhow::Result<PathBuf> {
     ensure_private_dir(&user_root())?;
     let path = run_dir.join(ICEORYX_CONFIG_FILE);
     let text = format!(
         "# iceoryx2 settings of nsrl run {hex}: every process of the run loads this file.\n[global]\nroot-path = \"{root}\"\nprefix = \"{prefix}\"\n",
-        hex = run.hex(),
-        root = root.display(),
+        hex = domain.run.hex(),
+        root = domain.root_path().display(),
+        prefix = domain.prefix(),
     );
     crate::atomic_file::write(&path, text.as_bytes())?;
     Ok(path)
