@@ -81,6 +81,8 @@ const ROWS: &[Row] = &[
     row("hindsight share past 1", init_set!("ddpg.hindsight=1.5"), 2, "ddpg.hindsight = 1.5 is out of range: [0, 1]"),
     row("no initial genes", init_set!("ga.init_std=0"), 2, "ga.init_std = 0 is out of range"),
     row("unknown goal rule", init_set!("rl.goals=nearest"), 2, "rl.goals"),
+    row("unknown improve rule", init_set!("rl.improve=random"), 2, "rl.improve"),
+    row("no outward step", init_set!("rl.outward_step=0"), 2, "rl.outward_step = 0 is out of range"),
     // init's flags.
     row("more sims than room", concat!("evolver init --run-dir {dir}/run --env ant-maze", " --sims 1000"), 2, "--sims 1000 is more than the run has room for: transport.max_sims = 32")
         .creates_nothing_at("{dir}/run"),

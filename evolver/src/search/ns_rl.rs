@@ -4,8 +4,10 @@
 //! ```text
 //! evaluate the population, novelty against the archive     (lines 4-7)
 //! g <- BC of the most novel individual                      (line 14)
-//!      (rl.goals = per-policy: g_i <- BC of the i-th most novel)
+//!      (rl.goals = per-policy: g_i <- BC of the i-th most novel;
+//!       outward: g_i <- a step beyond i's own BC, away from its neighbours)
 //! for each of the k least novel individuals:                (lines 15-30)
+//!      (rl.improve = most-novel: the k most novel)
 //!   copy it into the actor, train M DDPG steps towards g    (lines 16-27, in a learner)
 //!   evaluate the improved policy once                       (line 28)
 //!   replace the individual as the preset says               (line 29)
@@ -16,7 +18,7 @@
 //! learner attached runs as NS-GA and says so in its metrics.
 
 use rand_chacha::ChaCha8Rng;
-use shared::config::{Goals, Replacement, RlStepConfig, RunConfig};
+use shared::config::{Goals, Improve, Replacement, RlStepConfig, RunConfig};
 use shared::policy::Policy;
 use shared::run_dir::{LearnerDiagnostics, RlMetrics};
 use shared::slab::JobKind;
@@ -25,7 +27,7 @@ use super::ns_ga::{self, NsGa, SavedPopulation, Scored};
 use super::{Generation, Method, PolicyIds};
 use crate::checkpoint::Individual;
 use crate::learners::{self, LearnRequest};
-use crate::novelty::{Archive, Bc, Origin};
+use crate::novelty::{Archive, Bc, Neighbour, Origin};
 use crate::pool::EvalResult;
 
 pub struct NsRl {
@@ -36,21 +38,6 @@ pub struct NsRl {
 /// BC means nothing); equal novelty takes the lower index.
 pub fn goal_index(novelty: &[f64], valid: &[bool]) -> Option<usize> {
     (0..novelty.len()).filter(|&i| valid[i]).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a)))
-}
-
-/// Line 14 for each of `chosen` (the individuals to improve, in order): the one goal
-/// of the sources, or under [`Goals::PerPolicy`] the BC of the i-th most novel valid
-/// individual for the i-th chosen (cycling when fewer are valid than chosen); equal
-/// novelty takes the lower index first. None when no evaluation is valid.
-pub fn goals_for(rule: Goals, novelty: &[f64], valid: &[bool], chosen: usize) -> Option<Vec<usize>> {
-    let most_novel = goal_index(novelty, valid)?;
-    Some(match rule {
-        Goals::MostNovel => vec![most_novel; chosen],
-        Goals::PerPolicy => {
-            let order = valid_by_novelty(novelty, valid, Order::MostNovelFirst);
-            (0..chosen).map(|i| order[i % order.len()]).collect()
-        }
-    })
 }
 
 /// Which end of the novelty order comes first in [`valid_by_novelty`].
@@ -74,13 +61,57 @@ fn valid_by_novelty(novelty: &[f64], valid: &[bool], order: Order) -> Vec<usize>
     indices
 }
 
-/// Line 15: the k least novel valid individuals, least novel first; equal novelty
-/// takes the lower index first. An invalid individual is never trained (its weights
-/// may be what made it invalid).
-pub fn least_novel(novelty: &[f64], valid: &[bool], k: usize) -> Vec<usize> {
-    let mut order = valid_by_novelty(novelty, valid, Order::LeastNovelFirst);
-    order.truncate(k);
-    order
+/// Line 15 as `rl.improve` says: the k least novel valid individuals (the sources)
+/// or the k most novel, in that order; equal novelty takes the lower index first. An
+/// invalid individual is never trained (its weights may be what made it invalid).
+pub fn to_improve(rule: Improve, novelty: &[f64], valid: &[bool], k: usize) -> Vec<usize> {
+    let order = match rule {
+        Improve::LeastNovel => Order::LeastNovelFirst,
+        Improve::MostNovel => Order::MostNovelFirst,
+    };
+    let mut chosen = valid_by_novelty(novelty, valid, order);
+    chosen.truncate(k);
+    chosen
+}
+
+/// Lines 14-15 as the `[rl]` section says: the individuals to improve, indices into
+/// the population (the first `population` of the batch), each with its goal. The
+/// batch (`batch_*`) is what goals come from: the population, and after it I_{g-1}
+/// under the overlapped schedule. None when no evaluation of the batch is valid.
+pub fn learn_targets(rl: &RlStepConfig, archive: &Archive, batch_novelty: &[f64], batch_valid: &[bool], batch_bcs: &[Bc], population: usize) -> Option<Vec<(usize, Bc)>> {
+    let chosen = to_improve(rl.improve, &batch_novelty[..population], &batch_valid[..population], rl.k);
+    let most_novel = goal_index(batch_novelty, batch_valid)?;
+    let goals: Vec<Bc> = match rl.goals {
+        Goals::MostNovel => vec![batch_bcs[most_novel]; chosen.len()],
+        // The i-th chosen towards the i-th most novel valid (the chosen are valid
+        // members of the batch, so there are enough).
+        Goals::PerPolicy => valid_by_novelty(batch_novelty, batch_valid, Order::MostNovelFirst).into_iter().take(chosen.len()).map(|j| batch_bcs[j]).collect(),
+        Goals::Outward => chosen.iter().map(|&i| outward_goal(archive, batch_bcs, batch_valid, i, rl.outward_step)).collect(),
+    };
+    Some(chosen.into_iter().zip(goals).collect())
+}
+
+/// [`Goals::Outward`]: the point `step` beyond BC i, away from the mean of its K
+/// nearest among the archive and the batch's other valid BCs (the batch has not
+/// joined the archive yet); BC i itself when it has no neighbour or sits on their mean.
+pub fn outward_goal(archive: &Archive, batch_bcs: &[Bc], batch_valid: &[bool], i: usize, step: f64) -> Bc {
+    let bc = batch_bcs[i];
+    let k = archive.k();
+    let mut near = archive.nearest(bc, k);
+    near.extend(batch_bcs.iter().zip(batch_valid).enumerate().filter(|&(j, (_, &valid))| valid && j != i).map(|(_, (&other, _))| Neighbour::new(bc, other)));
+    near.sort_by(Neighbour::nearest_first);
+    near.truncate(k);
+    if near.is_empty() {
+        return bc;
+    }
+    let count = near.len() as f64;
+    let mean = [near.iter().map(|n| n.bc[0]).sum::<f64>() / count, near.iter().map(|n| n.bc[1]).sum::<f64>() / count];
+    let away = [bc[0] - mean[0], bc[1] - mean[1]];
+    let length = away[0].hypot(away[1]);
+    if length == 0.0 {
+        return bc;
+    }
+    [bc[0] + step * away[0] / length, bc[1] + step * away[1] / length]
 }
 
 /// Line 29: whether an improved policy takes its original's place: the paper keeps
@@ -141,24 +172,24 @@ pub fn apply_replacements(rl: &RlStepConfig, population: &mut [Individual], nove
 
 impl NsRl {
     /// Lines 13-31 for one generation.
-    fn improve_least_novel(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64]) -> anyhow::Result<RlMetrics> {
+    fn improvement_step(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64]) -> anyhow::Result<RlMetrics> {
         let cfg = g.cfg;
         let valid: Vec<bool> = scored.results.iter().map(|r| r.valid).collect();
-        let chosen = least_novel(novelty, &valid, cfg.rl.k);
-        let Some(goals) = goals_for(cfg.rl.goals, novelty, &valid, chosen.len()) else {
+        let bcs: Vec<Bc> = scored.results.iter().map(|r| r.bc).collect();
+        let Some(targets) = learn_targets(&cfg.rl, g.archive, novelty, &valid, &bcs, novelty.len()) else {
             return Ok(skipped("skipped: no valid evaluation to take a goal from"));
         };
+        let chosen: Vec<usize> = targets.iter().map(|&(i, _)| i).collect();
 
         // Lines 16-27, in the learners: copy into the actor, M DDPG steps towards g.
         let population = &self.ga.population;
         let replay_through_job = g.next_sim_job();
-        let requests: Vec<LearnRequest> = chosen
+        let requests: Vec<LearnRequest> = targets
             .iter()
-            .zip(&goals)
-            .map(|(&i, &goal)| LearnRequest {
+            .map(|&(i, goal)| LearnRequest {
                 policy_id: population[i].id,
                 params: population[i].policy.params(),
-                goal: scored.results[goal].bc,
+                goal,
                 steps: cfg.ddpg.steps_per_improvement as u32,
                 replay_through_job,
             })
@@ -272,7 +303,7 @@ impl Method for NsRl {
         let metrics = if g.learners_attached() == 0 {
             skipped(NO_LEARNER)
         } else {
-            self.improve_least_novel(g, &scored, &mut novelty)?
+            self.improvement_step(g, &scored, &mut novelty)?
         };
         g.scored(&novelty);
         // Lines 8-12.
@@ -312,23 +343,74 @@ mod tests {
     }
 
     #[test]
-    fn the_k_least_novel_valid_are_chosen_least_first() {
+    fn the_k_least_or_most_novel_valid_are_chosen_in_novelty_order() {
         let (_, novelty, valid) = population();
         // 5 (novelty 0, invalid) is skipped; 1 and 3 tie at 0.5, lower index first.
-        assert_eq!(least_novel(&novelty, &valid, 3), [1, 3, 7]);
-        assert_eq!(least_novel(&novelty, &valid, 5), [1, 3, 7, 4, 0]);
-        assert_eq!(least_novel(&novelty, &valid, 100).len(), 7, "k beyond the valid ones takes them all");
+        assert_eq!(to_improve(Improve::LeastNovel, &novelty, &valid, 3), [1, 3, 7]);
+        assert_eq!(to_improve(Improve::LeastNovel, &novelty, &valid, 5), [1, 3, 7, 4, 0]);
+        assert_eq!(to_improve(Improve::LeastNovel, &novelty, &valid, 100).len(), 7, "k beyond the valid ones takes them all");
+        assert_eq!(to_improve(Improve::MostNovel, &novelty, &valid, 3), [2, 6, 0], "the frontier: 2 and 6 tie at 9.0");
+    }
+
+    /// An archive of K = 2 holding `points`.
+    fn archive_of(points: &[Bc]) -> Archive {
+        let mut archive = Archive::new(&shared::config::NoveltyConfig { k: 2 }).unwrap();
+        for &bc in points {
+            archive.add(bc, 0, Origin::Initial).unwrap();
+        }
+        archive
+    }
+
+    #[test]
+    fn an_outward_goal_lies_a_step_beyond_the_bc_away_from_its_neighbours() {
+        // BC 0 at (3, 0); its 2 nearest are the archive's (2, 0) and the batch's (1, 0)
+        // (the archive's (-5, 0) is farther; the invalid (3, 1) does not count).
+        let archive = archive_of(&[[2.0, 0.0], [-5.0, 0.0]]);
+        let bcs = [[3.0, 0.0], [1.0, 0.0], [3.0, 1.0]];
+        let valid = [true, true, false];
+        assert_eq!(outward_goal(&archive, &bcs, &valid, 0, 4.0), [7.0, 0.0], "mean (1.5, 0): straight on along +x");
+        assert_eq!(outward_goal(&archive, &bcs, &valid, 1, 2.0), [-1.0, 0.0], "from (1, 0), away from the archive's (2, 0) and the batch's (3, 0)");
+        let corner = archive_of(&[[0.0, 0.0], [2.0, 2.0]]);
+        let [x, y] = outward_goal(&corner, &[[2.0, 0.0]], &[true], 0, 2f64.sqrt());
+        assert!((x - 3.0).abs() < 1e-12 && (y + 1.0).abs() < 1e-12, "from (2, 0), away from (1, 1): ({x}, {y})");
+        let alone = archive_of(&[]);
+        assert_eq!(outward_goal(&alone, &[[3.0, 4.0]], &[true], 0, 4.0), [3.0, 4.0], "no neighbour: the BC itself");
+        let between = archive_of(&[[1.0, 0.0], [-1.0, 0.0]]);
+        assert_eq!(outward_goal(&between, &[[0.0, 0.0]], &[true], 0, 4.0), [0.0, 0.0], "on the neighbours' mean: the BC itself");
+    }
+
+    #[test]
+    fn learn_targets_pair_the_chosen_with_their_goals() {
+        let (_, novelty, valid) = population();
+        let bcs: Vec<Bc> = (0..8).map(|i| [i as f64, 0.0]).collect();
+        let archive = archive_of(&[]);
+        let mut rl = RlStepConfig::for_preset(shared::config::Preset::AuthorsCode);
+        rl.k = 2;
+        assert_eq!(learn_targets(&rl, &archive, &novelty, &valid, &bcs, 8), Some(vec![(1, bcs[2]), (3, bcs[2])]), "the sources: the least novel, towards the most novel");
+        rl.improve = Improve::MostNovel;
+        rl.goals = Goals::Outward;
+        // The most novel are 2 and 6. 2's nearest valid are 1 and 3, whose mean is 2
+        // itself; 6's are 7 and 4 (5 is invalid), mean 5.5, so its goal lies on +x.
+        assert_eq!(learn_targets(&rl, &archive, &novelty, &valid, &bcs, 8), Some(vec![(2, bcs[2]), (6, [6.0 + rl.outward_step, 0.0])]));
+        assert_eq!(learn_targets(&rl, &archive, &novelty, &[false; 8], &bcs, 8), None);
     }
 
     #[test]
     fn per_policy_goals_walk_down_the_novelty_order() {
         let (_, novelty, valid) = population();
+        // BC i at (i, 0), so a goal's x is its individual's index.
+        let bcs: Vec<Bc> = (0..8).map(|i| [i as f64, 0.0]).collect();
+        let goals = |rule: Goals, valid: &[bool], k: usize| {
+            let rl = RlStepConfig { goals: rule, k, ..RlStepConfig::for_preset(shared::config::Preset::AuthorsCode) };
+            learn_targets(&rl, &archive_of(&[]), &novelty, valid, &bcs, 8).map(|t| t.iter().map(|&(_, goal)| goal[0] as usize).collect::<Vec<_>>())
+        };
         // Most novel first: 2 and 6 (9.0, lower index first), 0 (4.0), 4 (2.0), 7, 1, 3.
-        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &valid, 4), Some(vec![2, 6, 0, 4]));
-        assert_eq!(goals_for(Goals::MostNovel, &novelty, &valid, 3), Some(vec![2, 2, 2]), "the sources' one goal");
+        assert_eq!(goals(Goals::PerPolicy, &valid, 4), Some(vec![2, 6, 0, 4]));
+        assert_eq!(goals(Goals::MostNovel, &valid, 3), Some(vec![2, 2, 2]), "the sources' one goal");
+        // Only 1 and 6 valid: k = 3 chooses both, each with a goal.
         let only_two = [false, true, false, false, false, false, true, false];
-        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &only_two, 3), Some(vec![6, 1, 6]), "fewer valid than chosen: the order repeats");
-        assert_eq!(goals_for(Goals::PerPolicy, &novelty, &[false; 8], 3), None);
+        assert_eq!(goals(Goals::PerPolicy, &only_two, 3), Some(vec![6, 1]));
+        assert_eq!(goals(Goals::PerPolicy, &[false; 8], 3), None);
     }
 
     fn candidates(pop: &[Individual], improved_novelty: &[(usize, f64, bool)]) -> Vec<Candidate> {

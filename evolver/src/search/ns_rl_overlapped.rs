@@ -19,11 +19,11 @@
 
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use shared::config::{Goals, RunConfig};
+use shared::config::RunConfig;
 use shared::run_dir::RlMetrics;
 
 use super::ns_ga::{self, NsGa, SavedPopulation};
-use super::ns_rl::{self, goals_for, least_novel, NsRl};
+use super::ns_rl::{self, learn_targets, NsRl};
 use super::{novelty_of, Generation, ImprovedEval, Method, PolicyIds};
 use crate::checkpoint::{Individual, SavedIndividual};
 use crate::learners::{self, LearnRequest};
@@ -88,18 +88,6 @@ impl SavedLearn {
     fn restore(&self) -> anyhow::Result<PendingLearn> {
         Ok(PendingLearn { original: self.original.restore()?, goal: self.goal, steps: self.steps, replay_through_job: self.replay_through_job, novelty: self.novelty })
     }
-}
-
-/// Lines 14-15 for the next generation: the goals are BCs of the batch's most
-/// novel valid individuals as `rule` says (`batch_*`: P_g then I_{g-1}); the k least
-/// novel valid members of the population (`population_novelty`, P_g's part of the
-/// batch) are the ones to improve. Indices into the population, each with its goal's
-/// index into the batch; None when no evaluation of the batch was valid.
-pub fn next_requests(rule: Goals, batch_novelty: &[f64], batch_valid: &[bool], population_novelty: &[f64], k: usize) -> Option<Vec<(usize, usize)>> {
-    let n = population_novelty.len();
-    let chosen = least_novel(population_novelty, &batch_valid[..n], k);
-    let goals = goals_for(rule, batch_novelty, batch_valid, chosen.len())?;
-    Some(chosen.into_iter().zip(goals).collect())
 }
 
 /// How many improved policies made it into the next population unchanged (an
@@ -179,10 +167,11 @@ impl Method for NsRlOverlapped {
         let replay_through_job = g.next_sim_job();
         let steps = cfg.ddpg.steps_per_improvement as u32;
         let batch_bcs: Vec<Bc> = results.iter().chain(&improved_results).map(|r| r.bc).collect();
-        if let Some(chosen) = next_requests(cfg.rl.goals, &pool_novelty, &pool_valid, &novelty, cfg.rl.k) {
-            self.pending = chosen
+        // The goals come from P_g and I_{g-1} together; the improved from P_g.
+        if let Some(targets) = learn_targets(&cfg.rl, g.archive, &pool_novelty, &pool_valid, &batch_bcs, n) {
+            self.pending = targets
                 .into_iter()
-                .map(|(i, goal)| PendingLearn { original: population[i].clone(), goal: batch_bcs[goal], steps, replay_through_job, novelty: novelty[i] })
+                .map(|(i, goal)| PendingLearn { original: population[i].clone(), goal, steps, replay_through_job, novelty: novelty[i] })
                 .collect();
         }
 
@@ -216,11 +205,16 @@ mod tests {
         // P_g: 4 individuals (index 1 invalid); I_{g-1}: 2, the first the most novel.
         let batch_novelty = [1.0, 9.0, 0.5, 2.0, 7.0, 0.1];
         let valid = [true, false, true, true, true, true];
-        let chosen = next_requests(Goals::MostNovel, &batch_novelty, &valid, &batch_novelty[..4], 2).unwrap();
-        assert_eq!(chosen, [(2, 4), (0, 4)], "only the population's valid members are improved, least novel first (I_(g-1)'s 0.1 is not one); an improved policy can be the goal, an invalid one never");
-        let per_policy = next_requests(Goals::PerPolicy, &batch_novelty, &valid, &batch_novelty[..4], 2).unwrap();
-        assert_eq!(per_policy, [(2, 4), (0, 3)], "per-policy goals: the batch's most novel valid, then the next");
-        assert_eq!(next_requests(Goals::MostNovel, &[1.0, 2.0], &[false, false], &[1.0], 1), None);
+        let bcs: Vec<Bc> = (0..6).map(|i| [i as f64, -1.0]).collect();
+        let archive = crate::novelty::Archive::new(&shared::config::NoveltyConfig { k: 2 }).unwrap();
+        let mut rl = shared::config::RlStepConfig::for_preset(shared::config::Preset::AuthorsCode);
+        rl.k = 2;
+        let chosen = learn_targets(&rl, &archive, &batch_novelty, &valid, &bcs, 4).unwrap();
+        assert_eq!(chosen, [(2, bcs[4]), (0, bcs[4])], "only the population's valid members are improved, least novel first (I_(g-1)'s 0.1 is not one); an improved policy can be the goal, an invalid one never");
+        rl.goals = shared::config::Goals::PerPolicy;
+        let per_policy = learn_targets(&rl, &archive, &batch_novelty, &valid, &bcs, 4).unwrap();
+        assert_eq!(per_policy, [(2, bcs[4]), (0, bcs[3])], "per-policy goals: the batch's most novel valid, then the next");
+        assert_eq!(learn_targets(&rl, &archive, &[1.0, 2.0], &[false, false], &bcs[..2], 1), None);
     }
 
     #[test]

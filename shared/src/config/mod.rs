@@ -28,7 +28,7 @@ pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Sha
 pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
 pub use lc::{Competition, LcConfig, Variation};
 pub use preset::{Preset, UnknownPreset};
-pub use rl::{Goals, Replacement, RlStepConfig, Schedule};
+pub use rl::{Goals, Improve, Replacement, RlStepConfig, Schedule};
 pub use valid::{Field, Num, Rule, Section, Valid};
 
 use crate::cli::{bad_input, OrBadInput};
