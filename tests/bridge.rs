@@ -324,8 +324,8 @@ fn a_joined_host_that_loses_the_network_comes_back() {
     let _serial = serial();
     let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
     let longer = ["--generations", "12"];
-    let undisturbed = reference(&[run_args("1", &sets), longer.to_vec()].concat());
-    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(undisturbed, &[run_args("1", &sets), longer.to_vec()].concat());
+    let args = [run_args("1", &sets), longer.to_vec()].concat();
+    let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(reference(&args), &args);
     let run_port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
     let network = Network::to(run_port);
     let joined = join(&network.endpoint(), &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();

@@ -34,12 +34,6 @@ pub struct NsRl {
     ga: NsGa,
 }
 
-/// Line 14: the goal is the BC of the most novel valid individual (an invalid one's
-/// BC means nothing); equal novelty takes the lower index.
-pub fn goal_index(novelty: &[f64], valid: &[bool]) -> Option<usize> {
-    (0..novelty.len()).filter(|&i| valid[i]).max_by(|&a, &b| novelty[a].total_cmp(&novelty[b]).then(b.cmp(&a)))
-}
-
 /// Which end of the novelty order comes first in [`valid_by_novelty`].
 #[derive(Clone, Copy)]
 enum Order {
@@ -78,14 +72,18 @@ pub fn to_improve(rule: Improve, novelty: &[f64], valid: &[bool], k: usize) -> V
 /// the population (the first `population` of the batch), each with its goal. The
 /// batch (`batch_*`) is what goals come from: the population, and after it I_{g-1}
 /// under the overlapped schedule. None when no evaluation of the batch is valid.
+///
+/// Line 14's goal is the BC of the most novel valid individual (an invalid one's BC
+/// means nothing); equal novelty takes the lower index.
 pub fn learn_targets(rl: &RlStepConfig, archive: &Archive, batch_novelty: &[f64], batch_valid: &[bool], batch_bcs: &[Bc], population: usize) -> Option<Vec<(usize, Bc)>> {
     let chosen = to_improve(rl.improve, &batch_novelty[..population], &batch_valid[..population], rl.k);
-    let most_novel = goal_index(batch_novelty, batch_valid)?;
+    let most_novel_first = valid_by_novelty(batch_novelty, batch_valid, Order::MostNovelFirst);
+    let &most_novel = most_novel_first.first()?;
     let goals: Vec<Bc> = match rl.goals {
         Goals::MostNovel => vec![batch_bcs[most_novel]; chosen.len()],
         // The i-th chosen towards the i-th most novel valid (the chosen are valid
         // members of the batch, so there are enough).
-        Goals::PerPolicy => valid_by_novelty(batch_novelty, batch_valid, Order::MostNovelFirst).into_iter().take(chosen.len()).map(|j| batch_bcs[j]).collect(),
+        Goals::PerPolicy => most_novel_first.iter().take(chosen.len()).map(|&j| batch_bcs[j]).collect(),
         Goals::Outward => chosen.iter().map(|&i| outward_goal(archive, batch_bcs, batch_valid, i, rl.outward_step)).collect(),
     };
     Some(chosen.into_iter().zip(goals).collect())
@@ -334,6 +332,10 @@ mod tests {
     #[test]
     fn the_goal_is_the_most_novel_valid_bc() {
         let (_, novelty, valid) = population();
+        // BC i at (i, 0), so the goal's x is its individual's index.
+        let bcs: Vec<Bc> = (0..8).map(|i| [i as f64, 0.0]).collect();
+        let rl = RlStepConfig { k: 1, ..RlStepConfig::for_preset(shared::config::Preset::AuthorsCode) };
+        let goal_index = |novelty: &[f64], valid: &[bool]| learn_targets(&rl, &archive_of(&[]), novelty, valid, &bcs, 8).map(|t| t[0].1[0] as usize);
         // 2 and 6 tie at 9.0: the lower index.
         assert_eq!(goal_index(&novelty, &valid), Some(2));
         let mut only_invalid_high = novelty.clone();
