@@ -41,7 +41,10 @@ modes:
                          improve policies towards a goal; prints JSON lines. Options:
                          --goal X,Y --policies N --steps M --preset P --max-episodes N
                          --seed S --save DIR --device auto|cpu|cuda --threads N
-                         --set ddpg.KEY=VALUE (repeatable)
+                         --set ddpg.KEY=VALUE (repeatable); --held-out N
+                         [--fit-steps S] checks the critic's Q against the returns
+                         of the last N population episodes, kept out of the replay;
+                         --warmup-steps W trains the critic W updates first
                          (see target/release/learn-offline --help)
   --republish --run-dir DIR [--pace recorded|max]
                          publish the recorded episodes into the live run of DIR (a run

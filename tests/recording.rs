@@ -506,6 +506,59 @@ fn learn_offline_takes_ddpg_settings_with_set() {
     }
 }
 
+/// `learn-offline --held-out N`: the last N population episodes stay out of the replay,
+/// and each is checked at every report point (0 and doubling to --fit-steps) with its own
+/// recorded policy; the same command gives the same values; a check with nothing to check
+/// or a --fit-steps without --held-out is refused as bad input.
+#[test]
+fn learn_offline_checks_the_critic_on_held_out_episodes() {
+    let f = fixture();
+    const HELD_OUT: usize = 3;
+    let check = || {
+        let out = Command::new(bin("learn-offline"))
+            .arg(&f.recording)
+            .args(["--policies", "0", "--held-out", &HELD_OUT.to_string(), "--fit-steps", "8", "--device", "cpu"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str::<Value>(l).unwrap()).collect::<Vec<_>>()
+    };
+    let lines = check();
+    let episodes = GENERATIONS as u64 * POPULATION as u64;
+    assert_eq!(lines[0]["episodes"], episodes - HELD_OUT as u64, "{}", lines[0]);
+    assert_eq!(lines[0]["held_out"], HELD_OUT);
+    assert_eq!(lines[0]["transitions"], (episodes - HELD_OUT as u64) * 500, "held-out episodes went into the replay");
+    let checks: Vec<&Value> = lines.iter().filter(|l| l["event"] == "value_check").collect();
+    let points = [0, 1, 2, 4, 8];
+    assert_eq!(checks.len(), HELD_OUT * points.len());
+    let mut policies = std::collections::BTreeSet::new();
+    for (c, updates) in checks.iter().zip(points.iter().cycle()) {
+        assert_eq!(c["updates"], *updates, "{c}");
+        // The newest episodes: the last generation's.
+        assert_eq!(c["generation"], GENERATIONS - 1, "{c}");
+        let fit = &c["fit"];
+        for key in ["mean_q", "mean_return", "rmse", "first_q", "first_return"] {
+            assert!(fit[key].as_f64().is_some_and(f64::is_finite), "{key}: {c}");
+        }
+        policies.insert(c["policy_id"].as_u64().unwrap());
+    }
+    assert_eq!(policies.len(), HELD_OUT, "three episodes of three policies");
+    let means: Vec<&Value> = lines.iter().filter(|l| l["event"] == "value_check_mean").collect();
+    assert_eq!(means.iter().map(|m| m["updates"].as_u64().unwrap()).collect::<Vec<_>>(), points);
+    assert!(means.iter().all(|m| m["episodes"] == HELD_OUT), "{means:?}");
+    // Fitting moves the critic: the values at 8 updates are not those at 0.
+    assert_ne!(checks[0]["fit"]["mean_q"], checks[4]["fit"]["mean_q"]);
+    assert_eq!(lines.last().unwrap()["value_checked"], HELD_OUT);
+    let fits = |lines: &[Value]| lines.iter().filter(|l| l["event"] == "value_check").map(|l| l["fit"].clone()).collect::<Vec<_>>();
+    assert_eq!(fits(&check()), fits(&lines), "the same check twice gave other values");
+
+    for (args, says) in [(&["--policies", "0"][..], "nothing to do"), (&["--fit-steps", "8"][..], "--held-out")] {
+        let out = Command::new(bin("learn-offline")).arg(&f.recording).args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
+    }
+}
+
 #[test]
 fn a_killed_recorder_leaves_a_recoverable_file() {
     let _serial = serial();

@@ -46,6 +46,15 @@ fn rewards(rule: RewardBonus, job_bonus: f64, next_obs: &Tensor, goals: &Tensor,
     }
 }
 
+/// What a run of updates trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Moves {
+    /// DDPG: the critic, then the actor on the same batch.
+    CriticAndActor,
+    /// Policy evaluation: the actor (and so the target actor) is held.
+    CriticOnly,
+}
+
 /// Means over the updates of one improvement.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct ImproveStats {
@@ -197,10 +206,7 @@ impl Ddpg {
     /// Algorithm 1 lines 15-24: copy `policy` into the actor and the target
     /// actor, run `steps` updates towards `goal`, return the actor's weights.
     pub fn improve(&mut self, policy: &[f32], goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<(Vec<f32>, ImproveStats)> {
-        ensure!(policy.len() == PARAM_COUNT, "a policy has {PARAM_COUNT} parameters, got {}", policy.len());
-        ensure!(goal.iter().all(|v| v.is_finite()), "goal must be finite, got {goal:?}");
-        self.actor.load_flat(policy)?;
-        params::hard_copy(self.target_actor.params(), self.actor.params());
+        self.copy_in(policy, goal)?;
         if self.config.reset_actor_optimizer {
             self.actor_opt.reset();
         }
@@ -210,6 +216,40 @@ impl Ddpg {
 
     /// `steps` updates of the current actor towards `goal` (no copy in or out).
     pub fn train(&mut self, goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<ImproveStats> {
+        self.updates(goal, steps, Moves::CriticAndActor)
+    }
+
+    /// Fitted Q evaluation (docs/reference.md#value-check): `policy` copied into the actor
+    /// and the target actor, then `steps` critic updates towards `goal` with the actor
+    /// held, so the critic learns that policy's Q. `actor_loss` is NaN: no actor step runs.
+    pub fn evaluate_policy(&mut self, policy: &[f32], goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<ImproveStats> {
+        self.copy_in(policy, goal)?;
+        self.updates(goal, steps, Moves::CriticOnly)
+    }
+
+    /// `policy` into the actor and the target actor, once it and `goal` are checked.
+    fn copy_in(&mut self, policy: &[f32], goal: [f32; GOAL_DIM]) -> anyhow::Result<()> {
+        ensure!(policy.len() == PARAM_COUNT, "a policy has {PARAM_COUNT} parameters, got {}", policy.len());
+        ensure!(goal.iter().all(|v| v.is_finite()), "goal must be finite, got {goal:?}");
+        self.actor.load_flat(policy)?;
+        params::hard_copy(self.target_actor.params(), self.actor.params());
+        Ok(())
+    }
+
+    /// The critic's Q(s_t, a_t, goal) for one episode's transitions (obs has one row more
+    /// than act; its last row is only ever an s').
+    pub fn q_values(&self, obs: &[[f32; OBS_DIM]], act: &[[f32; ACT_DIM]], goal: [f32; GOAL_DIM]) -> anyhow::Result<Vec<f32>> {
+        ensure!(obs.len() == act.len() + 1, "an episode of {} actions has {} observations, not {}", act.len(), obs.len(), act.len() + 1);
+        let rows = act.len() as i64;
+        let to_tensor = |flat: &[f32], width: usize| Tensor::from_slice(flat).view([rows, width as i64]).to_device(self.device);
+        let s = to_tensor(obs[..act.len()].as_flattened(), OBS_DIM);
+        let a = to_tensor(act.as_flattened(), ACT_DIM);
+        let g = Tensor::from_slice(&goal).to_device(self.device).view([1, GOAL_DIM as i64]).expand([rows, GOAL_DIM as i64], false);
+        let q = tch::no_grad(|| self.critic.forward(&s, &a, &g));
+        Ok(Vec::<f32>::try_from(q.reshape([-1]).to_device(Device::Cpu))?)
+    }
+
+    fn updates(&mut self, goal: [f32; GOAL_DIM], steps: usize, moves: Moves) -> anyhow::Result<ImproveStats> {
         ensure!(!self.replay.is_empty(), "the replay buffer is empty: push episodes before improving");
         let start = std::time::Instant::now();
         let bonus = f64::from(self.config.reward_bonus.value(goal));
@@ -233,22 +273,26 @@ impl Ddpg {
                 self.replay.sample_into(&mut self.batch);
                 CriticGoals::Job
             };
-            let (critic_loss, actor_loss, q) = self.update(&goal, bonus, critic_goals);
+            let (critic_loss, q) = self.critic_update(&goal, bonus, critic_goals);
+            let actor_loss = (moves == Moves::CriticAndActor).then(|| self.actor_update(&goal));
             tch::no_grad(|| {
                 critic_sum += critic_loss;
-                actor_sum += actor_loss;
+                if let Some(loss) = actor_loss {
+                    actor_sum += loss;
+                }
                 q_sum += q.mean(Kind::Float);
             });
         }
         let mean = |sum: Tensor| if steps == 0 { f64::NAN } else { sum.double_value(&[]) / steps as f64 };
-        let (critic_loss, actor_loss, mean_q) = (mean(critic_sum), mean(actor_sum), mean(q_sum));
+        let actor_loss = if moves == Moves::CriticAndActor { mean(actor_sum) } else { f64::NAN };
+        let (critic_loss, mean_q) = (mean(critic_sum), mean(q_sum));
         Ok(ImproveStats { critic_loss, actor_loss, mean_q, updates: steps, seconds: start.elapsed().as_secs_f64() })
     }
 
-    /// One DDPG update on the batch in `self.batch`; returns the detached critic
-    /// loss, actor loss and Q(s, a, g). `goal` is the job's, broadcast to the batch,
+    /// The critic's half of one DDPG update on the batch in `self.batch`; returns the
+    /// detached critic loss and Q(s, a, g). `goal` is the job's, broadcast to the batch,
     /// and `bonus` its b; the critic learns towards it or towards each row's own goal.
-    fn update(&mut self, goal: &Tensor, bonus: f64, critic_goals: CriticGoals) -> (Tensor, Tensor, Tensor) {
+    fn critic_update(&mut self, goal: &Tensor, bonus: f64, critic_goals: CriticGoals) -> (Tensor, Tensor) {
         let cfg = &self.config;
         let (s, a, s2, last) = (self.batch.obs(), self.batch.act(), self.batch.next_obs(), self.batch.last());
         let critic_goal = match critic_goals {
@@ -276,17 +320,20 @@ impl Ddpg {
         let q = self.critic.forward(s, a, critic_goal);
         let critic_loss = q.mse_loss(&y, Reduction::Mean);
         self.critic_opt.backward_step(&critic_loss);
+        // The target critic trails the online one.
+        params::soft_update(self.target_critic.params(), self.critic.params(), cfg.tau);
+        (critic_loss.detach(), q.detach())
+    }
 
-        // Actor: maximise Q(s, pi(s), g) at the job's goal (the actor is not
-        // goal-conditioned). Gradients only for the actor's tensors.
+    /// The actor's half, on the same batch: maximise Q(s, pi(s), g) at the job's goal (the
+    /// actor is not goal-conditioned), gradients only for the actor's tensors; returns
+    /// the detached actor loss.
+    fn actor_update(&mut self, goal: &Tensor) -> Tensor {
+        let s = self.batch.obs();
         let actor_loss = -self.critic.forward(s, &self.actor.forward(s), goal).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
-
-        // Targets trail the online networks.
-        params::soft_update(self.target_critic.params(), self.critic.params(), cfg.tau);
-        params::soft_update(self.target_actor.params(), self.actor.params(), cfg.tau);
-
-        (critic_loss.detach(), actor_loss.detach(), q.detach())
+        params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
+        actor_loss.detach()
     }
 }
 
@@ -471,6 +518,46 @@ mod tests {
         let (before, after) = (mean_final_distance(untrained, starts, goal), mean_final_distance(trained, starts, goal));
         eprintln!("goal {goal:?}: rollouts end {before:.3} -> {after:.3} from it");
         assert!(after < before - ROLLOUT_GAIN, "goal {goal:?}: the trained actor's rollouts end {after:.3} from it, the untrained one's {before:.3}");
+    }
+
+    /// One episode of `policy` driving the point mass from `start` for EPISODE_LEN steps.
+    fn policy_episode(policy: &[f32], start: [f32; 2], rng: &mut impl Rng) -> (Vec<[f32; OBS_DIM]>, Vec<[f32; ACT_DIM]>) {
+        let policy = Policy::from_params(policy.to_vec()).unwrap();
+        let mut obs = vec![point_obs(rng, start)];
+        let mut act = Vec::new();
+        for _ in 0..EPISODE_LEN {
+            let s = obs[obs.len() - 1];
+            let mut a = [0.0; ACT_DIM];
+            policy.act(&s, &mut a);
+            obs.push(point_obs(rng, [s[0] + POINT_GAIN * a[0], s[1] + POINT_GAIN * a[1]]));
+            act.push(a);
+        }
+        (obs, act)
+    }
+
+    /// Fitted to a policy that never wrote the replay, the critic's Q of that policy's own
+    /// (held-out) episode comes to follow its discounted returns, and the actor is held.
+    #[test]
+    fn policy_evaluation_fits_the_returns_of_a_held_out_episode() {
+        // gamma 0.9: a 10-step horizon, which a few hundred TD updates can propagate; no
+        // terminal, because the point mass's inputs do not show the time left.
+        let config = DdpgConfig { gamma: 0.9, critic_lr: 1e-3, batch_size: 64, ..DdpgConfig::preset(Preset::AuthorsCode) };
+        let mut ddpg = point_mass_learner(config.clone(), 3);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let policy = small_random_policy(&mut rng);
+        let goal = [1.0, 1.0];
+        let (obs, act) = policy_episode(&policy, [-1.5, 0.5], &mut rng);
+        let returns = crate::value_check::discounted_returns(&config, &obs, goal);
+        let before = crate::value_check::value_fit(&ddpg.q_values(&obs, &act, goal).unwrap(), &returns);
+        let stats = ddpg.evaluate_policy(&policy, goal, 2000).unwrap();
+        assert!(stats.actor_loss.is_nan() && stats.critic_loss.is_finite(), "{stats:?}");
+        assert_eq!(ddpg.actor().to_flat().unwrap(), policy, "policy evaluation moved the actor");
+        let after = crate::value_check::value_fit(&ddpg.q_values(&obs, &act, goal).unwrap(), &returns);
+        eprintln!("before {before:?}\nafter {after:?}");
+        // Observed: rmse 26.6 -> 8.8 and r 0.19 -> 0.99; what is left is a bias that more
+        // updates do not remove (mean Q -19.5 against -26.0 after 4,000).
+        assert!(after.rmse < 0.4 * before.rmse, "rmse {} -> {}", before.rmse, after.rmse);
+        assert!(after.correlation > 0.9, "correlation {}", after.correlation);
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! - [`bench`]: update throughput against a bare tch loop.
 //! - [`serve`]: the learner process of a run (`learner serve`).
 //! - [`snapshot`]: learner-state snapshots in the run directory, for resumed runs.
+//! - [`value_check`]: a critic's Q against the discounted returns of held-out episodes.
 
 pub mod actor;
 pub mod adam;
@@ -21,6 +22,7 @@ pub mod params;
 pub mod replay;
 pub mod serve;
 pub mod snapshot;
+pub mod value_check;
 
 pub use actor::TchActor;
 pub use critic::Critic;

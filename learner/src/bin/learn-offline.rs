@@ -8,9 +8,15 @@
 //! ones (N(0, 0.3^2), as the GA starts). Stats go to stdout as JSON lines; --save
 //! writes the improved policies as raw f32 files that `sim-pool` can evaluate.
 //!
+//! --held-out N keeps the recording's last N population episodes out of the replay and,
+//! after the improvements, checks the critic on them (docs/reference.md#value-check): Q of
+//! each episode's steps against their discounted returns, as the critic is fitted to the
+//! episode's own policy for --fit-steps updates ("value_check" lines, then their means).
+//!
 //! Exit codes: 2 for bad input (flags, a recording that is missing, damaged or holds
 //! nothing to learn from), 1 for a failure while running (torch, writing --save).
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -18,13 +24,14 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Parser;
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
+use learner::value_check::{self, ValueFit};
 use learner::Ddpg;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use shared::cli::{bad_input, OrBadInput};
 use shared::config::{overrides, DdpgConfig, Preset, RunConfig};
-use shared::env::{EnvName, EPISODE_STEPS};
+use shared::env::{EnvName, ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::policy::Policy;
 use shared::recording::{Entry, Recording};
 use shared::slab::JobKind;
@@ -37,9 +44,21 @@ struct Cli {
     /// Goal (x, y) of the improvement. Default: the maze's goal.
     #[arg(long, value_name = "X,Y", value_parser = parse_goal, allow_hyphen_values = true)]
     goal: Option<[f32; 2]>,
-    /// How many policies to improve.
-    #[arg(long, default_value_t = 3, value_parser = shared::cli::count)]
+    /// How many policies to improve (0: none, only the value check of --held-out).
+    #[arg(long, default_value_t = 3)]
     policies: usize,
+    /// DDPG updates towards the goal before the improvements, with the actor copied from
+    /// the first candidate and then dropped, so the improvements start from a trained critic.
+    #[arg(long, value_name = "UPDATES", default_value_t = 0)]
+    warmup_steps: usize,
+    /// Keep the recording's last N population episodes out of the replay and check the
+    /// critic's values on them (see --fit-steps).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    held_out: usize,
+    /// Critic-only updates that fit each held-out episode's own policy before its values
+    /// are compared with its returns; reported at 0 and doubling up to this.
+    #[arg(long, value_parser = shared::cli::count, requires = "held_out")]
+    fit_steps: Option<usize>,
     /// DDPG updates per policy (default: the config's steps_per_improvement, M = 100).
     #[arg(long, value_parser = shared::cli::count)]
     steps: Option<usize>,
@@ -107,6 +126,25 @@ fn with_overrides(config: DdpgConfig, run: Option<&RunConfig>, overrides: &[Stri
     Ok(run.ddpg)
 }
 
+/// Critic-only updates per held-out episode when --fit-steps is not given: the updates
+/// of one NS-RL generation (k = 10 policies x M = 100).
+const DEFAULT_FIT_STEPS: usize = 1000;
+
+/// A recorded population episode, kept out of the replay while it may be held out.
+struct Episode {
+    obs: Vec<[f32; OBS_DIM]>,
+    act: Vec<[f32; ACT_DIM]>,
+    policy_id: u64,
+    generation: u32,
+    final_bc: [f32; 2],
+}
+
+/// A held-out episode with the weights of the policy that produced it.
+struct HeldOut {
+    episode: Episode,
+    params: Vec<f32>,
+}
+
 /// A policy to improve and where it came from.
 struct Candidate {
     source: String,
@@ -142,6 +180,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         (None, Some(spec)) => [spec.goal[0] as f32, spec.goal[1] as f32],
         (None, None) => return Err(bad_input(format!("{} does not say which maze it is: give the goal with --goal X,Y", cli.recording.display()))),
     };
+    if cli.policies == 0 && cli.held_out == 0 {
+        return Err(bad_input("--policies 0 leaves nothing to do without --held-out N"));
+    }
     let steps = cli.steps.unwrap_or(config.steps_per_improvement);
     let device = TorchSettings { device: cli.device, threads: cli.threads }.apply()?;
     let mut ddpg = Ddpg::new(config, device, cli.seed)?;
@@ -151,23 +192,58 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let start = Instant::now();
     let mut episodes = 0usize;
     let mut last_population = None;
+    // The newest population episodes whose policies the recording holds; one pushed out
+    // goes to the replay. An episode waits in `awaiting` for its generation's population,
+    // which is recorded after the generation's episodes.
+    let mut held_out: VecDeque<HeldOut> = VecDeque::with_capacity(cli.held_out + 1);
+    let mut awaiting: Vec<Episode> = Vec::new();
     for entry in rec.entries() {
         match entry.or_bad_input()? {
-            Entry::Slab(s) if cli.max_episodes.is_none_or(|m| episodes < m) => {
+            Entry::Slab(s) if cli.max_episodes.is_none_or(|m| episodes + held_out.len() + awaiting.len() < m) => {
                 let kind = JobKind::from_u32(s.slab.header.job_kind);
                 if !matches!(kind, Some(JobKind::Population | JobKind::Improved | JobKind::Replayed)) {
                     continue;
                 }
                 let steps = s.slab.transitions().min(EPISODE_STEPS);
-                ddpg.push_episode(&s.slab.obs[..=steps], &s.slab.act[..steps])?;
-                episodes += 1;
+                let (obs, act) = (&s.slab.obs[..=steps], &s.slab.act[..steps]);
+                if cli.held_out == 0 || kind != Some(JobKind::Population) {
+                    ddpg.push_episode(obs, act)?;
+                    episodes += 1;
+                    continue;
+                }
+                let h = &s.slab.header;
+                awaiting.push(Episode { obs: obs.to_vec(), act: act.to_vec(), policy_id: h.policy_id, generation: h.generation, final_bc: h.final_bc });
             }
-            Entry::Population(p) => last_population = Some(p),
+            Entry::Population(p) => {
+                for episode in std::mem::take(&mut awaiting) {
+                    if episode.generation > p.generation {
+                        awaiting.push(episode);
+                        continue;
+                    }
+                    let params = p.members.iter().find(|m| episode.generation == p.generation && m.policy_id == episode.policy_id);
+                    let into_replay = match params {
+                        Some(m) => {
+                            held_out.push_back(HeldOut { episode, params: m.params.to_vec() });
+                            (held_out.len() > cli.held_out).then(|| held_out.pop_front().expect("more than N held").episode)
+                        }
+                        None => Some(episode),
+                    };
+                    if let Some(e) = into_replay {
+                        ddpg.push_episode(&e.obs, &e.act)?;
+                        episodes += 1;
+                    }
+                }
+                last_population = Some(p);
+            }
             _ => {}
         }
     }
-    if episodes == 0 {
-        return Err(bad_input(format!("{} holds no episode to learn from (population, improved or replayed slabs)", cli.recording.display())));
+    if !awaiting.is_empty() {
+        tracing::info!("learn-offline: {} population episodes of a generation with no recorded population (a run stopped within it?) go to the replay, not held out", awaiting.len());
+    }
+    for e in awaiting {
+        ddpg.push_episode(&e.obs, &e.act)?;
+        episodes += 1;
     }
     println!(
         "{}",
@@ -176,13 +252,21 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "recording": cli.recording.display().to_string(),
             "run_id": info.as_ref().map(|i| i.run_id.clone()),
             "episodes": episodes,
+            "held_out": held_out.len(),
             "transitions": ddpg.replay().len(),
             "device": device::device_name(device),
             "seconds": start.elapsed().as_secs_f64(),
         })
     );
 
-    let candidates = candidates(cli, last_population);
+    if cli.warmup_steps > 0 {
+        // The first candidate trains the critic, then is dropped: the improvements start
+        // from a critic as trained as a live run's after that many updates.
+        let warmup = candidates(cli, last_population.as_ref(), 1).remove(0);
+        let (_, stats) = ddpg.improve(&warmup.params, goal, cli.warmup_steps)?;
+        println!("{}", json!({ "event": "warmup", "source": warmup.source, "goal": goal, "stats": stats }));
+    }
+    let candidates = candidates(cli, last_population.as_ref(), cli.policies);
     if let Some(dir) = &cli.save {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -214,17 +298,73 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             })
         );
     }
-    println!("{}", json!({ "event": "done", "improved": candidates.len(), "seconds": start.elapsed().as_secs_f64() }));
+    let checked = value_check(&mut ddpg, cli, &held_out, goal)?;
+    println!("{}", json!({ "event": "done", "improved": candidates.len(), "value_checked": checked, "seconds": start.elapsed().as_secs_f64() }));
     Ok(())
 }
 
-/// The recording's last population (its first --policies members), else random policies.
-fn candidates(cli: &Cli, population: Option<shared::recording::RecordedPopulation>) -> Vec<Candidate> {
+/// The value check of the held-out episodes (docs/reference.md#value-check): each from the
+/// critic the improvements left, fitted to its own policy; one "value_check" line per
+/// episode and report point, then one "value_check_mean" per point. Returns how many
+/// episodes were checked.
+fn value_check(ddpg: &mut Ddpg, cli: &Cli, held_out: &VecDeque<HeldOut>, goal: [f32; 2]) -> anyhow::Result<usize> {
+    let points = value_check::report_points(cli.fit_steps.unwrap_or(DEFAULT_FIT_STEPS));
+    let start = ddpg.state()?;
+    let mut fits: Vec<Vec<ValueFit>> = vec![Vec::new(); points.len()];
+    for (i, HeldOut { episode: h, params }) in held_out.iter().enumerate() {
+        ddpg.restore(&start)?;
+        ddpg.reseed_sampling(cli.seed ^ i as u64);
+        let returns = value_check::discounted_returns(ddpg.config(), &h.obs, goal);
+        let mut done = 0;
+        for (&updates, fits) in points.iter().zip(&mut fits) {
+            let t = Instant::now();
+            let stats = ddpg.evaluate_policy(params, goal, updates - done)?;
+            done = updates;
+            let fit = value_check::value_fit(&ddpg.q_values(&h.obs, &h.act, goal)?, &returns);
+            fits.push(fit);
+            println!(
+                "{}",
+                json!({
+                    "event": "value_check",
+                    "index": i,
+                    "policy_id": h.policy_id,
+                    "generation": h.generation,
+                    "final_bc": h.final_bc,
+                    "goal": goal,
+                    "updates": updates,
+                    "critic_loss": stats.critic_loss,
+                    "fit": fit,
+                    "seconds": t.elapsed().as_secs_f64(),
+                })
+            );
+        }
+    }
+    for (&updates, fits) in points.iter().zip(&fits).filter(|(_, f)| !f.is_empty()) {
+        let mean = |field: fn(&ValueFit) -> f64| fits.iter().map(field).sum::<f64>() / fits.len() as f64;
+        println!(
+            "{}",
+            json!({
+                "event": "value_check_mean",
+                "updates": updates,
+                "episodes": fits.len(),
+                "mean_q": mean(|f| f.mean_q),
+                "mean_return": mean(|f| f.mean_return),
+                "bias": mean(|f| f.bias),
+                "rmse": mean(|f| f.rmse),
+                "correlation": mean(|f| f.correlation),
+            })
+        );
+    }
+    Ok(fits[0].len())
+}
+
+/// The recording's last population (its first `count` members), else random policies.
+fn candidates(cli: &Cli, population: Option<&shared::recording::RecordedPopulation>, count: usize) -> Vec<Candidate> {
     match population {
         Some(p) if !p.members.is_empty() => p
             .members
             .iter()
-            .take(cli.policies)
+            .take(count)
             .enumerate()
             .map(|(i, m)| Candidate {
                 source: format!("population of generation {}, member {i}", p.generation),
@@ -234,7 +374,7 @@ fn candidates(cli: &Cli, population: Option<shared::recording::RecordedPopulatio
             .collect(),
         _ => {
             let mut rng = ChaCha8Rng::seed_from_u64(cli.seed ^ 0x5eed);
-            (0..cli.policies)
+            (0..count)
                 .map(|i| Candidate { source: format!("random policy {i} (the recording has no populations)"), policy_id: None, params: Policy::random(&mut rng).params().to_vec() })
                 .collect()
         }
