@@ -44,7 +44,8 @@ modes:
                          --set ddpg.KEY=VALUE (repeatable); --held-out N
                          [--fit-steps S] checks the critic's Q against the returns
                          of the last N population episodes, kept out of the replay;
-                         --warmup-steps W trains the critic W updates first
+                         --warmup-steps W trains the critic W updates first;
+                         --own-states trains each actor at its own episode's states
                          (see target/release/learn-offline --help)
   --republish --run-dir DIR [--pace recorded|max]
                          publish the recorded episodes into the live run of DIR (a run

@@ -559,6 +559,30 @@ fn learn_offline_checks_the_critic_on_held_out_episodes() {
     }
 }
 
+/// learn-offline --own-states trains each actor at its own recorded episode's states:
+/// the same improvements end elsewhere than at the replay's batches, and again the same.
+#[test]
+fn learn_offline_trains_actors_at_their_own_states() {
+    let f = fixture();
+    let improve = |own: bool| {
+        let mut cmd = Command::new(bin("learn-offline"));
+        cmd.arg(&f.recording).args(["--policies", "2", "--steps", "3", "--device", "cpu"]);
+        if own {
+            cmd.arg("--own-states");
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let improved: Vec<Value> = lines.into_iter().filter(|l| l["event"] == "improve").collect();
+        assert_eq!(improved.len(), 2, "{improved:?}");
+        assert!(improved.iter().all(|l| l["actor_loss"].as_f64().is_some_and(f64::is_finite)), "{improved:?}");
+        improved.iter().map(|l| l["param_change_l2"].as_f64().unwrap()).collect::<Vec<_>>()
+    };
+    let own = improve(true);
+    assert_eq!(own, improve(true), "the same improvements twice moved the policies differently");
+    assert_ne!(own, improve(false), "--own-states trained the actors as the replay's batches do");
+}
+
 #[test]
 fn a_killed_recorder_leaves_a_recoverable_file() {
     let _serial = serial();

@@ -14,7 +14,7 @@
 use anyhow::{ensure, Context};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::env::{ACT_DIM, OBS_DIM};
+use shared::env::{ACTION_BOUND, ACT_DIM, OBS_DIM};
 use shared::policy::PARAM_COUNT;
 use tch::{Device, Kind, Reduction, Tensor};
 
@@ -46,11 +46,21 @@ fn rewards(rule: RewardBonus, job_bonus: f64, next_obs: &Tensor, goals: &Tensor,
     }
 }
 
+/// Which states the actor's half of each update ascends Q at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ActorStates<'a> {
+    /// The critic's batch, drawn from the whole replay (DDPG, both sources).
+    Replay,
+    /// The improved policy's own episode: `batch_size` of these states each update,
+    /// drawn uniformly from `seed`, so the actor changes what it does where it goes.
+    Own { states: &'a [[f32; OBS_DIM]], seed: u64 },
+}
+
 /// What a run of updates trains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Moves {
-    /// DDPG: the critic, then the actor on the same batch.
-    CriticAndActor,
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Moves<'a> {
+    /// DDPG: the critic, then the actor at these states.
+    CriticAndActor(ActorStates<'a>),
     /// Policy evaluation: the actor (and so the target actor) is held.
     CriticOnly,
 }
@@ -85,6 +95,8 @@ pub struct Ddpg {
     device: Device,
     actor: TchActor,
     target_actor: TchActor,
+    /// The policy an improvement started from (TD3+BC's behaviour, `actor_anchor`).
+    anchor: TchActor,
     critic: Critic,
     target_critic: Critic,
     actor_opt: Adam,
@@ -115,6 +127,8 @@ impl Ddpg {
         let actor = TchActor::new(device);
         let mut target_actor = TchActor::new(device);
         target_actor.freeze();
+        let mut anchor = TchActor::new(device);
+        anchor.freeze();
         let critic = Critic::new(device, critic_rng);
         let mut target_critic = critic.duplicate();
         target_critic.freeze();
@@ -122,7 +136,7 @@ impl Ddpg {
         let critic_opt = Adam::new(critic.params(), AdamConfig::with_lr(config.critic_lr));
         let replay = ReplayBuffer::from_config(&config, replay_seed.unwrap_or_else(|| critic_rng.gen()));
         let batch = Batch::new(config.batch_size, device);
-        Ok(Ddpg { config, device, actor, target_actor, critic, target_critic, actor_opt, critic_opt, replay, batch })
+        Ok(Ddpg { config, device, actor, target_actor, anchor, critic, target_critic, actor_opt, critic_opt, replay, batch })
     }
 
     /// Seeds the replay's minibatch sampling afresh (a learn job seeds it from its
@@ -206,17 +220,22 @@ impl Ddpg {
     /// Algorithm 1 lines 15-24: copy `policy` into the actor and the target
     /// actor, run `steps` updates towards `goal`, return the actor's weights.
     pub fn improve(&mut self, policy: &[f32], goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<(Vec<f32>, ImproveStats)> {
+        self.improve_at(policy, goal, steps, ActorStates::Replay)
+    }
+
+    /// [`Ddpg::improve`] with the actor trained at `actor_states`.
+    pub fn improve_at(&mut self, policy: &[f32], goal: [f32; GOAL_DIM], steps: usize, actor_states: ActorStates) -> anyhow::Result<(Vec<f32>, ImproveStats)> {
         self.copy_in(policy, goal)?;
         if self.config.reset_actor_optimizer {
             self.actor_opt.reset();
         }
-        let stats = self.train(goal, steps)?;
+        let stats = self.updates(goal, steps, Moves::CriticAndActor(actor_states))?;
         Ok((self.actor.to_flat()?, stats))
     }
 
     /// `steps` updates of the current actor towards `goal` (no copy in or out).
     pub fn train(&mut self, goal: [f32; GOAL_DIM], steps: usize) -> anyhow::Result<ImproveStats> {
-        self.updates(goal, steps, Moves::CriticAndActor)
+        self.updates(goal, steps, Moves::CriticAndActor(ActorStates::Replay))
     }
 
     /// Fitted Q evaluation (docs/reference.md#value-check): `policy` copied into the actor
@@ -233,6 +252,7 @@ impl Ddpg {
         ensure!(goal.iter().all(|v| v.is_finite()), "goal must be finite, got {goal:?}");
         self.actor.load_flat(policy)?;
         params::hard_copy(self.target_actor.params(), self.actor.params());
+        params::hard_copy(self.anchor.params(), self.actor.params());
         Ok(())
     }
 
@@ -265,6 +285,15 @@ impl Ddpg {
         // per-update tensors alive (keeping them cost ~10% at batch 256 on CPU).
         let zero = || Tensor::zeros([], (Kind::Float, self.device));
         let (mut critic_sum, mut actor_sum, mut q_sum) = (zero(), zero(), zero());
+        let mut own_states = match moves {
+            Moves::CriticAndActor(ActorStates::Own { states, seed }) => {
+                ensure!(!states.is_empty(), "no states of the policy's own to train the actor at");
+                let all = Tensor::from_slice(states.as_flattened()).view([states.len() as i64, OBS_DIM as i64]).to_device(self.device);
+                Some((all, ChaCha8Rng::seed_from_u64(seed), states.len()))
+            }
+            _ => None,
+        };
+        let batch_size = self.config.batch_size;
         for _ in 0..steps {
             let critic_goals = if hindsight > 0.0 {
                 self.replay.sample_relabelled_into(&mut self.batch, job_goal, hindsight);
@@ -274,7 +303,18 @@ impl Ddpg {
                 CriticGoals::Job
             };
             let (critic_loss, q) = self.critic_update(&goal, bonus, critic_goals);
-            let actor_loss = (moves == Moves::CriticAndActor).then(|| self.actor_update(&goal));
+            let actor_loss = match (moves, &mut own_states) {
+                (Moves::CriticOnly, _) => None,
+                (_, Some((all, rng, n))) => {
+                    let rows: Vec<i64> = (0..batch_size).map(|_| rng.gen_range(0..*n) as i64).collect();
+                    let states = all.index_select(0, &Tensor::from_slice(&rows).to_device(self.device));
+                    Some(self.actor_update(&goal, &states))
+                }
+                (_, None) => {
+                    let states = self.batch.obs().shallow_clone();
+                    Some(self.actor_update(&goal, &states))
+                }
+            };
             tch::no_grad(|| {
                 critic_sum += critic_loss;
                 if let Some(loss) = actor_loss {
@@ -284,7 +324,7 @@ impl Ddpg {
             });
         }
         let mean = |sum: Tensor| if steps == 0 { f64::NAN } else { sum.double_value(&[]) / steps as f64 };
-        let actor_loss = if moves == Moves::CriticAndActor { mean(actor_sum) } else { f64::NAN };
+        let actor_loss = if moves == Moves::CriticOnly { f64::NAN } else { mean(actor_sum) };
         let (critic_loss, mean_q) = (mean(critic_sum), mean(q_sum));
         Ok(ImproveStats { critic_loss, actor_loss, mean_q, updates: steps, seconds: start.elapsed().as_secs_f64() })
     }
@@ -325,12 +365,23 @@ impl Ddpg {
         (critic_loss.detach(), q.detach())
     }
 
-    /// The actor's half, on the same batch: maximise Q(s, pi(s), g) at the job's goal (the
-    /// actor is not goal-conditioned), gradients only for the actor's tensors; returns
-    /// the detached actor loss.
-    fn actor_update(&mut self, goal: &Tensor) -> Tensor {
-        let s = self.batch.obs();
-        let actor_loss = -self.critic.forward(s, &self.actor.forward(s), goal).mean(Kind::Float);
+    /// The actor's half, at `states` (the critic's batch, or the policy's own): maximise
+    /// Q(s, pi(s), g) at the job's goal (the actor is not goal-conditioned), gradients
+    /// only for the actor's tensors; returns the detached actor loss.
+    /// With `actor_anchor` alpha > 0, TD3+BC's loss, the copied-in policy's actions as the
+    /// behaviour and Q scaled by its batch mean |Q| (detached).
+    fn actor_update(&mut self, goal: &Tensor, states: &Tensor) -> Tensor {
+        let pi = self.actor.forward(states);
+        let q = self.critic.forward(states, &pi, goal);
+        let alpha = self.config.actor_anchor;
+        let actor_loss = if alpha > 0.0 {
+            let scale = q.detach().abs().mean(Kind::Float).clamp_min(f64::from(f32::EPSILON));
+            let behaviour = tch::no_grad(|| self.anchor.forward(states));
+            let gap = ((&pi - behaviour) / f64::from(ACTION_BOUND)).square().mean(Kind::Float);
+            -(q.mean(Kind::Float) * alpha) / scale + gap
+        } else {
+            -q.mean(Kind::Float)
+        };
         self.actor_opt.backward_step(&actor_loss);
         params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
         actor_loss.detach()
@@ -533,6 +584,64 @@ mod tests {
             act.push(a);
         }
         (obs, act)
+    }
+
+    /// Trained at the states of its own episode only, the actor still learns to head for
+    /// the goal from where that episode went, and two learners given the same states and
+    /// seed agree to the bit while another seed draws other rows.
+    #[test]
+    fn an_actor_trained_at_its_own_states_heads_for_the_goal_from_them() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let initial = small_random_policy(&mut rng);
+        let goal = [6.0, -3.0];
+        let (obs, _) = policy_episode(&initial, [0.5, 0.5], &mut rng);
+        let states = &obs[..EPISODE_LEN];
+        let improve = |seed: u64| {
+            let mut ddpg = point_mass_learner(test_config(), 1);
+            let mut policy = initial.clone();
+            for round in 0..ROUNDS {
+                let own = ActorStates::Own { states, seed: seed + round as u64 };
+                let (next, stats) = ddpg.improve_at(&policy, goal, ddpg.config().steps_per_improvement, own).unwrap();
+                assert!(stats.actor_loss.is_finite(), "{stats:?}");
+                policy = next;
+            }
+            policy
+        };
+        let trained = improve(5);
+        assert_eq!(trained, improve(5), "the same states and seed gave other weights");
+        assert_ne!(trained, improve(6), "another seed drew the same rows");
+        assert_rollouts_nearer(&initial, &trained, &states[..1], goal);
+    }
+
+    /// With TD3+BC's anchor the improved actor keeps nearer the actions of the policy it
+    /// started from than plain DDPG's does, after the same updates from the same critic.
+    #[test]
+    fn the_actor_anchor_keeps_the_improved_policy_near_its_start() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let initial = small_random_policy(&mut rng);
+        let states: Vec<[f32; OBS_DIM]> = (0..100)
+            .map(|_| {
+                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
+                point_obs(&mut rng, xy)
+            })
+            .collect();
+        let action_gap = |alpha: f64| {
+            let mut ddpg = point_mass_learner(DdpgConfig { actor_anchor: alpha, ..test_config() }, 4);
+            let (improved, stats) = ddpg.improve(&initial, [6.0, -3.0], 400).unwrap();
+            assert!(stats.actor_loss.is_finite(), "alpha {alpha}: {stats:?}");
+            let (start, end) = (Policy::from_params(initial.clone()).unwrap(), Policy::from_params(improved).unwrap());
+            let mut gap = 0.0;
+            for s in &states {
+                let (mut a, mut b) = ([0.0; ACT_DIM], [0.0; ACT_DIM]);
+                start.act(s, &mut a);
+                end.act(s, &mut b);
+                gap += a.iter().zip(&b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>();
+            }
+            (gap / states.len() as f64).sqrt()
+        };
+        let (plain, anchored) = (action_gap(0.0), action_gap(0.1));
+        eprintln!("actions moved {plain:.3} (plain) and {anchored:.3} (anchored)");
+        assert!(anchored < 0.5 * plain, "anchored {anchored} against plain {plain}");
     }
 
     /// Fitted to a policy that never wrote the replay, the critic's Q of that policy's own

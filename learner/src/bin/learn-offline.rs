@@ -16,7 +16,7 @@
 //! Exit codes: 2 for bad input (flags, a recording that is missing, damaged or holds
 //! nothing to learn from), 1 for a failure while running (torch, writing --save).
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -25,6 +25,7 @@ use anyhow::Context;
 use clap::Parser;
 use learner::device::{self, DeviceChoice, TorchSettings, DEFAULT_THREADS};
 use learner::value_check::{self, ValueFit};
+use learner::ddpg::ActorStates;
 use learner::Ddpg;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -62,6 +63,10 @@ struct Cli {
     /// DDPG updates per policy (default: the config's steps_per_improvement, M = 100).
     #[arg(long, value_parser = shared::cli::count)]
     steps: Option<usize>,
+    /// Train each improved policy's actor at the states of its own recorded episode
+    /// (its generation's), not at the critic's batch from the whole replay.
+    #[arg(long)]
+    own_states: bool,
     /// Use this preset's DDPG settings instead of the recording's config.toml.
     #[arg(long)]
     preset: Option<Preset>,
@@ -197,6 +202,8 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     // which is recorded after the generation's episodes.
     let mut held_out: VecDeque<HeldOut> = VecDeque::with_capacity(cli.held_out + 1);
     let mut awaiting: Vec<Episode> = Vec::new();
+    // The last two generations' population episodes' states by policy id, for --own-states.
+    let mut own_states: BTreeMap<u32, HashMap<u64, Vec<[f32; OBS_DIM]>>> = BTreeMap::new();
     for entry in rec.entries() {
         match entry.or_bad_input()? {
             Entry::Slab(s) if cli.max_episodes.is_none_or(|m| episodes + held_out.len() + awaiting.len() < m) => {
@@ -206,6 +213,13 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 }
                 let steps = s.slab.transitions().min(EPISODE_STEPS);
                 let (obs, act) = (&s.slab.obs[..=steps], &s.slab.act[..steps]);
+                if cli.own_states && kind == Some(JobKind::Population) {
+                    let h = &s.slab.header;
+                    own_states.entry(h.generation).or_default().insert(h.policy_id, obs[..steps].to_vec());
+                    while own_states.len() > 2 {
+                        own_states.pop_first();
+                    }
+                }
                 if cli.held_out == 0 || kind != Some(JobKind::Population) {
                     ddpg.push_episode(obs, act)?;
                     episodes += 1;
@@ -272,7 +286,16 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     }
     for (i, c) in candidates.iter().enumerate() {
         let t = Instant::now();
-        let (improved, stats) = ddpg.improve(&c.params, goal, steps)?;
+        let actor_states = match (cli.own_states, c.policy_id) {
+            (false, _) => ActorStates::Replay,
+            (true, id) => {
+                let generation = last_population.as_ref().map(|p| p.generation);
+                let states = generation.zip(id).and_then(|(g, id)| own_states.get(&g)?.get(&id));
+                let states = states.ok_or_else(|| bad_input(format!("--own-states: the recording holds no episode of {}", c.source)))?;
+                ActorStates::Own { states, seed: cli.seed ^ i as u64 }
+            }
+        };
+        let (improved, stats) = ddpg.improve_at(&c.params, goal, steps, actor_states)?;
         let change = c.params.iter().zip(&improved).map(|(a, b)| (a - b) as f64 * (a - b) as f64).sum::<f64>().sqrt();
         let saved = match &cli.save {
             Some(dir) => Some(save(dir, i, improved)?),

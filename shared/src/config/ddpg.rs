@@ -84,6 +84,12 @@ pub struct DdpgConfig {
     /// Q(s, pi(s), g) at the job's goal: it is not goal-conditioned.
     #[serde(default)]
     pub hindsight: f64,
+    /// TD3+BC's alpha (Fujimoto & Gu 2021) with the copied-in policy as the behaviour:
+    /// the actor minimises -alpha Q / mean|Q| + mean(((pi(s) - pi_0(s)) / 30)^2), so
+    /// it keeps to what the policy it started from did while Q nudges it. 0 (plain
+    /// DDPG) in every preset (absent from older run directories).
+    #[serde(default)]
+    pub actor_anchor: f64,
 }
 
 /// Both presets share these (docs/reference.md#presets: gamma 0.99 in both; M = 100, the
@@ -133,6 +139,7 @@ impl DdpgConfig {
             replay_kind: ReplayKind::KeepAll,
             reset_actor_optimizer: true,
             hindsight: 0.0,
+            actor_anchor: 0.0,
         }
     }
 
@@ -155,6 +162,7 @@ impl DdpgConfig {
             replay_kind: ReplayKind::Fifo,
             reset_actor_optimizer: false,
             hindsight: 0.0,
+            actor_anchor: 0.0,
         }
     }
 
@@ -192,6 +200,9 @@ pub const MAX_REPLAY: u64 = 20_000_000;
 /// The largest |b| and target clip: f32 fields, kept far from f32's range (a
 /// clip of 1e39 would be inf) and from Q values the critic can fit.
 pub const MAX_REWARD_SCALE: f64 = 1e6;
+/// The largest actor anchor alpha: TD3+BC uses 2.5; at 1e3 the anchor weighs a
+/// thousandth of the Q term, and more would be plain DDPG in all but name.
+pub const MAX_ACTOR_ANCHOR: f64 = 1e3;
 
 impl Section for DdpgConfig {
     fn fields(&self) -> Vec<Field> {
@@ -213,6 +224,7 @@ impl Section for DdpgConfig {
             Field::maybe("ddpg.target_action_clip", self.target_action_clip, Valid::above(0.0, MAX_REWARD_SCALE)),
             Field::new("ddpg.replay_capacity", self.replay_capacity, Valid::whole(1, MAX_REPLAY)),
             Field::new("ddpg.hindsight", self.hindsight, Valid::PROBABILITY),
+            Field::new("ddpg.actor_anchor", self.actor_anchor, Valid::real(0.0, MAX_ACTOR_ANCHOR)),
         ]
     }
 }
