@@ -22,7 +22,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
 use shared::config::DdpgConfig;
-use crate::critic::{Critic, GOAL_DIM};
+use crate::critic::{self, Critic, GOAL_DIM};
 use crate::ddpg::Ddpg;
 use crate::device::device_name;
 use crate::params;
@@ -181,7 +181,7 @@ impl BareLoop {
             a: Tensor::randn([b, ACT_DIM as i64], opts) * f64::from(ACTION_BOUND),
             s2: Tensor::randn([b, OBS_DIM as i64], opts) * f64::from(OBS_SCALE),
             last: Tensor::zeros([b, 1], opts),
-            goal: Tensor::from_slice(&goal).to_device(device).view([1, GOAL_DIM as i64]).expand([b, GOAL_DIM as i64], false),
+            goal: critic::goal_rows(goal, config.batch_size, device),
             bonus: f64::from(config.reward_bonus.value(goal)),
             config: config.clone(),
             device,

@@ -19,6 +19,11 @@ pub const CRITIC_INPUT: usize = OBS_DIM + ACT_DIM + GOAL_DIM;
 /// (inputs, outputs) of each dense layer, in parameter order.
 pub const CRITIC_LAYERS: [(usize, usize); 3] = [(CRITIC_INPUT, CRITIC_HIDDEN), (CRITIC_HIDDEN, CRITIC_HIDDEN), (CRITIC_HIDDEN, 1)];
 
+/// One goal as the critic's goal input for `rows` rows [rows, 2]: expand is a view, no copy.
+pub fn goal_rows(goal: [f32; GOAL_DIM], rows: usize, device: Device) -> Tensor {
+    Tensor::from_slice(&goal).to_device(device).view([1, GOAL_DIM as i64]).expand([rows as i64, GOAL_DIM as i64], false)
+}
+
 pub struct Critic {
     vs: nn::VarStore,
     /// W1, b1, W2, b2, W3, b3; each W is [inputs x outputs] (y = x W + b).

@@ -21,7 +21,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 use crate::actor::TchActor;
 use crate::adam::{self, Adam, AdamConfig, AdamState};
 use shared::config::{DdpgConfig, RewardBonus};
-use crate::critic::{Critic, GOAL_DIM};
+use crate::critic::{self, Critic, GOAL_DIM};
 use crate::params;
 use crate::replay::{Batch, ReplayBuffer};
 
@@ -44,6 +44,16 @@ fn rewards(rule: RewardBonus, job_bonus: f64, next_obs: &Tensor, goals: &Tensor,
         // The same b for every row: a constant, or the job goal's distance.
         _ => job_bonus - distance,
     }
+}
+
+/// The reward of each of an episode's transitions at `goal` (obs has one row more than it
+/// has transitions), by [`rewards`] as a learn job towards `goal` trains the critic on them.
+pub fn episode_rewards(config: &DdpgConfig, obs: &[[f32; OBS_DIM]], goal: [f32; GOAL_DIM]) -> Vec<f64> {
+    let rows = obs.len().saturating_sub(1);
+    let next_obs = Tensor::from_slice(obs[1..].as_flattened()).view([rows as i64, OBS_DIM as i64]);
+    let bonus = f64::from(config.reward_bonus.value(goal));
+    let r = rewards(config.reward_bonus, bonus, &next_obs, &critic::goal_rows(goal, rows, Device::Cpu), CriticGoals::Job);
+    Vec::<f32>::try_from(r.reshape([-1])).expect("a CPU f32 tensor").into_iter().map(f64::from).collect()
 }
 
 /// Which states the actor's half of each update ascends Q at.
@@ -264,8 +274,7 @@ impl Ddpg {
         let to_tensor = |flat: &[f32], width: usize| Tensor::from_slice(flat).view([rows, width as i64]).to_device(self.device);
         let s = to_tensor(obs[..act.len()].as_flattened(), OBS_DIM);
         let a = to_tensor(act.as_flattened(), ACT_DIM);
-        let g = Tensor::from_slice(&goal).to_device(self.device).view([1, GOAL_DIM as i64]).expand([rows, GOAL_DIM as i64], false);
-        let q = tch::no_grad(|| self.critic.forward(&s, &a, &g));
+        let q = tch::no_grad(|| self.critic.forward(&s, &a, &critic::goal_rows(goal, act.len(), self.device)));
         Ok(Vec::<f32>::try_from(q.reshape([-1]).to_device(Device::Cpu))?)
     }
 
@@ -275,11 +284,7 @@ impl Ddpg {
         let bonus = f64::from(self.config.reward_bonus.value(goal));
         let hindsight = self.config.hindsight;
         let job_goal = goal;
-        // One goal row, broadcast to the batch: expand is a view, no copy.
-        let goal = Tensor::from_slice(&goal)
-            .to_device(self.device)
-            .view([1, GOAL_DIM as i64])
-            .expand([self.config.batch_size as i64, GOAL_DIM as i64], false);
+        let goal = critic::goal_rows(goal, self.config.batch_size, self.device);
         // Sums stay on the device until the end: reading a loss per update
         // would sync the device every update. Summing in place also keeps no
         // per-update tensors alive (keeping them cost ~10% at batch 256 on CPU).

@@ -20,18 +20,22 @@ use crate::critic::GOAL_DIM;
 /// return past the last step is taken as an ant resting where the episode left it:
 /// r_{T-1} / (1 - gamma) from the last transition on, exact for an ant that stops there.
 pub fn discounted_returns(config: &DdpgConfig, obs: &[[f32; OBS_DIM]], goal: [f32; GOAL_DIM]) -> Vec<f64> {
-    let bonus = f64::from(config.reward_bonus.value(goal));
-    let rewards: Vec<f64> = obs[1..].iter().map(|s| bonus - f64::from((s[0] - goal[0]).hypot(s[1] - goal[1]))).collect();
-    let mut returns = vec![0.0; rewards.len()];
+    let rewards = crate::ddpg::episode_rewards(config, obs, goal);
+    // The return after the last transition: none, or the resting tail, so that
+    // G_{T-1} = r_{T-1} + gamma r_{T-1} / (1 - gamma) = r_{T-1} / (1 - gamma).
     let mut next = match rewards.last() {
         Some(&last) if !config.terminal_at_episode_end => last / (1.0 - config.gamma),
         _ => 0.0,
     };
-    for (t, r) in rewards.iter().enumerate().rev() {
-        // The last transition's own reward is already inside the resting tail.
-        next = if t + 1 == rewards.len() && !config.terminal_at_episode_end { next } else { r + config.gamma * next };
-        returns[t] = next;
-    }
+    let mut returns: Vec<f64> = rewards
+        .iter()
+        .rev()
+        .map(|r| {
+            next = r + config.gamma * next;
+            next
+        })
+        .collect();
+    returns.reverse();
     returns
 }
 

@@ -213,8 +213,8 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 }
                 let steps = s.slab.transitions().min(EPISODE_STEPS);
                 let (obs, act) = (&s.slab.obs[..=steps], &s.slab.act[..steps]);
+                let h = &s.slab.header;
                 if cli.own_states && kind == Some(JobKind::Population) {
-                    let h = &s.slab.header;
                     own_states.entry(h.generation).or_default().insert(h.policy_id, obs[..steps].to_vec());
                     while own_states.len() > 2 {
                         own_states.pop_first();
@@ -225,7 +225,6 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                     episodes += 1;
                     continue;
                 }
-                let h = &s.slab.header;
                 awaiting.push(Episode { obs: obs.to_vec(), act: act.to_vec(), policy_id: h.policy_id, generation: h.generation, final_bc: h.final_bc });
             }
             Entry::Population(p) => {
