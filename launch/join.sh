@@ -9,13 +9,15 @@ bin="$root/target/release"
 
 usage() {
   cat <<'USAGE'
-usage: launch/join.sh ENDPOINT [--sims N] [--learners N] [--token FILE] [--dir DIR]
+usage: launch/join.sh ENDPOINT [--sims N] [--learners N] [--token FILE] [--tls-ca FILE] [--dir DIR]
 
 ENDPOINT        the run's, as launch/run.sh --listen printed it (e.g. tcp/10.0.0.5:7447)
 --sims N        simulator processes here (default: the number of cores)
 --learners N    learner processes here (default 0)
 --token FILE    the run's join token, a copy of RUN_DIR/join-token, mode 600
                 (default: ./join-token)
+--tls-ca FILE   with a tls/ ENDPOINT: the CA certificate (PEM) the run's certificate
+                must be signed by
 --dir DIR       this machine's directory of the run: its config, logs/ (default:
                 a new directory under /tmp)
 USAGE
@@ -28,12 +30,12 @@ is_count() { [[ "$1" =~ ^[0-9]+$ ]]; }
 case "$1" in -h|--help) usage; exit 0 ;; esac
 endpoint=$1; shift
 [[ "$endpoint" =~ ^(tcp|tls)/[^/]+:[0-9]+$ ]] || die "ENDPOINT must look like tcp/HOST:PORT, got '$endpoint'"
-sims=$(nproc) learners=0 token=join-token dir=
+sims=$(nproc) learners=0 token=join-token dir= tls_ca=()
 while [ $# -gt 0 ]; do
   opt=$1
   case "$opt" in
     -h|--help) usage; exit 0 ;;
-    --sims|--learners|--token|--dir) [ $# -ge 2 ] || die "$opt needs a value"; val=$2; shift 2 ;;
+    --sims|--learners|--token|--tls-ca|--dir) [ $# -ge 2 ] || die "$opt needs a value"; val=$2; shift 2 ;;
     *) die "unknown option '$opt'" ;;
   esac
   case "$opt" in
@@ -41,8 +43,14 @@ while [ $# -gt 0 ]; do
     --learners) is_count "$val" || die "--learners must be a whole number, got '$val'"; learners=$val ;;
     --token) token=$val ;;
     --dir) dir=$val ;;
+    --tls-ca) tls_ca=(--tls-ca "$val") ;;
   esac
 done
+if [[ "$endpoint" == tls/* ]]; then
+  [ ${#tls_ca[@]} = 2 ] || die "a tls/ ENDPOINT needs --tls-ca FILE"
+elif [ ${#tls_ca[@]} != 0 ]; then
+  die "--tls-ca is for a tls/ ENDPOINT"
+fi
 [ $((sims + learners)) -ge 1 ] || die "nothing to join with: --sims and --learners are both 0"
 [ -f "$token" ] || die "no token file '$token' (copy RUN_DIR/join-token from the run's machine, mode 600)"
 [ -n "$dir" ] || dir=$(mktemp -d /tmp/nsrl-join.XXXXXX)
@@ -63,7 +71,7 @@ trap on_signal INT TERM HUP
 # Shared memory left by crashed runs or joins of this machine (no live process) goes first.
 "$bin/evolver" cleanup --stale 2>>"$dir/logs/cleanup.log" || true
 
-"$bin/bridge" join --endpoint "$endpoint" --token "$token" --run-dir "$dir" --sims "$sims" --learners "$learners" \
+"$bin/bridge" join --endpoint "$endpoint" "${tls_ca[@]}" --token "$token" --run-dir "$dir" --sims "$sims" --learners "$learners" \
   >>"$dir/logs/bridge.log" 2>&1 &
 bridge_pid=$!
 pids+=($bridge_pid)

@@ -30,6 +30,9 @@ options:
                      e.g. tcp/0.0.0.0:7447; they present RUN_DIR/join-token. With
                      it, --sims 0 is allowed (every sim remote). Default: off, nothing
                      listens
+  --tls-cert FILE, --tls-key FILE  with --listen tls/HOST:PORT: this machine's
+                     certificate (PEM, naming the host joiners connect to) and its
+                     private key (PEM, mode 600); joiners check it with --tls-ca
   --remote-learners N  with --listen, NS-RL: N more learners join from other machines
                      (launch/join.sh --learners N); the first generation waits for
                      them (up to an hour), so that none misses an episode
@@ -63,14 +66,14 @@ case "$env_name" in
   *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
 esac
 
-algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen= remote_learners=0
+algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen= remote_learners=0 tls=()
 overrides=() room=() sims_given=0 learners_given=0
 while [ $# -gt 0 ]; do
   opt=$1
   case "$opt" in
     -h|--help) usage; exit 0 ;;
     --no-record) record=0; shift; continue ;;
-    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set|--listen|--remote-learners)
+    --algo|--preset|--sims|--learners|--generations|--seed|--run-dir|--set|--listen|--remote-learners|--tls-cert|--tls-key)
       [ $# -ge 2 ] || die "$opt needs a value"
       val=$2; shift 2 ;;
     *) die "unknown option '$opt'" ;;
@@ -88,9 +91,16 @@ while [ $# -gt 0 ]; do
     --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
     --run-dir) run_dir=$val ;;
     --set) overrides+=(--set "$val") ;;
+    --tls-cert|--tls-key) tls+=("$opt" "$val") ;;
   esac
 done
 [ "$sims" != 0 ] || [ -n "$listen" ] || die "--sims must be a whole number >= 1, got '0' (0 only with --listen: every sim joins from another machine)"
+# The bridge checks the files themselves; what the flags need is a usage question.
+if [[ "$listen" == tls/* ]]; then
+  [ ${#tls[@]} = 4 ] && [ "${tls[0]}" != "${tls[2]}" ] || die "--listen $listen needs --tls-cert FILE and --tls-key FILE (once each)"
+elif [ ${#tls[@]} != 0 ]; then
+  die "${tls[0]} is for --listen tls/HOST:PORT"
+fi
 if [ -n "$resume" ]; then
   run_dir=$resume
   algo=$(sed -n 's/^algo = "\(.*\)"$/\1/p' "$run_dir/config.toml" | head -n 1)
@@ -195,7 +205,7 @@ if [ "$record" = 1 ] && [ -x "$bin/recorder" ]; then
 fi
 if [ -n "$listen" ]; then
   # Joiners' sims and learners get ids above this machine's.
-  "$bin/bridge" listen --run-dir "$run_dir" --endpoint "$listen" --first-sim-id "$sims" --first-learner-id "$learners" \
+  "$bin/bridge" listen --run-dir "$run_dir" --endpoint "$listen" "${tls[@]}" --first-sim-id "$sims" --first-learner-id "$learners" \
     >>"$(log_of bridge)" 2>&1 &
   bridge_pid=$!
   pids+=($bridge_pid)

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use crate::common::{bin, launch, stderr, wait_with_timeout};
+use crate::common::{bin, launch, stderr, wait_with_timeout, Start};
 
 struct Row {
     what: &'static str,
@@ -129,7 +129,15 @@ const ROWS: &[Row] = &[
         .creates_nothing_at("{dir}/run"),
     row("run.sh: remote learners beyond the room", "run.sh ant-maze --listen tcp/127.0.0.1:1 --learners 1 --remote-learners 40 --run-dir {dir}/run", 2, "--learners 1 and --remote-learners 40 are more than the run has room for: transport.max_learners = 8")
         .creates_nothing_at("{dir}/run"),
+    row("run.sh: TLS without its key", "run.sh ant-maze --listen tls/127.0.0.1:1 --tls-cert {dir}/c.pem --run-dir {dir}/run", 2, "--listen tls/127.0.0.1:1 needs --tls-cert FILE and --tls-key FILE")
+        .creates_nothing_at("{dir}/run"),
+    row("run.sh: TLS files on TCP", "run.sh ant-maze --listen tcp/127.0.0.1:1 --tls-key {dir}/k.pem --run-dir {dir}/run", 2, "--tls-key is for --listen tls/HOST:PORT")
+        .creates_nothing_at("{dir}/run"),
     // Joining a run of another machine.
+    row("join.sh: TLS without a CA", "join.sh tls/127.0.0.1:1 --sims 1", 2, "a tls/ ENDPOINT needs --tls-ca FILE"),
+    row("bridge: TLS key open to others", "bridge listen --run-dir {dir}/none --endpoint tls/127.0.0.1:1 --tls-cert {dir}/p.f32 --tls-key {dir}/p.f32", 2, "readable by others")
+        .after(short_policy),
+    row("bridge: no CA file", "bridge join --endpoint tls/127.0.0.1:1 --tls-ca {dir}/ca.pem --token {dir}/t --run-dir {dir}/j --sims 1", 2, "cannot read --tls-ca"),
     row("join.sh: bad endpoint", "join.sh localhost --sims 1", 2, "ENDPOINT must look like tcp/HOST:PORT"),
     row("join.sh: no token", "join.sh tcp/127.0.0.1:1 --sims 1 --token {dir}/none", 2, "no token file"),
     row("bridge: nothing to join with", "bridge join --endpoint tcp/127.0.0.1:1 --token {dir}/t --run-dir {dir}/j", 2, "at least one sim or learner"),
@@ -242,7 +250,7 @@ fn run_row(row: &Row) -> Option<String> {
     let script = words[0].ends_with(".sh");
     let mut cmd = if script { launch(&words[0]) } else { Command::new(bin(&words[0])) };
     cmd.args(&words[1..]).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-    let out = wait_with_timeout(cmd.spawn().unwrap(), Duration::from_secs(60));
+    let out = wait_with_timeout(cmd.start(), Duration::from_secs(60));
     let err = stderr(&out);
     let says = row.says.replace("{dir}", dir_text);
     let mut wrong = Vec::new();

@@ -72,8 +72,8 @@ fn token_copy(run: &ShRun, to: &Path) -> PathBuf {
 const NS_RL: &[&str] = &["--algo", "ns-rl", "ga.population=8", "ga.elites=2", "rl.k=3", STEADY_PEER_TIMEOUT, "transport.heartbeat_ms=100", "ddpg.steps_per_improvement=20", "ddpg.batch_size=32"];
 
 /// Runs a joiner to its end, then waits for the listening run: both succeed.
-fn join_until_done(mut joiner: Command, run: std::process::Child, remote: &ShRun) {
-    let joined = wait_with_timeout(joiner.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+fn join_until_done(mut joiner: Command, run: Started, remote: &ShRun) {
+    let joined = wait_with_timeout(joiner.stdout(Stdio::null()).stderr(Stdio::piped()).start(), RUN_TIMEOUT);
     let run = wait_with_timeout(run, Duration::from_secs(30));
     assert!(run.status.success(), "run: {}", remote.log("run.log"));
     assert!(joined.status.success(), "join: {}", stderr(&joined));
@@ -127,15 +127,20 @@ fn ns_rl_reference() -> Reference {
 struct Bridged {
     reference: Reference,
     remote: ShRun,
-    run: std::process::Child,
+    run: Started,
     endpoint: String,
     host: tempfile::TempDir,
     token: PathBuf,
 }
 
 fn bridged(reference: Reference, args: &[&str]) -> Bridged {
+    bridged_at(reference, args, &format!("tcp/127.0.0.1:{}", free_port()))
+}
+
+/// [`bridged`] listening on `endpoint`.
+fn bridged_at(reference: Reference, args: &[&str], endpoint: &str) -> Bridged {
     let remote = ShRun::new();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = endpoint.to_string();
     let args = [args, &["--listen", endpoint.as_str()]].concat();
     let run = remote.spawn(&args, "run.log");
     let host = tempfile::tempdir().unwrap();
@@ -185,6 +190,64 @@ fn remote_sims_give_the_archive_of_local_ones_and_a_wrong_token_is_refused() {
     assert!(left.is_empty(), "{left:?}");
 }
 
+/// A CA and what it signs for the run's host: `ca.pem`, `cert.pem` (naming
+/// `localhost`) and `key.pem` (mode 600) in `dir`.
+struct Pki {
+    ca: PathBuf,
+    cert: PathBuf,
+    key: PathBuf,
+}
+
+fn pki(dir: &Path) -> Pki {
+    std::fs::create_dir_all(dir).unwrap();
+    let ca_key = rcgen::KeyPair::generate().unwrap();
+    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    ca_params.distinguished_name.push(rcgen::DnType::CommonName, "nsrl test CA");
+    let ca = ca_params.self_signed(&ca_key).unwrap();
+    let host_key = rcgen::KeyPair::generate().unwrap();
+    let host = rcgen::CertificateParams::new(vec!["localhost".to_string()]).unwrap().signed_by(&host_key, &ca, &ca_key).unwrap();
+    let pki = Pki { ca: dir.join("ca.pem"), cert: dir.join("cert.pem"), key: dir.join("key.pem") };
+    std::fs::write(&pki.ca, ca.pem()).unwrap();
+    std::fs::write(&pki.cert, host.pem()).unwrap();
+    std::fs::write(&pki.key, host_key.serialize_pem()).unwrap();
+    std::fs::set_permissions(&pki.key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    pki
+}
+
+/// Every sim remote over a TLS link: the archive of a local run, as over TCP; a joiner
+/// that trusts another CA (a man in the middle's view of the run) is refused before it
+/// gives the token, and the run goes on.
+#[test]
+fn remote_sims_over_tls_give_the_archive_of_local_ones_and_another_ca_is_refused() {
+    let _serial = serial();
+    let certs = tempfile::tempdir().unwrap();
+    let run_pki = pki(&certs.path().join("run"));
+    let other_pki = pki(&certs.path().join("other"));
+    let (cert, key) = (run_pki.cert.to_str().unwrap(), run_pki.key.to_str().unwrap());
+    let endpoint = format!("tls/localhost:{}", free_port());
+    let sets = steady();
+    let args = [run_args("0", &sets), vec!["--tls-cert", cert, "--tls-key", key]].concat();
+    let Bridged { reference: local, remote, run, endpoint, host, token } = bridged_at(ns_ga_reference(), &args, &endpoint);
+
+    let mut untrusting = join(&endpoint, &token, &host.path().join("other"), "1");
+    let refused: Output = untrusting.arg("--tls-ca").arg(&other_pki.ca).output().unwrap();
+    assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
+    assert!(stderr(&refused).contains("could not join"), "{}", stderr(&refused));
+    assert!(remote.metrics().is_empty(), "nothing ran without sims");
+
+    let mut joiner = join(&endpoint, &token, host.path(), "2");
+    joiner.arg("--tls-ca").arg(&run_pki.ca);
+    join_until_done(joiner, run, &remote);
+    assert_same_archive(&remote, &local);
+    let m = remote.metrics();
+    assert_eq!(m.len(), 4);
+    assert_eq!(m[3]["episodes"], 4 * 8);
+    assert_eq!(m[3]["lost_slabs"], 0);
+    let bridge_log = read(&remote.path().join("logs/bridge.log"));
+    assert!(bridge_log.contains(&format!("listens on {endpoint}")), "{bridge_log}");
+}
+
 /// The pid of the bridge launch/join.sh started on `host`.
 fn joined_bridge_pid(host: &Path) -> i32 {
     let dir = host.join("run");
@@ -211,7 +274,7 @@ fn a_joined_bridge_killed_mid_run_loses_its_sims_and_nothing_else() {
     // Quick to notice the lost host, slow enough that a busy machine's stall is not one.
     let sets = ["ga.population=8", "ga.elites=2", "transport.peer_timeout_ms=3000", "transport.heartbeat_ms=100"];
     let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(ns_ga_reference(), &run_args("1", &sets));
-    let joined = join(&endpoint, &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let joined = join(&endpoint, &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).start();
     let bridge = joined_bridge_pid(host.path());
     remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| !m.is_empty());
     // SAFETY: kill(2) of the bridge process found above.
@@ -328,7 +391,7 @@ fn a_joined_host_that_loses_the_network_comes_back() {
     let Bridged { reference: undisturbed, remote, run, endpoint, host, token } = bridged(reference(&args), &args);
     let run_port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
     let network = Network::to(run_port);
-    let joined = join(&network.endpoint(), &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let joined = join(&network.endpoint(), &token, host.path(), "1").stdout(Stdio::null()).stderr(Stdio::piped()).start();
     remote.wait_metrics("generation 1", RUN_TIMEOUT, |m| m.len() >= 2 && m.last().unwrap()["sims"] == 2);
 
     network.cut();
@@ -360,8 +423,8 @@ fn a_joined_learner_learns_from_another_joined_hosts_sims() {
     let _serial = serial();
     let Bridged { reference: local, remote, run, endpoint, host, token } = bridged(ns_rl_reference(), &[run_args("0", NS_RL), vec!["--learners", "0", "--remote-learners", "1"]].concat());
     let learner_host = tempfile::tempdir().unwrap();
-    let learner = join_with(&endpoint, &token, learner_host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
-    let sims = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), RUN_TIMEOUT);
+    let learner = join_with(&endpoint, &token, learner_host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).start();
+    let sims = wait_with_timeout(join(&endpoint, &token, host.path(), "2").stdout(Stdio::null()).stderr(Stdio::piped()).start(), RUN_TIMEOUT);
     let run = wait_with_timeout(run, Duration::from_secs(30));
     assert!(run.status.success(), "run: {}", remote.log("run.log"));
     assert!(sims.status.success(), "sims' join: {}", stderr(&sims));
@@ -396,7 +459,7 @@ fn a_learner_joining_a_running_run_from_another_host_warms_up_from_the_recording
     let token = token_copy(&remote, host.path());
     // Late enough that the recorder has ended chunks with the first generations' slabs.
     remote.wait_metrics("generation 2", RUN_TIMEOUT, |m| m.len() >= 3);
-    let joined = join_with(&endpoint, &token, host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let joined = join_with(&endpoint, &token, host.path(), "0", "1").stdout(Stdio::null()).stderr(Stdio::piped()).start();
     let run = wait_with_timeout(run, RUN_TIMEOUT);
     assert!(run.status.success(), "run: {}", remote.log("run.log"));
     let joined = wait_with_timeout(joined, Duration::from_secs(60));

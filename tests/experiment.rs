@@ -5,7 +5,7 @@
 //! before anything starts.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use crate::common::*;
@@ -50,10 +50,10 @@ impl GridDir {
         cmd
     }
 
-    fn spawn(&self, args: &[&str], log: &str) -> Child {
+    fn spawn(&self, args: &[&str], log: &str) -> Started {
         let err = std::fs::File::create(self.tmp.path().join(log)).unwrap();
         let out = std::fs::File::create(self.tmp.path().join(format!("{log}.out"))).unwrap();
-        self.command(args).stdout(out).stderr(err).spawn().unwrap()
+        self.command(args).stdout(out).stderr(err).start()
     }
 
     fn log(&self, log: &str) -> String {
@@ -134,7 +134,7 @@ fn a_grid_runs_each_cell_once_and_two_shards_make_the_same_grid() {
 
     // Two shards at once, each in its own folder, as two machines would.
     let shards = [GridDir::new(), GridDir::new()];
-    let children: Vec<Child> = shards.iter().zip(["0/2", "1/2"]).map(|(s, shard)| s.spawn(&with(&grid, &["--shard", shard, "--sims", "1"]), "shard.log")).collect();
+    let children: Vec<Started> = shards.iter().zip(["0/2", "1/2"]).map(|(s, shard)| s.spawn(&with(&grid, &["--shard", shard, "--sims", "1"]), "shard.log")).collect();
     for (child, shard) in children.into_iter().zip(&shards) {
         let out = wait_with_timeout(child, TIMEOUT);
         assert_eq!(out.status.code(), Some(0), "{}", shard.log("shard.log"));

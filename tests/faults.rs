@@ -4,7 +4,7 @@
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::common::*;
@@ -63,8 +63,8 @@ fn an_evolver_stopped_for_5_peer_timeouts_finds_every_worker_still_attached() {
     let generations = 4;
     // TINY's peer timeout is 1 s: five times shorter than the pause.
     let run = Run::init("ant-maze", 4, generations as u32, TINY);
-    let sims: Vec<Child> = (0..2).map(|i| run.sim(i)).collect();
-    let recorder = Command::new(bin("recorder")).arg("--run-dir").arg(run.path()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let sims: Vec<Started> = (0..2).map(|i| run.sim(i)).collect();
+    let recorder = Command::new(bin("recorder")).arg("--run-dir").arg(run.path()).stdout(Stdio::null()).stderr(Stdio::piped()).start();
     let evolver = run.evolver();
     wait_line(run.path(), "2 sims", |m| m["sims"] == 2);
     signal(evolver.id() as i32, libc::SIGSTOP);
@@ -141,7 +141,7 @@ fn a_hang_up_checkpoints_the_run_and_resume_completes_it() {
             Ok(())
         });
     }
-    let child = cmd.process_group(0).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = cmd.process_group(0).stdout(Stdio::null()).stderr(Stdio::piped()).start();
     let group = child.id() as i32;
     wait_line(&run_dir, "generation 1", |m| m["generation"] == 1);
     signal(-group, libc::SIGHUP);
@@ -158,7 +158,7 @@ fn a_hang_up_checkpoints_the_run_and_resume_completes_it() {
 
     let mut resume = launch("run.sh");
     resume.arg("--resume").arg(&run_dir).args(["--sims", "1"]);
-    let out = wait_with_timeout(resume.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap(), TIMEOUT);
+    let out = wait_with_timeout(resume.stdout(Stdio::null()).stderr(Stdio::piped()).start(), TIMEOUT);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_complete(&run_dir, &metrics_of(&run_dir), generations);
 }
@@ -227,7 +227,7 @@ fn sims_that_cannot_start_stop_the_run_with_status_1_and_resume_completes_it() {
         args.extend(["--set", s]);
     }
     let stderr_log = std::fs::File::create(run.parent().join("broken.log")).unwrap();
-    let child = run.command(&args).env("LD_LIBRARY_PATH", broken.path()).stdout(Stdio::null()).stderr(stderr_log).spawn().unwrap();
+    let child = run.command(&args).env("LD_LIBRARY_PATH", broken.path()).stdout(Stdio::null()).stderr(stderr_log).start();
     let out = wait_with_timeout(child, TIMEOUT);
     let said = run.log("broken.log");
     assert_eq!(out.status.code(), Some(1), "{said}");

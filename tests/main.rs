@@ -14,6 +14,7 @@ mod crafted_mcap;
 mod experiment;
 mod faults;
 mod foxglove;
+mod harness;
 mod launch;
 mod layout;
 mod learner;

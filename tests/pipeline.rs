@@ -195,8 +195,7 @@ fn run_sh_leaves_nothing_in_shared_memory() {
             .arg(dirs.path().join(name))
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
+            .start()
     };
     let run_id = |name: &str| {
         let text = std::fs::read_to_string(dirs.path().join(name).join("config.toml")).unwrap();
@@ -244,8 +243,7 @@ fn crashed_joined_domain(runtime_dir: &Path, run: &Run) -> JoinedDomain {
         .env(RUNTIME_DIR_VAR, runtime_dir)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+        .start();
     let deadline = std::time::Instant::now() + TIMEOUT;
     while shm_with_prefix(&prefix).is_empty() {
         assert!(std::time::Instant::now() < deadline, "the joined sim made no shared memory");

@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use crate::common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, venv_python, wait_with_timeout};
+use crate::common::{archive_rows, launch, metrics_of, repo_root, serial, steady, stderr, venv_python, wait_with_timeout, Start};
 use shared::env::{ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::recording::Recording;
 use shared::slab::JobKind;
@@ -78,7 +78,7 @@ fn quick_start() -> &'static QuickStart {
             // Output into files, not pipes: a pipe nobody reads would fill and block the script.
             let log = dir.path().join(format!("{script}.log"));
             let file = || std::fs::OpenOptions::new().create(true).append(true).open(&log).unwrap();
-            let child = launch(script).args(&args).stdin(Stdio::null()).stdout(file()).stderr(file()).spawn().unwrap();
+            let child = launch(script).args(&args).stdin(Stdio::null()).stdout(file()).stderr(file()).start();
             let out = wait_with_timeout(child, timeout);
             assert!(out.status.success(), "launch/{script} {}: {}", args.join(" "), std::fs::read_to_string(&log).unwrap_or_default());
         }
@@ -119,8 +119,7 @@ fn python(code_or_args: &[&str]) -> serde_json::Value {
         .current_dir(repo_root())
         .stdout(out_file.reopen().unwrap())
         .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        .start();
     let out = wait_with_timeout(child, LOADER_TIMEOUT);
     assert!(out.status.success(), "python {code_or_args:?}: {}", stderr(&out));
     let stdout = std::fs::read_to_string(out_file.path()).unwrap();

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::Duration;
 
@@ -35,23 +35,22 @@ fn init_run(dir: &Path, seed: u64, generations: u32) -> String {
     String::from_utf8(out.stdout).unwrap().trim().to_string()
 }
 
-fn spawn(name: &str, args: &[&str], run_dir: &Path) -> Child {
-    Command::new(bin(name)).args(args).arg("--run-dir").arg(run_dir).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+fn spawn(name: &str, args: &[&str], run_dir: &Path) -> Started {
+    Command::new(bin(name)).args(args).arg("--run-dir").arg(run_dir).stdout(Stdio::piped()).stderr(Stdio::piped()).start()
 }
 
 /// Starts a recorder and returns once it has joined the run (its first line).
-fn start_recorder(run_dir: &Path, extra: &[&str]) -> Child {
+fn start_recorder(run_dir: &Path, extra: &[&str]) -> Started {
     start_and_wait("recorder", extra, run_dir, "recording run")
 }
 
-fn sim(run_dir: &Path, id: u32) -> Child {
+fn sim(run_dir: &Path, id: u32) -> Started {
     Command::new(bin("sim-pool"))
         .args(["serve", "--sim-id", &id.to_string(), "--run-dir"])
         .arg(run_dir)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+        .start()
 }
 
 fn cleanup(run_dir: &Path) {
@@ -227,7 +226,7 @@ fn a_recorded_run_holds_every_slab_and_summary() {
 
 /// Starts a process of the run and returns once a line of its stderr says `started`,
 /// i.e. once it has joined the run and nothing published afterwards can miss it.
-fn start_and_wait(name: &str, args: &[&str], run_dir: &Path, started: &str) -> Child {
+fn start_and_wait(name: &str, args: &[&str], run_dir: &Path, started: &str) -> Started {
     let mut child = spawn(name, args, run_dir);
     let mut err = BufReader::new(child.stderr.take().unwrap());
     let mut said = String::new();
@@ -783,8 +782,7 @@ fn the_recorder_refuses_bad_slabs_and_records_the_rest() {
         .arg(&live)
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
+        .start();
     wait_for_text(&log, "recording run", TIMEOUT);
     // The replay tool publishes what the file holds, the bad slab too.
     let out = replay(&[s(&crafted), "--republish", "--pace", "max", "--run-dir", s(&live)]);

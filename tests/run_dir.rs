@@ -3,7 +3,7 @@
 //! iceoryx2 user root. Real processes over real shared memory, tiny budgets.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use crate::common::*;
@@ -11,13 +11,13 @@ use crate::common::*;
 const TIMEOUT: Duration = Duration::from_secs(120);
 
 /// `launch/run.sh` with the binaries already built, its stderr piped.
-fn run_sh(args: &[&str], run_dir: &Path) -> Child {
+fn run_sh(args: &[&str], run_dir: &Path) -> Started {
     let mut cmd = launch("run.sh");
     cmd.args(args);
     if !args.contains(&"--resume") {
         cmd.arg("--run-dir").arg(run_dir);
     }
-    cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+    cmd.stdout(Stdio::null()).stderr(Stdio::piped()).start()
 }
 
 /// A tiny NS-GA run of `generations` on one sim, not recorded.

@@ -52,9 +52,15 @@ enum Command {
     Listen {
         #[arg(long, value_name = "DIR")]
         run_dir: PathBuf,
-        /// A Zenoh endpoint, e.g. tcp/0.0.0.0:7447.
+        /// A Zenoh endpoint, e.g. tcp/0.0.0.0:7447, or tls/0.0.0.0:7447 with --tls-cert and --tls-key.
         #[arg(long, value_name = "ENDPOINT")]
         endpoint: String,
+        /// With a tls/ endpoint: this host's certificate chain (PEM), naming the host joiners connect to.
+        #[arg(long, value_name = "FILE")]
+        tls_cert: Option<PathBuf>,
+        /// With a tls/ endpoint: the certificate's private key (PEM), readable by its owner only.
+        #[arg(long, value_name = "FILE")]
+        tls_key: Option<PathBuf>,
         /// The ids joiners' sims start from (the run's own sims have those below).
         #[arg(long, default_value_t = 0)]
         first_sim_id: u32,
@@ -66,6 +72,9 @@ enum Command {
     Join {
         #[arg(long, value_name = "ENDPOINT")]
         endpoint: String,
+        /// With a tls/ endpoint: the CA certificate (PEM) the run's certificate must be signed by.
+        #[arg(long, value_name = "FILE")]
+        tls_ca: Option<PathBuf>,
         /// The run's token (RUN_DIR/join-token on the run's host), owner-only.
         #[arg(long, value_name = "FILE")]
         token: PathBuf,
@@ -226,13 +235,14 @@ fn report(run: RunId, lanes: &[Box<dyn Lane>]) -> anyhow::Result<()> {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Listen { run_dir, endpoint, first_sim_id, first_learner_id } => {
+        Command::Listen { run_dir, endpoint, tls_cert, tls_key, first_sim_id, first_learner_id } => {
+            let identity = session::Identity::for_endpoint(&endpoint, tls_cert.as_deref(), tls_key.as_deref())?;
             let config = RunConfig::load(&run_dir)?;
             let run = config.run.run_id()?;
             let token = session::token_of_run(&run_dir)?;
             let iox = transport::load_iceoryx_config(&run_dir)?;
             let ep = Endpoint::new(transport::create_node(iox, BRIDGE_NODE)?, config.transport.clone());
-            let zenoh = session::listen(&run_dir, &endpoint, &token)?;
+            let zenoh = session::listen(&run_dir, &endpoint, &token, identity.as_ref())?;
             let queryable = zenoh.declare_queryable(JOIN_KEY).wait().map_err(|e| anyhow::anyhow!("cannot serve joins: {e}"))?;
             let text = std::fs::read_to_string(run_dir.join(CONFIG_FILE))?;
             let mut offers = Offers {
@@ -254,9 +264,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             })?;
             report(run, &lanes)
         }
-        Command::Join { endpoint, token, run_dir, sims, learners } => {
+        Command::Join { endpoint, tls_ca, token, run_dir, sims, learners } => {
+            let ca = session::TrustedCa::for_endpoint(&endpoint, tls_ca.as_deref())?;
             let token = session::read_token(&token)?;
-            let zenoh = session::join(&endpoint, &token)?;
+            let zenoh = session::join(&endpoint, &token, ca.as_ref())?;
             let offer = ask_to_join(&zenoh, &JoinRequest { sims, learners })?;
             let run = make_joined_run_dir(&run_dir, &offer)?;
             let config = RunConfig::load(&run_dir)?;

@@ -164,26 +164,25 @@ impl Run {
         self.dir.path()
     }
 
-    pub fn sim(&self, sim_id: u32) -> Child {
+    pub fn sim(&self, sim_id: u32) -> Started {
         Command::new(bin("sim-pool"))
             .args(["serve", "--sim-id", &sim_id.to_string(), "--run-dir"])
             .arg(self.path())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
-            .spawn()
-            .unwrap()
+            .start()
     }
 
-    pub fn evolver(&self) -> Child {
+    pub fn evolver(&self) -> Started {
         self.evolver_with(&[])
     }
 
     /// The evolver continuing the run from its checkpoint.
-    pub fn resumed_evolver(&self) -> Child {
+    pub fn resumed_evolver(&self) -> Started {
         self.evolver_with(&["--resume"])
     }
 
-    fn evolver_with(&self, flags: &[&str]) -> Child {
+    fn evolver_with(&self, flags: &[&str]) -> Started {
         Command::new(bin("evolver"))
             .arg("run")
             .args(flags)
@@ -191,8 +190,7 @@ impl Run {
             .arg(self.path())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
+            .start()
     }
 
     pub fn metrics(&self) -> Vec<serde_json::Value> {
@@ -291,8 +289,64 @@ pub fn mcap_whole_records_end(bytes: &[u8]) -> usize {
     mcap_records(bytes).last().map_or(MCAP_MAGIC_LEN, |&(at, _, len)| at + MCAP_RECORD_PREFIX + len as usize)
 }
 
+/// A process a test started, leading a process group of its own. Dropped before it was
+/// waited for to the end (its test panicked, or ended without waiting), the whole group
+/// is killed: a failing test leaves no launch script, sim or learner running into the
+/// tests after it. [`Started::wait_with_output`] hands the group over as it is, so a
+/// test can still check that a script cleaned up after itself.
+pub struct Started {
+    child: Option<Child>,
+}
+
+/// [`Command::spawn`] as a [`Started`].
+pub trait Start {
+    fn start(&mut self) -> Started;
+}
+
+impl Start for Command {
+    fn start(&mut self) -> Started {
+        let child = std::os::unix::process::CommandExt::process_group(self, 0).spawn().unwrap_or_else(|e| panic!("cannot start {:?}: {e}", self.get_program()));
+        Started { child: Some(child) }
+    }
+}
+
+impl Started {
+    pub fn wait_with_output(mut self) -> std::io::Result<Output> {
+        self.child.take().expect("a started child until dropped").wait_with_output()
+    }
+}
+
+impl std::ops::Deref for Started {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        self.child.as_ref().expect("a started child until dropped")
+    }
+}
+
+impl std::ops::DerefMut for Started {
+    fn deref_mut(&mut self) -> &mut Child {
+        self.child.as_mut().expect("a started child until dropped")
+    }
+}
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            kill_group(&child);
+            let _ = child.wait();
+        }
+    }
+}
+
+/// SIGKILL to the process group `child` leads ([`Start::start`] gives it one). ESRCH,
+/// nothing of the group left, is the usual answer after a test that passed: ignored.
+fn kill_group(child: &Child) {
+    // SAFETY: plain kill(2); no memory is involved.
+    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+}
+
 /// Waits for a child with a timeout; kills it on timeout.
-pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
+pub fn wait_with_timeout(mut child: Started, timeout: Duration) -> Output {
     let start = Instant::now();
     loop {
         if child.try_wait().unwrap().is_some() {
@@ -307,7 +361,8 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
             while child.try_wait().unwrap().is_none() && grace.elapsed() < Duration::from_secs(15) {
                 std::thread::sleep(Duration::from_millis(50));
             }
-            let _ = child.kill();
+            // Then the whole group, with what the script did not stop in time.
+            kill_group(&child);
             let out = child.wait_with_output().unwrap();
             panic!("process did not finish within {timeout:?}: {}", stderr(&out));
         }
@@ -315,7 +370,7 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
     }
 }
 
-pub fn kill(child: &Child, signal: i32) {
+pub fn kill(child: &Started, signal: i32) {
     // SAFETY: plain kill(2) on a child we started.
     let rc = unsafe { libc::kill(child.id() as i32, signal) };
     assert_eq!(rc, 0, "kill failed");
@@ -329,15 +384,14 @@ pub fn archive_rows(archive: &str) -> usize {
 impl Run {
     /// A learner on CPU. Its stdout (the summary line it prints when it stops) is
     /// piped; its stderr goes to [`Run::learner_log`].
-    pub fn learner(&self, learner_id: u32) -> Child {
+    pub fn learner(&self, learner_id: u32) -> Started {
         let log = std::fs::File::create(self.learner_log(learner_id)).unwrap();
         Command::new(bin("learner"))
             .args(["serve", "--device", "cpu", "--learner-id", &learner_id.to_string(), "--run-dir"])
             .arg(self.path())
             .stdout(Stdio::piped())
             .stderr(log)
-            .spawn()
-            .unwrap()
+            .start()
     }
 
     pub fn learner_log(&self, learner_id: u32) -> PathBuf {
@@ -361,14 +415,13 @@ pub fn wait_for_text(path: &Path, needle: &str, timeout: Duration) -> String {
 impl Run {
     /// The run's recorder, finishing a chunk every 0.2 s (the recording on disk is
     /// never far behind); output discarded.
-    pub fn recorder(&self) -> Child {
+    pub fn recorder(&self) -> Started {
         Command::new(bin("recorder"))
             .args(["--chunk-seconds", "0.2", "--run-dir"])
             .arg(self.path())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
-            .spawn()
-            .unwrap()
+            .start()
     }
 }
 
@@ -437,9 +490,9 @@ impl ShRun {
 
     /// Starts run.sh with its stderr (the progress lines) in `LOG` beside the run
     /// directory: a file, not a pipe, so a long run never blocks on a full pipe.
-    pub fn spawn(&self, args: &[&str], log: &str) -> Child {
+    pub fn spawn(&self, args: &[&str], log: &str) -> Started {
         let stderr = std::fs::File::create(self.tmp.path().join(log)).unwrap();
-        self.command(args).stdout(Stdio::null()).stderr(stderr).spawn().unwrap()
+        self.command(args).stdout(Stdio::null()).stderr(stderr).start()
     }
 
     /// What run.sh printed on stderr into `log`.
@@ -537,7 +590,7 @@ pub fn evolver_pid(run_dir: &Path) -> i32 {
 /// Ctrl-C to a run.sh while its evolver is held still (SIGSTOP, then SIGCONT once
 /// run.sh has the SIGINT): the run stops in the generation it was in when the test
 /// looked, however short the generations are.
-pub fn interrupt_in_this_generation(run_sh: &Child, run_dir: &Path) {
+pub fn interrupt_in_this_generation(run_sh: &Started, run_dir: &Path) {
     let evolver = evolver_pid(run_dir);
     signal(evolver, libc::SIGSTOP);
     kill(run_sh, libc::SIGINT);
