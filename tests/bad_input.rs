@@ -80,6 +80,9 @@ const ROWS: &[Row] = &[
         .creates_nothing_at("{dir}/run"),
     row("hindsight share past 1", init_set!("ddpg.hindsight=1.5"), 2, "ddpg.hindsight = 1.5 is out of range: [0, 1]"),
     row("negative actor anchor", init_set!("ddpg.actor_anchor=-1"), 2, "ddpg.actor_anchor = -1 is out of range: [0, 1000]"),
+    row("negative AWAC temperature", init_set!("ddpg.awac_temperature=-1"), 2, "ddpg.awac_temperature = -1 is out of range: [0, 100]"),
+    row("anchor with AWAC", "evolver init --run-dir {dir}/run --env ant-maze --set ddpg.actor_anchor=1 --set ddpg.awac_temperature=1", 2, "the anchor shapes DDPG's actor loss, which AWAC replaces")
+        .creates_nothing_at("{dir}/run"),
     row("no initial genes", init_set!("ga.init_std=0"), 2, "ga.init_std = 0 is out of range"),
     row("unknown goal rule", init_set!("rl.goals=nearest"), 2, "rl.goals"),
     row("unknown improve rule", init_set!("rl.improve=random"), 2, "rl.improve"),

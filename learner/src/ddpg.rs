@@ -20,7 +20,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::actor::TchActor;
 use crate::adam::{self, Adam, AdamConfig, AdamState};
-use shared::config::{DdpgConfig, RewardBonus};
+use shared::config::{DdpgConfig, RewardBonus, MAX_AWAC_WEIGHT};
 use crate::critic::{self, Critic, GOAL_DIM};
 use crate::params;
 use crate::replay::{Batch, ReplayBuffer};
@@ -293,6 +293,7 @@ impl Ddpg {
         let mut own_states = match moves {
             Moves::CriticAndActor(ActorStates::Own { states, seed }) => {
                 ensure!(!states.is_empty(), "no states of the policy's own to train the actor at");
+                ensure!(self.config.awac_temperature == 0.0, "AWAC (ddpg.awac_temperature) regresses onto the replay's actions at their own states: it cannot train at the policy's own states");
                 let all = Tensor::from_slice(states.as_flattened()).view([states.len() as i64, OBS_DIM as i64]).to_device(self.device);
                 Some((all, ChaCha8Rng::seed_from_u64(seed), states.len()))
             }
@@ -376,6 +377,9 @@ impl Ddpg {
     /// With `actor_anchor` alpha > 0, TD3+BC's loss, the copied-in policy's actions as the
     /// behaviour and Q scaled by its batch mean |Q| (detached).
     fn actor_update(&mut self, goal: &Tensor, states: &Tensor) -> Tensor {
+        if self.config.awac_temperature > 0.0 {
+            return self.awac_actor_update(goal);
+        }
         let pi = self.actor.forward(states);
         let q = self.critic.forward(states, &pi, goal);
         let alpha = self.config.actor_anchor;
@@ -387,6 +391,27 @@ impl Ddpg {
         } else {
             -q.mean(Kind::Float)
         };
+        self.actor_opt.backward_step(&actor_loss);
+        params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
+        actor_loss.detach()
+    }
+
+    /// AWAC's actor half (`awac_temperature` T > 0), on the critic's batch, whose actions
+    /// it needs: minimise mean(w ||(pi(s) - a) / 30||^2) / mean(w) with
+    /// w = exp(A / (T std A)), clipped at [`MAX_AWAC_WEIGHT`] mean(w), and
+    /// A = Q(s, a, g) - Q(s, pi(s), g) at the job's goal (all detached); returns the loss.
+    fn awac_actor_update(&mut self, goal: &Tensor) -> Tensor {
+        let (s, a) = (self.batch.obs(), self.batch.act());
+        let weights = tch::no_grad(|| {
+            let advantage = self.critic.forward(s, a, goal) - self.critic.forward(s, &self.actor.forward(s), goal);
+            let spread = advantage.std(true).clamp_min(f64::from(f32::EPSILON)) * self.config.awac_temperature;
+            // Shifted by the batch's best before exp: the same weights, never inf.
+            let w = ((&advantage - advantage.max()) / spread).exp();
+            let w = w.minimum(&(w.mean(Kind::Float) * MAX_AWAC_WEIGHT));
+            &w / w.mean(Kind::Float)
+        });
+        let gap = ((self.actor.forward(s) - a) / f64::from(ACTION_BOUND)).square().mean_dim([1i64].as_slice(), true, Kind::Float);
+        let actor_loss = (gap * weights).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
         params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
         actor_loss.detach()
@@ -566,6 +591,44 @@ mod tests {
         assert!(end > 0.5 && end > start + 0.3, "goal {goal_b:?}: cosine {start:.3} -> {end:.3}");
         assert_rollouts_nearer(&initial, &trained, &held_out, goal_b);
         eprintln!("{:?}", t.elapsed());
+    }
+
+    /// AWAC, from random-action data: the actor turns towards each goal by regressing
+    /// onto the replay's actions that the critic ranks above its own; the same
+    /// regression with the weights made flat (a temperature at its maximum: behaviour
+    /// cloning of the random actions) does not.
+    #[test]
+    fn awac_heads_for_the_goal_with_the_replay_s_own_actions_and_flat_weights_do_not() {
+        let mut rng = ChaCha8Rng::seed_from_u64(78);
+        let held_out: Vec<[f32; OBS_DIM]> = (0..200)
+            .map(|_| {
+                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
+                point_obs(&mut rng, xy)
+            })
+            .collect();
+        let initial = small_random_policy(&mut rng);
+        let cosine_after = |temperature: f64, goal: [f32; 2]| {
+            let mut ddpg = point_mass_learner(DdpgConfig { awac_temperature: temperature, actor_lr: 1e-3, ..test_config() }, 5);
+            let (start, end, ..) = improve_towards(&mut ddpg, &initial, goal, &held_out);
+            (start, end)
+        };
+        // The initial policy heads away from the first goal (cosine -0.98) and towards
+        // the second (0.99): AWAC turns it round, then keeps it.
+        for goal in [[6.0, -3.0], [-6.0, 3.0]] {
+            let (start, weighted) = cosine_after(0.3, goal);
+            let (_, flat) = cosine_after(shared::config::MAX_AWAC_TEMPERATURE, goal);
+            assert!(weighted > 0.5 && (start > 0.5 || weighted > start + 1.0), "goal {goal:?}: cosine {start:.3} -> {weighted:.3}");
+            assert!(flat < weighted - 0.3, "goal {goal:?}: flat weights reach {flat:.3}, AWAC {weighted:.3}");
+        }
+    }
+
+    #[test]
+    fn awac_refuses_the_policy_s_own_states() {
+        let mut ddpg = point_mass_learner(DdpgConfig { awac_temperature: 1.0, ..test_config() }, 6);
+        let states = [[0.0; OBS_DIM]; 4];
+        let policy = small_random_policy(&mut ChaCha8Rng::seed_from_u64(6));
+        let err = ddpg.improve_at(&policy, [1.0, 0.0], 1, ActorStates::Own { states: &states, seed: 0 }).unwrap_err();
+        assert!(err.to_string().contains("cannot train at the policy's own states"), "{err:#}");
     }
 
     /// The trained actor, driving the point mass, ends nearer the goal than the

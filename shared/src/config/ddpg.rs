@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::preset::Preset;
-use super::valid::{Field, Section, Valid};
+use super::valid::{Field, Rule, Section, Valid};
 use crate::env::ACTION_BOUND;
 
 /// How the constant b of the reward r = -||s'[0..2] - g|| + b is chosen.
@@ -90,6 +90,14 @@ pub struct DdpgConfig {
     /// DDPG) in every preset (absent from older run directories).
     #[serde(default)]
     pub actor_anchor: f64,
+    /// AWAC's temperature (Nair et al. 2020); 0 (every preset): DDPG's actor step, up
+    /// Q's action gradient. Above 0 the actor instead regresses onto the batch's own
+    /// actions a, each weighted by exp(A / (T std A)) (at most
+    /// [`MAX_AWAC_WEIGHT`] times the batch mean weight), A = Q(s, a, g) - Q(s, pi(s), g):
+    /// it moves only towards actions the replay holds, never along Q's extrapolation
+    /// between them. Absent from older run directories.
+    #[serde(default)]
+    pub awac_temperature: f64,
 }
 
 /// Both presets share these (docs/reference.md#presets: gamma 0.99 in both; M = 100, the
@@ -140,6 +148,7 @@ impl DdpgConfig {
             reset_actor_optimizer: true,
             hindsight: 0.0,
             actor_anchor: 0.0,
+            awac_temperature: 0.0,
         }
     }
 
@@ -163,6 +172,7 @@ impl DdpgConfig {
             reset_actor_optimizer: false,
             hindsight: 0.0,
             actor_anchor: 0.0,
+            awac_temperature: 0.0,
         }
     }
 
@@ -203,6 +213,12 @@ pub const MAX_REWARD_SCALE: f64 = 1e6;
 /// The largest actor anchor alpha: TD3+BC uses 2.5; at 1e3 the anchor weighs a
 /// thousandth of the Q term, and more would be plain DDPG in all but name.
 pub const MAX_ACTOR_ANCHOR: f64 = 1e3;
+/// The largest AWAC temperature, in units of the batch's advantage spread: at 100 the
+/// weights are within 1% of each other for most rows, plain behaviour cloning.
+pub const MAX_AWAC_TEMPERATURE: f64 = 100.0;
+/// AWAC's weights are clipped at this multiple of their batch mean, so that one row
+/// with an outlying advantage cannot be the whole update (AWAC clips at 20 too).
+pub const MAX_AWAC_WEIGHT: f64 = 20.0;
 
 impl Section for DdpgConfig {
     fn fields(&self) -> Vec<Field> {
@@ -225,7 +241,14 @@ impl Section for DdpgConfig {
             Field::new("ddpg.replay_capacity", self.replay_capacity, Valid::whole(1, MAX_REPLAY)),
             Field::new("ddpg.hindsight", self.hindsight, Valid::PROBABILITY),
             Field::new("ddpg.actor_anchor", self.actor_anchor, Valid::real(0.0, MAX_ACTOR_ANCHOR)),
+            Field::new("ddpg.awac_temperature", self.awac_temperature, Valid::real(0.0, MAX_AWAC_TEMPERATURE)),
         ]
+    }
+
+    fn rules(&self) -> Vec<Rule> {
+        vec![Rule::new(self.actor_anchor == 0.0 || self.awac_temperature == 0.0, || {
+            format!("ddpg.actor_anchor = {} and ddpg.awac_temperature = {}: the anchor shapes DDPG's actor loss, which AWAC replaces; set one of them to 0", self.actor_anchor, self.awac_temperature)
+        })]
     }
 }
 
@@ -269,6 +292,28 @@ mod tests {
         let plus = DdpgConfig::preset(Preset::NsrlPlus);
         assert_eq!(plus, DdpgConfig { hindsight: 0.5, replay_capacity: 100_000, tau: 0.005, ..a });
         plus.validate().unwrap();
+    }
+
+    /// A run directory written before hindsight, the anchor and AWAC were fields reads
+    /// as the sources' DDPG: all three 0.
+    #[test]
+    fn an_older_config_without_the_later_fields_reads_as_plain_ddpg() {
+        for p in Preset::ALL {
+            let mut v = serde_json::to_value(DdpgConfig::preset(p)).unwrap();
+            for later in ["hindsight", "actor_anchor", "awac_temperature"] {
+                v.as_object_mut().unwrap().remove(later).expect(later);
+            }
+            let old = serde_json::from_value::<DdpgConfig>(v).unwrap();
+            assert_eq!(old, DdpgConfig { hindsight: 0.0, actor_anchor: 0.0, awac_temperature: 0.0, ..DdpgConfig::preset(p) });
+        }
+    }
+
+    #[test]
+    fn an_anchor_and_awac_at_once_are_refused() {
+        let both = DdpgConfig { actor_anchor: 1.0, awac_temperature: 1.0, ..DdpgConfig::paper() };
+        let err = both.validate().unwrap_err();
+        assert!(crate::cli::is_bad_input(&err) && err.to_string().contains("set one of them to 0"), "{err:#}");
+        DdpgConfig { awac_temperature: 1.0, ..DdpgConfig::paper() }.validate().unwrap();
     }
 
     #[test]

@@ -23,7 +23,7 @@ use std::path::Path;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus};
+pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus, MAX_AWAC_TEMPERATURE, MAX_AWAC_WEIGHT};
 pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Shaping};
 pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
 pub use lc::{Competition, LcConfig, Variation};
