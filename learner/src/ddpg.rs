@@ -450,6 +450,16 @@ mod tests {
         std::array::from_fn(|k| if k < 2 { xy[k] } else { rng.gen_range(-NOISE..NOISE) })
     }
 
+    /// `n` states at uniform positions of the arena.
+    fn arena_states(rng: &mut impl Rng, n: usize) -> Vec<[f32; OBS_DIM]> {
+        (0..n)
+            .map(|_| {
+                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
+                point_obs(rng, xy)
+            })
+            .collect()
+    }
+
     /// A point mass driven by uniform random actions: logged data from a
     /// behaviour that knows nothing about any goal.
     fn point_mass_episode(rng: &mut impl Rng) -> (Vec<[f32; OBS_DIM]>, Vec<[f32; ACT_DIM]>) {
@@ -568,12 +578,7 @@ mod tests {
         let t = std::time::Instant::now();
         let mut ddpg = point_mass_learner(test_config(), 1);
         let mut rng = ChaCha8Rng::seed_from_u64(77);
-        let held_out: Vec<[f32; OBS_DIM]> = (0..200)
-            .map(|_| {
-                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
-                point_obs(&mut rng, xy)
-            })
-            .collect();
+        let held_out = arena_states(&mut rng, 200);
         let initial = small_random_policy(&mut rng);
 
         // Goals beyond the arena: from every held-out state "towards the goal" is
@@ -600,12 +605,7 @@ mod tests {
     #[test]
     fn awac_heads_for_the_goal_with_the_replay_s_own_actions_and_flat_weights_do_not() {
         let mut rng = ChaCha8Rng::seed_from_u64(78);
-        let held_out: Vec<[f32; OBS_DIM]> = (0..200)
-            .map(|_| {
-                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
-                point_obs(&mut rng, xy)
-            })
-            .collect();
+        let held_out = arena_states(&mut rng, 200);
         let initial = small_random_policy(&mut rng);
         let cosine_after = |temperature: f64, goal: [f32; 2]| {
             let mut ddpg = point_mass_learner(DdpgConfig { awac_temperature: temperature, actor_lr: 1e-3, ..test_config() }, 5);
@@ -687,12 +687,7 @@ mod tests {
     fn the_actor_anchor_keeps_the_improved_policy_near_its_start() {
         let mut rng = ChaCha8Rng::seed_from_u64(31);
         let initial = small_random_policy(&mut rng);
-        let states: Vec<[f32; OBS_DIM]> = (0..100)
-            .map(|_| {
-                let xy = [rng.gen_range(-ARENA..ARENA), rng.gen_range(-ARENA..ARENA)];
-                point_obs(&mut rng, xy)
-            })
-            .collect();
+        let states = arena_states(&mut rng, 100);
         let action_gap = |alpha: f64| {
             let mut ddpg = point_mass_learner(DdpgConfig { actor_anchor: alpha, ..test_config() }, 4);
             let (improved, stats) = ddpg.improve(&initial, [6.0, -3.0], 400).unwrap();
