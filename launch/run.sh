@@ -217,7 +217,7 @@ if [ -n "$listen" ]; then
     host=${listen#*/} port=${host##*:} host=${host%:*}
     [ "$host" != 0.0.0.0 ] || host=$(hostname -I 2>/dev/null | awk '{print $1}')
     say "  listening on $listen; on another machine (with a copy of $run_dir/join-token, mode 600):"
-    say "    launch/join.sh ${listen%%/*}/${host:-HOST}:$port --token join-token --sims N$([ "$remote_learners" = 0 ] || echo " --learners $remote_learners")"
+    say "    launch/join.sh ${listen%%/*}/${host:-HOST}:$port --token join-token$([ ${#tls[@]} = 0 ] || echo " --tls-ca CA.pem") --sims N$([ "$remote_learners" = 0 ] || echo " --learners $remote_learners")"
   fi
 fi
 

@@ -243,7 +243,13 @@ fn remote_sims_over_tls_give_the_archive_of_local_ones_and_another_ca_is_refused
     let m = remote.metrics();
     assert_eq!(m.len(), 4);
     assert_eq!(m[3]["episodes"], 4 * 8);
-    assert_eq!(m[3]["lost_slabs"], 0);
+    // A slab the bridge's subscriber missed under load (safe overflow) is a lost slab
+    // whose job is issued again: the archive and the counts stay exact (seen once, with
+    // the test suite and two background runs on the 2 cores).
+    let (lost, reissued) = (m[3]["lost_slabs"].as_u64().unwrap(), m[3]["reissued_jobs"].as_u64().unwrap());
+    assert!(lost <= reissued, "{lost} slabs lost, {reissued} jobs issued again: {:?}", m[3]);
+    let said = remote.log("run.log");
+    assert!(said.lines().any(|l| l.contains("launch/join.sh tls/") && l.contains("--tls-ca CA.pem")), "the join command names the CA: {said}");
     let bridge_log = read(&remote.path().join("logs/bridge.log"));
     assert!(bridge_log.contains(&format!("listens on {endpoint}")), "{bridge_log}");
 }
