@@ -4,6 +4,9 @@
 # heartbeats, and the evolver starts giving it improvement jobs. It leaves when the
 # run ends. It first warms its replay from the run's recording (as far as it is
 # written), then takes the episodes published after it attached.
+# Braced: bash reads the whole script before it runs any of it, so a checkout
+# updated (git pull) under a running run cannot break that run at its end.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -82,3 +85,5 @@ else
   echo "attach-learner.sh: learner $learner_id (pid $pid) is still starting after 60 s; log: $log" >&2
 fi
 echo "$pid"
+exit
+}

@@ -3,6 +3,9 @@
 # sim joins through the run's shared memory with an id no live sim of the run holds,
 # announces itself in its heartbeats, and the evolver tops it up with evaluations at
 # once. It leaves when the run ends.
+# Braced: bash reads the whole script before it runs any of it, so a checkout
+# updated (git pull) under a running run cannot break that run at its end.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -91,3 +94,5 @@ for ((n = 0; n < sims; n++)); do
   esac
 done
 exit "$status"
+exit
+}

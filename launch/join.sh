@@ -2,6 +2,9 @@
 # Join a run of another machine (started with launch/run.sh --listen ENDPOINT):
 # a bridge plus N sims and M learners here, in this machine's own iceoryx2 domain
 # of the run. They attach as local ones do and leave when the run ends.
+# Braced: bash reads the whole script before it runs any of it, so a checkout
+# updated (git pull) under a running run cannot break that run at its end.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -111,3 +114,5 @@ wait "$bridge_pid" 2>/dev/null || true
 "$bin/evolver" cleanup --run-dir "$dir" 2>>"$dir/logs/cleanup.log" || say "join.sh: could not clean this machine's shared memory of the run, see $dir/logs/cleanup.log"
 say "join.sh: the run at $endpoint is over here"
 exit "$status"
+exit
+}

@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Start a whole nsrl run on this machine: the evolver, a pool of sims, the
 # learner(s) and the recorder, all in one run directory. Ctrl-C stops everything.
+# Braced: bash reads the whole script before it runs any of it, so a checkout
+# updated (git pull) under a running run cannot break that run at its end.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -279,3 +282,5 @@ else
   say "run $run_id ended with status $status; what it computed is in $run_dir"
 fi
 exit "$status"
+exit
+}

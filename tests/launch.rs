@@ -117,3 +117,36 @@ fn a_short_chaos_soak_leaves_each_run_equal_to_its_undisturbed_twin() {
         assert_eq!((run["equal"].as_bool(), run["leftovers"].as_u64(), run["generations"].as_u64()), (Some(true), Some(0), Some(CHAOS_GENERATIONS)), "{run}");
     }
 }
+
+/// A checkout updated under a running run (`git pull` while it goes): run.sh was read
+/// whole before it ran, so the run ends as it would have, not with a syntax error at
+/// its end. The script runs from a copy of launch/ whose target/ is the real one.
+#[test]
+fn a_run_sh_rewritten_while_it_runs_ends_as_it_would_have() {
+    let _serial = serial();
+    let root = tempfile::tempdir().unwrap();
+    let launch_dir = root.path().join("launch");
+    std::fs::create_dir(&launch_dir).unwrap();
+    for entry in std::fs::read_dir(repo_root().join("launch")).unwrap().flatten() {
+        std::fs::copy(entry.path(), launch_dir.join(entry.file_name())).unwrap();
+    }
+    std::os::unix::fs::symlink(repo_root().join("target"), root.path().join("target")).unwrap();
+    let run_dir = root.path().join("run");
+    let script = launch_dir.join("run.sh");
+    let mut cmd = std::process::Command::new(&script);
+    cmd.args(["ant-maze", "--algo", "ns-ga", "--sims", "1", "--generations", "3", "--no-record", "--run-dir", run_dir.to_str().unwrap()]);
+    for set in steady() {
+        cmd.args(["--set", set]);
+    }
+    let log = root.path().join("run.log");
+    let run = cmd.env("NSRL_SKIP_SETUP", "1").stdin(std::process::Stdio::null()).stdout(std::process::Stdio::null()).stderr(std::fs::File::create(&log).unwrap()).start();
+    wait_metrics(&run_dir, "generation 0", std::time::Duration::from_secs(120), |m| !m.is_empty());
+    // What an edit of the script's top does to the bytes a running bash has yet to read.
+    let text = std::fs::read_to_string(&script).unwrap();
+    std::fs::write(&script, format!("# {}\n{text}", "an added line ".repeat(40))).unwrap();
+    let out = wait_with_timeout(run, std::time::Duration::from_secs(240));
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(out.status.success(), "{said}");
+    assert!(!said.contains("syntax error") && !said.contains("command not found"), "{said}");
+    assert_eq!(metrics_of(&run_dir).len(), 3);
+}

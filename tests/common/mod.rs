@@ -291,7 +291,7 @@ pub fn mcap_whole_records_end(bytes: &[u8]) -> usize {
 
 /// A process a test started, leading a process group of its own. Dropped before it was
 /// waited for to the end (its test panicked, or ended without waiting), the whole group
-/// is killed: a failing test leaves no launch script, sim or learner running into the
+/// is stopped (SIGTERM, then SIGKILL after [`STOP_GRACE`]): a failing test leaves no launch script, sim or learner running into the
 /// tests after it. [`Started::wait_with_output`] hands the group over as it is, so a
 /// test can still check that a script cleaned up after itself.
 pub struct Started {
@@ -329,9 +329,25 @@ impl std::ops::DerefMut for Started {
     }
 }
 
+/// How long a dropped [`Started`]'s group has after SIGTERM to stop by itself (a launch
+/// script stops its processes, and they remove their shared memory) before SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(10);
+
 impl Drop for Started {
     fn drop(&mut self) {
         if let Some(mut child) = self.child.take() {
+            // SAFETY: plain kill(2) of the group this child leads.
+            unsafe { libc::kill(-(child.id() as i32), libc::SIGTERM) };
+            let asked = Instant::now();
+            // Until every member has gone (the leader reaped as it ends), or the grace is over.
+            // SAFETY: kill(2) with signal 0 only asks whether the group has members.
+            while asked.elapsed() < STOP_GRACE {
+                let _ = child.try_wait();
+                if unsafe { libc::kill(-(child.id() as i32), 0) } != 0 {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
             kill_group(&child);
             let _ = child.wait();
         }
