@@ -94,5 +94,4 @@ for ((n = 0; n < sims; n++)); do
   esac
 done
 exit "$status"
-exit
 }

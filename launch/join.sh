@@ -114,5 +114,4 @@ wait "$bridge_pid" 2>/dev/null || true
 "$bin/evolver" cleanup --run-dir "$dir" 2>>"$dir/logs/cleanup.log" || say "join.sh: could not clean this machine's shared memory of the run, see $dir/logs/cleanup.log"
 say "join.sh: the run at $endpoint is over here"
 exit "$status"
-exit
 }

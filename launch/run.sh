@@ -282,5 +282,4 @@ else
   say "run $run_id ended with status $status; what it computed is in $run_dir"
 fi
 exit "$status"
-exit
 }

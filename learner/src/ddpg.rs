@@ -371,50 +371,50 @@ impl Ddpg {
         (critic_loss.detach(), q.detach())
     }
 
-    /// The actor's half, at `states` (the critic's batch, or the policy's own): maximise
-    /// Q(s, pi(s), g) at the job's goal (the actor is not goal-conditioned), gradients
-    /// only for the actor's tensors; returns the detached actor loss.
-    /// With `actor_anchor` alpha > 0, TD3+BC's loss, the copied-in policy's actions as the
-    /// behaviour and Q scaled by its batch mean |Q| (detached).
+    /// The actor's half, at `states` (the critic's batch, or the policy's own), gradients
+    /// only for the actor's tensors; returns the detached actor loss: DDPG's
+    /// ([`Ddpg::dpg_loss`]), or AWAC's with `awac_temperature` > 0 ([`Ddpg::awac_loss`]).
     fn actor_update(&mut self, goal: &Tensor, states: &Tensor) -> Tensor {
-        if self.config.awac_temperature > 0.0 {
-            return self.awac_actor_update(goal);
-        }
         let pi = self.actor.forward(states);
-        let q = self.critic.forward(states, &pi, goal);
-        let alpha = self.config.actor_anchor;
-        let actor_loss = if alpha > 0.0 {
-            let scale = q.detach().abs().mean(Kind::Float).clamp_min(f64::from(f32::EPSILON));
-            let behaviour = tch::no_grad(|| self.anchor.forward(states));
-            let gap = ((&pi - behaviour) / f64::from(ACTION_BOUND)).square().mean(Kind::Float);
-            -(q.mean(Kind::Float) * alpha) / scale + gap
-        } else {
-            -q.mean(Kind::Float)
-        };
+        let actor_loss = if self.config.awac_temperature > 0.0 { self.awac_loss(goal, states, &pi) } else { self.dpg_loss(goal, states, &pi) };
         self.actor_opt.backward_step(&actor_loss);
         params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
         actor_loss.detach()
     }
 
-    /// AWAC's actor half (`awac_temperature` T > 0), on the critic's batch, whose actions
-    /// it needs: minimise mean(w ||(pi(s) - a) / 30||^2) / mean(w) with
-    /// w = exp(A / (T std A)), clipped at [`MAX_AWAC_WEIGHT`] mean(w), and
-    /// A = Q(s, a, g) - Q(s, pi(s), g) at the job's goal (all detached); returns the loss.
-    fn awac_actor_update(&mut self, goal: &Tensor) -> Tensor {
-        let (s, a) = (self.batch.obs(), self.batch.act());
+    /// Maximise Q(s, pi(s), g) at the job's goal (the actor is not goal-conditioned).
+    /// With `actor_anchor` alpha > 0, TD3+BC's loss, the copied-in policy's actions as the
+    /// behaviour and Q scaled by its batch mean |Q| (detached).
+    fn dpg_loss(&self, goal: &Tensor, states: &Tensor, pi: &Tensor) -> Tensor {
+        let q = self.critic.forward(states, pi, goal);
+        let alpha = self.config.actor_anchor;
+        if alpha > 0.0 {
+            let scale = q.detach().abs().mean(Kind::Float).clamp_min(f64::from(f32::EPSILON));
+            let behaviour = tch::no_grad(|| self.anchor.forward(states));
+            let gap = ((pi - behaviour) / f64::from(ACTION_BOUND)).square().mean(Kind::Float);
+            -(q.mean(Kind::Float) * alpha) / scale + gap
+        } else {
+            -q.mean(Kind::Float)
+        }
+    }
+
+    /// AWAC (`awac_temperature` T > 0), at the critic's batch, whose actions a it needs
+    /// (`states` are its states: own states are refused before any update):
+    /// mean(w ||(pi(s) - a) / 30||^2) with w = exp(A / (T std A)), clipped at
+    /// [`MAX_AWAC_WEIGHT`] mean(w) and divided by mean(w), and
+    /// A = Q(s, a, g) - Q(s, pi(s), g) at the job's goal (all detached).
+    fn awac_loss(&self, goal: &Tensor, states: &Tensor, pi: &Tensor) -> Tensor {
+        let a = self.batch.act();
         let weights = tch::no_grad(|| {
-            let advantage = self.critic.forward(s, a, goal) - self.critic.forward(s, &self.actor.forward(s), goal);
+            let advantage = self.critic.forward(states, a, goal) - self.critic.forward(states, &pi.detach(), goal);
             let spread = advantage.std(true).clamp_min(f64::from(f32::EPSILON)) * self.config.awac_temperature;
             // Shifted by the batch's best before exp: the same weights, never inf.
             let w = ((&advantage - advantage.max()) / spread).exp();
             let w = w.minimum(&(w.mean(Kind::Float) * MAX_AWAC_WEIGHT));
             &w / w.mean(Kind::Float)
         });
-        let gap = ((self.actor.forward(s) - a) / f64::from(ACTION_BOUND)).square().mean_dim([1i64].as_slice(), true, Kind::Float);
-        let actor_loss = (gap * weights).mean(Kind::Float);
-        self.actor_opt.backward_step(&actor_loss);
-        params::soft_update(self.target_actor.params(), self.actor.params(), self.config.tau);
-        actor_loss.detach()
+        let gap = ((pi - a) / f64::from(ACTION_BOUND)).square().mean_dim([1i64].as_slice(), true, Kind::Float);
+        (gap * weights).mean(Kind::Float)
     }
 }
 

@@ -291,9 +291,10 @@ pub fn mcap_whole_records_end(bytes: &[u8]) -> usize {
 
 /// A process a test started, leading a process group of its own. Dropped before it was
 /// waited for to the end (its test panicked, or ended without waiting), the whole group
-/// is stopped (SIGTERM, then SIGKILL after [`STOP_GRACE`]): a failing test leaves no launch script, sim or learner running into the
-/// tests after it. [`Started::wait_with_output`] hands the group over as it is, so a
-/// test can still check that a script cleaned up after itself.
+/// is stopped (SIGTERM, then SIGKILL after [`STOP_GRACE`]): a failing test leaves no
+/// launch script, sim or learner running into the tests after it.
+/// [`Started::wait_with_output`] hands the group over as it is, so a test can still
+/// check that a script cleaned up after itself.
 pub struct Started {
     child: Option<Child>,
 }
@@ -336,29 +337,28 @@ const STOP_GRACE: Duration = Duration::from_secs(10);
 impl Drop for Started {
     fn drop(&mut self) {
         if let Some(mut child) = self.child.take() {
-            // SAFETY: plain kill(2) of the group this child leads.
-            unsafe { libc::kill(-(child.id() as i32), libc::SIGTERM) };
+            signal_group(&child, libc::SIGTERM);
             let asked = Instant::now();
             // Until every member has gone (the leader reaped as it ends), or the grace is over.
-            // SAFETY: kill(2) with signal 0 only asks whether the group has members.
             while asked.elapsed() < STOP_GRACE {
                 let _ = child.try_wait();
-                if unsafe { libc::kill(-(child.id() as i32), 0) } != 0 {
+                if !signal_group(&child, 0) {
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(20));
             }
-            kill_group(&child);
+            signal_group(&child, libc::SIGKILL);
             let _ = child.wait();
         }
     }
 }
 
-/// SIGKILL to the process group `child` leads ([`Start::start`] gives it one). ESRCH,
-/// nothing of the group left, is the usual answer after a test that passed: ignored.
-fn kill_group(child: &Child) {
+/// `signal` (0: none, only the question) to the process group `child` leads
+/// ([`Start::start`] gives it one): whether the group still had a member. ESRCH,
+/// nothing of it left, is the usual answer after a test that passed.
+fn signal_group(child: &Child, signal: i32) -> bool {
     // SAFETY: plain kill(2); no memory is involved.
-    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+    unsafe { libc::kill(-(child.id() as i32), signal) == 0 }
 }
 
 /// Waits for a child with a timeout; kills it on timeout.
@@ -378,7 +378,7 @@ pub fn wait_with_timeout(mut child: Started, timeout: Duration) -> Output {
                 std::thread::sleep(Duration::from_millis(50));
             }
             // Then the whole group, with what the script did not stop in time.
-            kill_group(&child);
+            signal_group(&child, libc::SIGKILL);
             let out = child.wait_with_output().unwrap();
             panic!("process did not finish within {timeout:?}: {}", stderr(&out));
         }
