@@ -5,6 +5,9 @@
 # domain, as another host would run it). Prints JSON lines: episodes/s of the
 # bridged run against the local one (target ratio 0.95), the slabs' bridge-to-bridge
 # latency (p50, p99), and the bytes each generation put on the wire, per topic.
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -121,3 +124,4 @@ print(json.dumps({
     "counted": "payload bytes through the run's bridge, both ways (Zenoh's framing and TCP's not included)",
 }))
 PY
+}

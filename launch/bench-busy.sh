@@ -4,6 +4,9 @@
 # runs) and once in Algorithm 1's order (sequential), everything else equal; prints
 # one JSON line per schedule (sim_busy over the run, against the 0.95 target) and
 # one comparing their env steps per second.
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -75,3 +78,4 @@ print(json.dumps({
     "ratio": round(rates["overlapped"] / rates["sequential"], 3),
 }))
 PY
+}

@@ -7,6 +7,9 @@
 # resume. The verdict: each disturbed run's archive.csv and its episode and env-step
 # counts equal its twin's byte for byte, and nothing of either is left in /dev/shm
 # or in the iceoryx2 root.
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -256,3 +259,4 @@ printf '{"verdict":"%s","faults":%d,"sim_kills":%d,"same_id_restarts":%d,"learne
   "$([ "$ok" = 1 ] && echo pass || echo FAIL)" "$faults" "$sim_kills" "$same_id" "$learner_kills" "$evolver_stops" "$evolver_kills" \
   "$(IFS=,; echo "${verdicts[*]}")" "$out"
 [ "$ok" = 1 ]
+}

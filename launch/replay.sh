@@ -3,6 +3,9 @@
 # launch/run.sh starts): report on it, show it in Foxglove, train a learner from it,
 # or publish it into a live run. The work is done by target/release/replay,
 # sim-pool (scene) and learn-offline.
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -102,3 +105,4 @@ case "$1" in
   -h|--help) usage; exit 0 ;;
   *) die "unknown mode '$1'; valid modes: --report, --foxglove, --to-learner, --republish, --check, --export" ;;
 esac
+}

@@ -6,6 +6,9 @@
 # tests/foxglove.rs calls it so a test run without set-up gets the venv too.
 # Idempotent: a venv whose stamp names the same Python and pins is left as it is, and
 # nothing is downloaded. PYTHON=python3.12 picks the Python (default python3).
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 set -euo pipefail
 
 python=${PYTHON:-python3}
@@ -58,3 +61,4 @@ if [ $# -gt 0 ]; then
 fi
 echo "$want" > "$stamp"
 say "installed the packages of $reqs into $venv"
+}

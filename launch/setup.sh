@@ -15,6 +15,9 @@
 #                   the build reads .deps); the tests fail downloads there.
 #   PYTHON=python3.12  the Python whose pip fetches the wheels and which runs load_run.py.
 set -euo pipefail
+# Braced, as run.sh is: bash reads it whole before running it, so a checkout
+# updated under it cannot change what it does halfway.
+{
 
 MUJOCO_VERSION=3.17.0
 TORCH_VERSION=2.13.0
@@ -262,3 +265,4 @@ fi
 # setup-python.sh has said what failed; its exit code (2 for a usage error) is set-up's.
 wait "$python_pid" || exit $?
 say "Python environment for launch/load_run.py and tests/foxglove_check.py ready: .deps/py/bin/python"
+}
