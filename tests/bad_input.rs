@@ -84,6 +84,12 @@ const ROWS: &[Row] = &[
     row("anchor with AWAC", "evolver init --run-dir {dir}/run --env ant-maze --set ddpg.actor_anchor=1 --set ddpg.awac_temperature=1", 2, "the anchor shapes DDPG's actor loss, which AWAC replaces")
         .creates_nothing_at("{dir}/run"),
     row("no initial genes", init_set!("ga.init_std=0"), 2, "ga.init_std = 0 is out of range"),
+    row("blind to position", init_set!("ga.init_position_scale=0"), 2, "ga.init_position_scale = 0 is out of range"),
+    row("position weights above the rest", init_set!("ga.init_position_scale=2"), 2, "ga.init_position_scale = 2 is out of range"),
+    row("GA settings for NS-ES", "evolver init --run-dir {dir}/run --env ant-maze --algo ns-es --set ga.init_std=0.2", 2, "[ga] holds settings of ns-ga and ns-rl only, and this run is ns-es")
+        .creates_nothing_at("{dir}/run"),
+    row("GA settings for NS-LC", "evolver init --run-dir {dir}/run --env ant-maze --algo ns-lc --set ga.population=4", 2, "[ga] holds settings of ns-ga and ns-rl only, and this run is ns-lc")
+        .creates_nothing_at("{dir}/run"),
     row("unknown goal rule", init_set!("rl.goals=nearest"), 2, "rl.goals"),
     row("unknown improve rule", init_set!("rl.improve=random"), 2, "rl.improve"),
     row("no outward step", init_set!("rl.outward_step=0"), 2, "rl.outward_step = 0 is out of range"),

@@ -172,9 +172,7 @@ fn paper_preset_repeats_with_any_sims_and_across_a_stop_and_spreads() {
 fn authors_code_preset_counts_its_episodes_bounds_its_genes_and_records() {
     let _serial = serial();
     let run = ShRun::new();
-    // ga.population, which NS-LC does not use, below lc's: the recorder bounds a
-    // population by what NS-LC publishes (its offspring, or the initial population).
-    let args = lc_args("authors-code", AUTHORS_OFFSPRING, AUTHORS_GENERATIONS, 2, 6, &set_flags(&["ga.population=4", "ga.elites=1"]));
+    let args = lc_args("authors-code", AUTHORS_OFFSPRING, AUTHORS_GENERATIONS, 2, 6, &[]);
     let (code, log) = run.run(&refs(&args), "run.sh.log", TIMEOUT);
     assert_eq!(code, Some(0), "{log}");
     run.assert_gone();

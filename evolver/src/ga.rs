@@ -13,7 +13,8 @@
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
-use shared::policy::Policy;
+use shared::env::TORSO_XY;
+use shared::policy::{Policy, HIDDEN};
 
 use shared::config::{GaConfig, Mutation};
 use crate::novelty::Origin;
@@ -30,9 +31,19 @@ pub struct Offspring {
     pub mutated: bool,
 }
 
-/// Generation 0: `config.population` policies with genes ~ N(0, `config.init_std`^2).
+/// Generation 0: `config.population` policies with genes ~ N(0, `config.init_std`^2),
+/// those of the weights from the torso's (x, y) times `config.init_position_scale`
+/// (the same draws: at scale 1 the sources' population exactly).
 pub fn initial_population<R: Rng>(config: &GaConfig, rng: &mut R) -> Vec<Policy> {
-    (0..config.population).map(|_| Policy::random_with_std(rng, config.init_std as f32)).collect()
+    (0..config.population)
+        .map(|_| {
+            let mut policy = Policy::random_with_std(rng, config.init_std as f32);
+            if config.init_position_scale != 1.0 {
+                policy.scale_input_weights(TORSO_XY, config.init_position_scale as f32);
+            }
+            policy
+        })
+        .collect()
 }
 
 /// The next generation from the scored one: the `config.elites` most novel first,
@@ -307,6 +318,24 @@ mod tests {
     fn genes(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
         // Away from 0, so that new / old recovers the factor precisely.
         (0..n).map(|_| rng.gen_range(0.5f32..1.5) * if rng.gen_bool(0.5) { 1.0 } else { -1.0 }).collect()
+    }
+
+    #[test]
+    fn initial_position_weights_are_the_same_draws_scaled() {
+        let sources = GaConfig::for_preset(Preset::AuthorsCode);
+        let plus = GaConfig { init_position_scale: 0.125, ..sources.clone() };
+        let a = initial_population(&sources, &mut ChaCha8Rng::seed_from_u64(3));
+        let b = initial_population(&plus, &mut ChaCha8Rng::seed_from_u64(3));
+        // At scale 1: the sources' draws, untouched.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        assert!(a.iter().all(|p| *p == Policy::random_with_std(&mut rng, sources.init_std as f32)));
+        let rows = TORSO_XY.start * HIDDEN..TORSO_XY.end * HIDDEN;
+        for (a, b) in a.iter().zip(&b) {
+            for (i, (x, y)) in a.params().iter().zip(b.params()).enumerate() {
+                let want = if rows.contains(&i) { x * 0.125 } else { *x };
+                assert_eq!(*y, want, "gene {i}");
+            }
+        }
     }
 
     #[test]

@@ -65,6 +65,16 @@ impl Policy {
         Policy { params: (0..PARAM_COUNT).map(|_| normal.sample(rng)).collect() }
     }
 
+    /// Multiplies the first layer's weights from the observation entries `inputs` by
+    /// `factor`: the same policy as one that reads those inputs divided by 1 / factor.
+    pub fn scale_input_weights(&mut self, inputs: std::ops::Range<usize>, factor: f32) {
+        assert!(inputs.end <= OBS_DIM, "inputs {inputs:?} beyond the {OBS_DIM} observation entries");
+        // W1 is row-major with one row of HIDDEN weights per input.
+        for w in &mut self.params[inputs.start * HIDDEN..inputs.end * HIDDEN] {
+            *w *= factor;
+        }
+    }
+
     pub fn params(&self) -> &[f32] {
         &self.params
     }
@@ -203,6 +213,29 @@ mod tests {
             for (a, w) in act.iter().zip(&want) {
                 assert!((*a as f64 - w).abs() < 1e-3, "{a} vs {w}");
                 assert!(a.abs() <= ACTION_BOUND);
+            }
+        }
+    }
+
+    #[test]
+    fn scaled_input_weights_act_as_scaled_inputs() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let policy = Policy::random_with_std(&mut rng, 0.2);
+        let mut scaled = policy.clone();
+        scaled.scale_input_weights(0..2, 0.125);
+        // Only the two inputs' rows of W1 change.
+        let changed: Vec<usize> = (0..PARAM_COUNT).filter(|&i| scaled.params()[i] != policy.params()[i]).collect();
+        assert_eq!((changed.first(), changed.last()), (Some(&0), Some(&(2 * HIDDEN - 1))));
+        for _ in 0..20 {
+            let obs: [f32; OBS_DIM] = std::array::from_fn(|_| rng.gen_range(-20.0..20.0));
+            let mut shrunk = obs;
+            shrunk[0] *= 0.125;
+            shrunk[1] *= 0.125;
+            let (mut a, mut b) = ([0.0; ACT_DIM], [0.0; ACT_DIM]);
+            scaled.act(&obs, &mut a);
+            policy.act(&shrunk, &mut b);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).abs() < 1e-3, "{a} vs {b}");
             }
         }
     }

@@ -182,7 +182,8 @@ impl Grid {
         // A method's own section goes to that method's cells only, but to some cell.
         for o in &args.overrides {
             if let Some(owner) = overrides::owner_of(o).filter(|&owner| !algos.iter().any(|a| a.may_set_sections_of(owner))) {
-                return Err(bad_input(format!("--set {o}: it is a setting of {owner} only, and no cell of the grid is {owner}")));
+                let setters = Algo::setters_of(owner);
+                return Err(bad_input(format!("--set {o}: it is a setting of {setters} only, and no cell of the grid is {}", setters.replace(" and ", " or "))));
             }
         }
         Ok(Grid {
@@ -323,12 +324,13 @@ mod tests {
         assert!(shared::cli::is_bad_input(&e), "{e:#}");
         assert_eq!(e.to_string(), "cell ant-maze-ns-rl-paper-s4: rl.k = 10 cannot exceed ga.population = 8", "NS-GA takes it, NS-RL does not");
 
-        // A method's own section reaches its cells only (NS-RL's reaches NS-GA, its ablation).
+        // A method's own section reaches its cells only (NS-GA's and NS-RL's reach each other).
         let g = grid("--envs ant-maze --algos ns-ga,ns-lc --seeds 1 --out x --set lc.population=12 --set rl.k=4 --set ga.population=20").unwrap();
         let [ga, lc] = [0, 1].map(|i| g.config(&g.cells()[i]).unwrap());
         assert_eq!((ga.lc, ga.rl.k, ga.ga.population), (None, 4, 20));
-        assert_eq!((lc.lc.unwrap().population, lc.ga.population), (12, 20));
+        assert_eq!((lc.lc.unwrap().population, lc.ga.population), (12, shared::config::GaConfig::default().population));
         assert_eq!(g.overrides_for(Algo::NsGa), ["rl.k=4", "ga.population=20"]);
+        assert_eq!(g.overrides_for(Algo::NsLc), ["lc.population=12"]);
         let e = grid("--envs ant-maze --algos ns-ga,ns-lc --seeds 1 --out x --set es.sigma=0.1").unwrap_err();
         assert!(shared::cli::is_bad_input(&e), "{e:#}");
         assert_eq!(e.to_string(), "--set es.sigma=0.1: it is a setting of ns-es only, and no cell of the grid is ns-es");

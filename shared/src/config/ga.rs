@@ -39,6 +39,11 @@ pub struct GaConfig {
     /// from run directories older than the field: those ran with the sources' 0.3.
     #[serde(default = "sources_init_std")]
     pub init_std: f64,
+    /// The initial genes of the first layer's weights from the torso's (x, y)
+    /// (`env::TORSO_XY`) are drawn with `init_std` times this. Absent from run
+    /// directories older than the field: those ran with 1, the sources' genes.
+    #[serde(default = "sources_init_position_scale")]
+    pub init_position_scale: f64,
 }
 
 /// Both sources draw initial genes N(0, 0.3^2): `shared::policy::INIT_STD` (a test
@@ -56,6 +61,19 @@ fn sources_init_std() -> f64 {
 /// hardly moves (0.2) and novelty search has nothing to start from. The
 /// multiplicative mutation is scale-free, so the GA is unchanged.
 pub const NSRL_PLUS_INIT_STD: f64 = 0.2;
+
+fn sources_init_position_scale() -> f64 {
+    1.0
+}
+
+/// `nsrl+`'s scale of the initial weights from the torso's (x, y)
+/// (docs/reference.md#nsrl-plus): one cell (8) of position then moves a hidden unit
+/// as much as one unit of another input does. x and y reach ±20 in an episode, where
+/// angles, heights and the time stay within about ±1.5, so at the sources' scale a
+/// policy's gait changes with every cell it walks, and walking far means finding a
+/// gait that keeps working as it goes. The multiplicative mutation is scale-free, so
+/// the GA keeps the scale (with an additive one it would regrow).
+pub const NSRL_PLUS_INIT_POSITION_SCALE: f64 = 0.125;
 
 /// Algorithm 1 names a "mutation rate alpha" but never gives its value, and says the
 /// hyperparameters are in the code. The code's GA has exactly one mutation rate,
@@ -77,6 +95,7 @@ impl GaConfig {
             mutation_prob: PAPER_MUTATION_PROB,
             mutation: Mutation::Additive { sigma: PAPER_MUTATION_SIGMA },
             init_std: SOURCES_INIT_STD,
+            init_position_scale: 1.0,
         };
         let authors_code = GaConfig {
             mutation_prob: 1.0,
@@ -86,7 +105,7 @@ impl GaConfig {
         match preset {
             Preset::Paper => shared,
             Preset::AuthorsCode => authors_code,
-            Preset::NsrlPlus => GaConfig { init_std: NSRL_PLUS_INIT_STD, ..authors_code },
+            Preset::NsrlPlus => GaConfig { init_std: NSRL_PLUS_INIT_STD, init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE, ..authors_code },
         }
     }
 
@@ -148,6 +167,8 @@ impl Section for GaConfig {
             Field::new("ga.mutation_prob", self.mutation_prob, Valid::PROBABILITY),
             // 0 would start every individual as the same all-zero policy.
             Field::new("ga.init_std", self.init_std, Valid::above(0.0, MAX_MUTATION_SCALE)),
+            // 0 would start every policy blind to where it is.
+            Field::new("ga.init_position_scale", self.init_position_scale, Valid::above(0.0, 1.0)),
         ];
         let keys = MutationKeys { sigma: "ga.mutation.sigma", gene_prob: "ga.mutation.gene_prob", std: "ga.mutation.std" };
         fields.extend(keys.fields(Some(&self.mutation)));
@@ -218,7 +239,8 @@ mod tests {
         assert_eq!((paper.init_std, code.init_std), (SOURCES_INIT_STD, SOURCES_INIT_STD));
         assert_eq!(SOURCES_INIT_STD as f32, crate::policy::INIT_STD);
         let plus = GaConfig::for_preset(Preset::NsrlPlus);
-        assert_eq!(plus, GaConfig { init_std: NSRL_PLUS_INIT_STD, ..code });
+        assert_eq!(plus, GaConfig { init_std: NSRL_PLUS_INIT_STD, init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE, ..code });
+        assert_eq!((paper.init_position_scale, code.init_position_scale), (1.0, 1.0));
 
         assert_eq!(NoveltyConfig::default().k, 15);
         for p in Preset::ALL {
@@ -239,6 +261,7 @@ mod tests {
         let ga: GaConfig = serde_json::from_str(json).unwrap();
         assert_eq!(ga.mutation, Mutation::Additive { sigma: 0.2 });
         assert_eq!(ga.init_std, SOURCES_INIT_STD, "a config written before init_std existed ran with the sources' scale");
+        assert_eq!(ga.init_position_scale, 1.0, "so did one written before init_position_scale existed");
         assert!(serde_json::from_str::<GaConfig>(&json.replace("\"elites\"", "\"elite\"")).is_err());
     }
 

@@ -71,11 +71,12 @@ impl Algo {
         }
     }
 
-    /// The config sections only this method reads: `--set` of one of them for
-    /// another method is refused. ([`GaConfig`] is shared by NS-GA, NS-RL and NS-LC.)
+    /// The config sections only this method (and its twin, see
+    /// [`Algo::may_set_sections_of`]) reads: `--set` of one of them for another method
+    /// is refused. NS-LC and NS-ES read their own sections, not [ga].
     pub fn own_sections(self) -> &'static [&'static str] {
         match self {
-            Algo::NsGa => &[],
+            Algo::NsGa => &["ga"],
             Algo::NsRl => &["rl", "ddpg"],
             Algo::NsEs => &["es"],
             Algo::NsLc => &["lc"],
@@ -83,10 +84,18 @@ impl Algo {
     }
 
     /// Whether `--set` may change `owner`'s own sections in a run of this method: its
-    /// own, and NS-RL's for NS-GA, which is NS-RL without the improvement step (its
-    /// ablation), so a pair of twin runs shares one command line.
+    /// own, and each other's for NS-GA and NS-RL: NS-RL's GA is NS-GA's, and NS-GA is
+    /// NS-RL without the improvement step (its ablation), so a pair of twin runs
+    /// shares one command line.
     pub fn may_set_sections_of(self, owner: Algo) -> bool {
-        owner == self || (self == Algo::NsGa && owner == Algo::NsRl)
+        let twins = [Algo::NsGa, Algo::NsRl];
+        owner == self || (twins.contains(&self) && twins.contains(&owner))
+    }
+
+    /// The methods that may set `owner`'s own sections, for messages: "ns-ga and ns-rl".
+    pub fn setters_of(owner: Algo) -> String {
+        let names: Vec<&str> = Algo::ALL.into_iter().filter(|a| a.may_set_sections_of(owner)).map(Algo::as_str).collect();
+        names.join(" and ")
     }
 }
 

@@ -36,7 +36,7 @@ fn apply_one(config: &RunConfig, assignment: &str) -> anyhow::Result<RunConfig> 
     let section = path.split('.').next().unwrap_or_default();
     let algo = config.run.algo;
     if let Some(owner) = owner_of(path).filter(|&owner| !algo.may_set_sections_of(owner)) {
-        return Err(bad_input(format!("--set {path}: [{section}] holds settings of {owner} only, and this run is {algo}")));
+        return Err(bad_input(format!("--set {path}: [{section}] holds settings of {} only, and this run is {algo}", Algo::setters_of(owner))));
     }
     let mut value = parse_value(raw);
     check_numbers(path, &mut value, raw, &config.fields())?;
@@ -203,6 +203,9 @@ mod tests {
         let es = RunConfig::from_preset(RunSection { algo: Algo::NsEs, ..ga.run.clone() }, Preset::Paper);
         let set_es = apply(&es, &["es.sigma=0.1".to_string()]).unwrap();
         assert_eq!(set_es.es.unwrap().sigma, 0.1);
-        assert!(apply(&es, &["rl.k=3".to_string()]).unwrap_err().to_string().contains("settings of ns-rl only"));
+        assert!(apply(&es, &["rl.k=3".to_string()]).unwrap_err().to_string().contains("[rl] holds settings of ns-ga and ns-rl only, and this run is ns-es"));
+        // NS-ES and NS-LC never read [ga]: a GA setting would be silently ignored.
+        assert!(apply(&es, &["ga.init_std=0.2".to_string()]).unwrap_err().to_string().contains("[ga] holds settings of ns-ga and ns-rl only, and this run is ns-es"));
+        assert!(set(&["ga.population=8"]).is_ok(), "NS-RL's GA is NS-GA's");
     }
 }

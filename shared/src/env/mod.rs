@@ -25,6 +25,8 @@ pub const FRAME_SKIP: usize = 5;
 pub const PHYSICS_TIMESTEP: f64 = 0.02;
 /// obs[29] = t * TIME_OBS_SCALE.
 pub const TIME_OBS_SCALE: f32 = 0.001;
+/// obs[TORSO_XY] is the torso's world (x, y): what the BC, the goals and the reward read.
+pub const TORSO_XY: std::ops::Range<usize> = 0..2;
 /// Ant qpos / qvel entries that come first in the model and are observed.
 pub const ANT_NQ: usize = 15;
 pub const ANT_NV: usize = 14;
