@@ -14,7 +14,7 @@
 use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
 use shared::env::TORSO_XY;
-use shared::policy::{Policy, HIDDEN};
+use shared::policy::Policy;
 
 use shared::config::{GaConfig, Mutation};
 use crate::novelty::Origin;
@@ -322,6 +322,7 @@ mod tests {
 
     #[test]
     fn initial_position_weights_are_the_same_draws_scaled() {
+        use shared::policy::HIDDEN;
         let sources = GaConfig::for_preset(Preset::AuthorsCode);
         let plus = GaConfig { init_position_scale: 0.125, ..sources.clone() };
         let a = initial_population(&sources, &mut ChaCha8Rng::seed_from_u64(3));
