@@ -38,9 +38,8 @@ pub fn initial_population<R: Rng>(config: &GaConfig, rng: &mut R) -> Vec<Policy>
     (0..config.population)
         .map(|_| {
             let mut policy = Policy::random_with_std(rng, config.init_std as f32);
-            if config.init_position_scale != 1.0 {
-                policy.scale_input_weights(TORSO_XY, config.init_position_scale as f32);
-            }
+            // Times 1 leaves every gene bit-identical.
+            policy.scale_input_weights(TORSO_XY, config.init_position_scale as f32);
             policy
         })
         .collect()

@@ -62,8 +62,11 @@ fn sources_init_std() -> f64 {
 /// multiplicative mutation is scale-free, so the GA is unchanged.
 pub const NSRL_PLUS_INIT_STD: f64 = 0.2;
 
+/// Both sources draw the weights from the torso's (x, y) as every other gene.
+pub const SOURCES_INIT_POSITION_SCALE: f64 = 1.0;
+
 fn sources_init_position_scale() -> f64 {
-    1.0
+    SOURCES_INIT_POSITION_SCALE
 }
 
 /// `nsrl+`'s scale of the initial weights from the torso's (x, y)
@@ -95,7 +98,7 @@ impl GaConfig {
             mutation_prob: PAPER_MUTATION_PROB,
             mutation: Mutation::Additive { sigma: PAPER_MUTATION_SIGMA },
             init_std: SOURCES_INIT_STD,
-            init_position_scale: 1.0,
+            init_position_scale: SOURCES_INIT_POSITION_SCALE,
         };
         let authors_code = GaConfig {
             mutation_prob: 1.0,
