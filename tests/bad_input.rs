@@ -86,6 +86,7 @@ const ROWS: &[Row] = &[
     row("no initial genes", init_set!("ga.init_std=0"), 2, "ga.init_std = 0 is out of range"),
     row("blind to position", init_set!("ga.init_position_scale=0"), 2, "ga.init_position_scale = 0 is out of range"),
     row("position weights above the rest", init_set!("ga.init_position_scale=2"), 2, "ga.init_position_scale = 2 is out of range"),
+    row("a lineage that never sees its episodes", init_set!("ga.lineage_weight=1"), 2, "ga.lineage_weight = 1 must be below 1"),
     row("GA settings for NS-ES", "evolver init --run-dir {dir}/run --env ant-maze --algo ns-es --set ga.init_std=0.2", 2, "[ga] holds settings of ns-ga and ns-rl only, and this run is ns-es")
         .creates_nothing_at("{dir}/run"),
     row("GA settings for NS-LC", "evolver init --run-dir {dir}/run --env ant-maze --algo ns-lc --set ga.population=4", 2, "[ga] holds settings of ns-ga and ns-rl only, and this run is ns-lc")

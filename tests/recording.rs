@@ -801,3 +801,34 @@ fn the_recorder_refuses_bad_slabs_and_records_the_rest() {
     assert_eq!(check["slabs"].as_u64(), Some(GOOD), "{check}");
     cleanup(&live);
 }
+
+#[test]
+fn bc_spread_separates_reset_noise_from_mutation() {
+    let f = fixture();
+    let spread = |extra: &[&str]| -> Output {
+        let mut cmd = Command::new(bin("sim-pool"));
+        cmd.args(["bc-spread", "--run-dir", s(&f.dir), "--policies", "3", "--resets", "2", "--mutants", "1"]).args(extra);
+        cmd.output().unwrap()
+    };
+    let unchanged = spread(&["--mutation-std", "0"]);
+    assert!(unchanged.status.success(), "{}", stderr(&unchanged));
+    let m = last_json(&unchanged);
+    assert_eq!(m["generation"], GENERATIONS - 1, "the last recorded population by default: {m}");
+    assert_eq!((m["policies"].as_u64(), m["resets"].as_u64(), m["mutants"].as_u64()), (Some(3), Some(2), Some(1)));
+    // A mutation that changes nothing, rolled out under its parent's reset draw, is
+    // its parent: the same episode, the same BC.
+    assert_eq!(m["mutant_spread"], 0.0, "{m}");
+    // Another reset draw moves a policy's BC: the env's noise is real.
+    assert!(m["reset_spread"].as_f64().unwrap() > 0.0, "{m}");
+    assert_eq!(last_json(&spread(&["--mutation-std", "0"])), m, "a fixed seed gives the same figures");
+    let mutated = last_json(&spread(&["--generation", "0"]));
+    assert_eq!(mutated["generation"], 0);
+    assert_eq!(mutated["mutation"]["kind"], "additive", "the run's own (paper) mutation: {mutated}");
+    assert!(mutated["mutant_spread"].as_f64().unwrap() > 0.0, "{mutated}");
+
+    let out = spread(&["--generation", "7"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("generation 7's population"), "{}", stderr(&out));
+    let out = spread(&["--resets", "1"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+}

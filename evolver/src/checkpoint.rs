@@ -49,6 +49,16 @@ pub struct Individual {
     pub origin: Origin,
     /// Unique within the run; sims echo it in their slabs.
     pub id: u64,
+    /// Its parent's selection score, where `ga.lineage_weight` > 0 and it has a parent
+    /// (docs/reference.md#lineage-score); None: selected by its own novelty.
+    pub lineage_score: Option<f64>,
+}
+
+impl Individual {
+    /// A member with no parent line yet (an initial policy, an ES or LC member).
+    pub fn new(policy: Policy, origin: Origin, id: u64) -> Individual {
+        Individual { policy, origin, id, lineage_score: None }
+    }
 }
 
 /// The RNG as (seed, stream, word position): enough to rebuild it exactly.
@@ -80,15 +90,19 @@ pub struct SavedIndividual {
     id: u64,
     origin: Origin,
     params: Vec<JsonF32>,
+    /// Absent where None: checkpoints without lineage scores stay as they were.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    lineage_score: Option<f64>,
 }
 
 impl SavedIndividual {
     pub fn of(i: &Individual) -> SavedIndividual {
-        SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect() }
+        SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect(), lineage_score: i.lineage_score }
     }
 
     pub fn restore(&self) -> anyhow::Result<Individual> {
-        Ok(Individual { policy: Policy::from_params(self.params.iter().map(|p| p.0).collect())?, origin: self.origin, id: self.id })
+        let policy = Policy::from_params(self.params.iter().map(|p| p.0).collect())?;
+        Ok(Individual { policy, origin: self.origin, id: self.id, lineage_score: self.lineage_score })
     }
 
     pub fn all(population: &[Individual]) -> Vec<SavedIndividual> {
@@ -181,7 +195,7 @@ mod tests {
     fn checkpoint_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let population: Vec<Individual> = (0..3).map(|i| Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id: i }).collect();
+        let population: Vec<Individual> = (0..3).map(|i| Individual::new(Policy::random(&mut rng), Origin::GaChild, i)).collect();
         let archive = vec![ArchiveEntry { bc: [0.1, -2.5], generation: 0, origin: Origin::Initial }];
         let c = Checkpoint::new(progress(4, 3.5, 12.0), &archive, &rng, Population { population: SavedIndividual::all(&population) });
         c.save(dir.path()).unwrap();
@@ -211,7 +225,7 @@ mod tests {
         params[0] = f32::NAN;
         params[1] = f32::INFINITY;
         params[2] = f32::NEG_INFINITY;
-        let population = vec![Individual { policy: Policy::from_params(params.clone()).unwrap(), origin: Origin::Initial, id: 0 }];
+        let population = vec![Individual::new(Policy::from_params(params.clone()).unwrap(), Origin::Initial, 0)];
         let c = tiny_checkpoint(0, f64::INFINITY, f64::NAN, [f64::NEG_INFINITY, f64::NAN], &population);
         c.save(dir.path()).unwrap();
         let text = std::fs::read_to_string(dir.path().join(CHECKPOINT_FILE)).unwrap();
@@ -237,7 +251,7 @@ mod tests {
     fn a_truncated_newest_checkpoint_falls_back_on_the_previous() {
         let dir = tempfile::tempdir().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let population = vec![Individual { policy: Policy::random(&mut rng), origin: Origin::Initial, id: 0 }];
+        let population = vec![Individual::new(Policy::random(&mut rng), Origin::Initial, 0)];
         tiny_checkpoint(1, 9.0, 1.0, [0.0, 1.0], &population).save(dir.path()).unwrap();
         tiny_checkpoint(2, 8.0, 2.0, [0.0, 1.0], &population).save(dir.path()).unwrap();
         let newest = dir.path().join(CHECKPOINT_FILE);

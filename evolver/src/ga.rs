@@ -12,11 +12,10 @@
 //! seed gives identical offspring.
 
 use rand::Rng;
-use rand_distr::{Distribution, Normal, StandardNormal};
 use shared::env::TORSO_XY;
 use shared::policy::Policy;
 
-use shared::config::{GaConfig, Mutation};
+use shared::config::GaConfig;
 use crate::novelty::Origin;
 
 /// One member of the next generation.
@@ -111,30 +110,9 @@ pub fn tournament<R: Rng>(novelty: &[f64], size: usize, rng: &mut R) -> usize {
 pub fn mutate_child<R: Rng>(genes: &mut [f32], config: &GaConfig, rng: &mut R) -> bool {
     let mutate = rng.gen_bool(config.mutation_prob);
     if mutate {
-        mutate_genes(genes, &config.mutation, rng);
+        config.mutation.apply(genes, rng);
     }
     mutate
-}
-
-/// Applies one mutation to every gene it selects.
-pub fn mutate_genes<R: Rng>(genes: &mut [f32], mutation: &Mutation, rng: &mut R) {
-    match *mutation {
-        Mutation::Multiplicative { gene_prob, std } => {
-            let factor = Normal::new(1.0f32, std as f32).expect("std validated finite and >= 0");
-            for g in genes.iter_mut() {
-                if rng.gen_bool(gene_prob) {
-                    *g *= factor.sample(rng);
-                }
-            }
-        }
-        Mutation::Additive { sigma } => {
-            let sigma = sigma as f32;
-            for g in genes.iter_mut() {
-                let z: f32 = StandardNormal.sample(rng);
-                *g += sigma * z;
-            }
-        }
-    }
 }
 
 #[cfg(test)]
@@ -307,18 +285,6 @@ mod tests {
         }
     }
 
-    fn stats(v: &[f64]) -> (f64, f64) {
-        let n = v.len() as f64;
-        let mean = v.iter().sum::<f64>() / n;
-        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-        (mean, var.sqrt())
-    }
-
-    fn genes(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-        // Away from 0, so that new / old recovers the factor precisely.
-        (0..n).map(|_| rng.gen_range(0.5f32..1.5) * if rng.gen_bool(0.5) { 1.0 } else { -1.0 }).collect()
-    }
-
     #[test]
     fn initial_position_weights_are_the_same_draws_scaled() {
         use shared::policy::HIDDEN;
@@ -339,36 +305,6 @@ mod tests {
     }
 
     #[test]
-    fn multiplicative_mutation_rate_and_scale() {
-        let mut rng = ChaCha8Rng::seed_from_u64(25);
-        let before = genes(&mut rng, 300_000);
-        let mut after = before.clone();
-        mutate_genes(&mut after, &Mutation::Multiplicative { gene_prob: 0.9, std: 0.1 }, &mut rng);
-        let factors: Vec<f64> =
-            before.iter().zip(&after).filter(|(b, a)| a != b).map(|(&b, &a)| a as f64 / b as f64).collect();
-        // Binomial sd of the changed fraction is 0.00055; of the factors' mean 0.0002, std 0.00014.
-        let rate = factors.len() as f64 / before.len() as f64;
-        assert!((rate - 0.9).abs() < 0.004, "changed fraction {rate}");
-        let (mean, std) = stats(&factors);
-        assert!((mean - 1.0).abs() < 0.002, "factor mean {mean}");
-        assert!((std - 0.1).abs() < 0.002, "factor std {std}");
-    }
-
-    #[test]
-    fn additive_mutation_changes_every_gene_by_sigma() {
-        let mut rng = ChaCha8Rng::seed_from_u64(26);
-        let before = genes(&mut rng, 300_000);
-        let mut after = before.clone();
-        mutate_genes(&mut after, &Mutation::Additive { sigma: 0.05 }, &mut rng);
-        let deltas: Vec<f64> = before.iter().zip(&after).map(|(&b, &a)| a as f64 - b as f64).collect();
-        let unchanged = deltas.iter().filter(|d| **d == 0.0).count();
-        assert!(unchanged < 100, "{unchanged} genes unchanged");
-        let (mean, std) = stats(&deltas);
-        assert!(mean.abs() < 0.001, "delta mean {mean}");
-        assert!((std - 0.05).abs() < 0.001, "delta std {std}");
-    }
-
-    #[test]
     fn children_are_mutated_with_probability_alpha() {
         let mut rng = ChaCha8Rng::seed_from_u64(27);
         for alpha in [0.0, 0.3, 0.9, 1.0] {
@@ -376,7 +312,8 @@ mod tests {
             let trials = 20_000;
             let mut mutated = 0;
             for _ in 0..trials {
-                let before = genes(&mut rng, 8);
+                // Non-zero genes: any mutation then changes them.
+                let before: Vec<f32> = (0..8).map(|_| rng.gen_range(0.5f32..1.5)).collect();
                 let mut after = before.clone();
                 let did = mutate_child(&mut after, &config, &mut rng);
                 assert_eq!(did, after != before);

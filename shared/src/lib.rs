@@ -3,6 +3,7 @@
 //! - [`env`]: the three Ant environments as typed specs (layout, goal, blocks,
 //!   thresholds) and the episode shape (observation, action, length).
 //! - [`policy`]: the policy MLP's flat parameter layout and its plain-Rust forward.
+//! - [`mutation`]: the GA's mutation operators on a policy's genes.
 //! - [`slab`], [`messages`]: everything processes send each other.
 //! - [`services`], [`transport`]: the iceoryx2 services of a run and how processes join it.
 //! - [`sequence`]: loss counting from per-publisher sequence numbers.
@@ -26,6 +27,7 @@ pub mod json_float;
 pub mod logging;
 pub mod messages;
 pub mod metrics_doc;
+pub mod mutation;
 pub mod policy;
 pub mod recording;
 pub mod run_episodes;

@@ -2,6 +2,7 @@
 //! specs, the episode runner that evaluates policies on them, and their tools
 //! (among them the Foxglove scene of a run's recordings).
 
+pub mod bc_spread;
 pub mod bench;
 pub mod env;
 pub mod mjcf;

@@ -7,9 +7,10 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
 use shared::cli::bad_input;
-use shared::config::RunConfig;
+use shared::config::{Algo, Mutation, RunConfig};
+use shared::recording::Recording;
 use shared::policy::Policy;
-use sim_pool::{bench, mjcf, rollout, scene, worker};
+use sim_pool::{bc_spread, bench, mjcf, rollout, scene, worker};
 
 #[derive(Parser)]
 #[command(name = "sim-pool", version, about = "MuJoCo Ant environments for nsrl: build, roll out, benchmark, show a run in Foxglove.")]
@@ -35,6 +36,36 @@ enum Command {
     /// the maze, every episode's torso path, each generation's best episode as the
     /// whole ant, the generation summaries. Prints a JSON line of what it wrote.
     Scene(SceneArgs),
+    /// How much of a recorded NS-GA / NS-RL population's behaviour is its policies':
+    /// their BCs under several reset draws, and their mutants' under the parent's draw.
+    /// Prints a JSON line (docs/reference.md#bc-spread).
+    BcSpread(BcSpreadArgs),
+}
+
+#[derive(Args)]
+struct BcSpreadArgs {
+    /// An NS-GA or NS-RL run directory with its recording: config.toml gives the env
+    /// and the GA's mutation, the recording the population.
+    #[arg(long, value_name = "RUN_DIR")]
+    run_dir: PathBuf,
+    /// The recorded generation whose population is measured (default: the last one).
+    #[arg(long)]
+    generation: Option<u32>,
+    /// How many of its members, the first ones (at least 2).
+    #[arg(long, default_value_t = 20, value_parser = shared::cli::count)]
+    policies: usize,
+    /// Reset draws per policy (at least 2).
+    #[arg(long, default_value_t = 4, value_parser = shared::cli::count)]
+    resets: usize,
+    /// Mutants per policy, each rolled out under its parent's first reset draw.
+    #[arg(long, default_value_t = 4)]
+    mutants: usize,
+    /// The mutation's std (multiplicative) or sigma (additive) in place of the run's.
+    #[arg(long, value_name = "X")]
+    mutation_std: Option<f64>,
+    /// Seeds the reset draws and the mutations.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -176,6 +207,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print_line(&scene::preview::draw(&args.out, png)?)?;
             }
         }
+        Command::BcSpread(args) => print_line(&bc_spread_of(&args)?)?,
         Command::Bench(args) if args.local => {
             let env = args.env.first().copied().unwrap_or(EnvName::AntMaze);
             let share = bench::JobShare { seed: args.seed, first: args.first_job, stride: args.job_stride };
@@ -201,6 +233,50 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// One JSON line of a benchmark's results.
+fn bc_spread_of(args: &BcSpreadArgs) -> anyhow::Result<bc_spread::Spread> {
+    let cfg = RunConfig::load(&args.run_dir)?;
+    if !matches!(cfg.run.algo, Algo::NsGa | Algo::NsRl) {
+        return Err(bad_input(format!("{}: bc-spread measures the GA's mutation, and this run is {}", args.run_dir.display(), cfg.run.algo.as_str())));
+    }
+    if args.policies < 2 || args.resets < 2 {
+        return Err(bad_input(format!("--policies and --resets must be at least 2 (got {} and {})", args.policies, args.resets)));
+    }
+    let mut mutation = cfg.ga.mutation.clone();
+    if let Some(x) = args.mutation_std {
+        if !(x.is_finite() && x >= 0.0) {
+            return Err(bad_input(format!("--mutation-std {x}: must be a finite number >= 0")));
+        }
+        match &mut mutation {
+            Mutation::Multiplicative { std, .. } => *std = x,
+            Mutation::Additive { sigma } => *sigma = x,
+        }
+    }
+    let files = scene::recording_files(std::slice::from_ref(&args.run_dir))?;
+    // The last recording that holds the generation (a resumed run has several).
+    let mut found = None;
+    for file in files.iter().rev() {
+        let rec = Recording::open(file)?;
+        for population in rec.populations() {
+            let population = population?;
+            if args.generation.is_none_or(|g| g == population.generation) {
+                found = Some(population);
+            }
+        }
+        if found.is_some() {
+            break;
+        }
+    }
+    let what = args.generation.map_or("any population".to_string(), |g| format!("generation {g}'s population"));
+    let population = found.ok_or_else(|| bad_input(format!("{} holds no recording of {what}", args.run_dir.display())))?;
+    if population.members.len() < args.policies {
+        return Err(bad_input(format!("--policies {}: generation {} recorded {} members", args.policies, population.generation, population.members.len())));
+    }
+    let policies = population.members[..args.policies].iter().map(|m| Policy::from_params(m.params.to_vec())).collect::<anyhow::Result<_>>()?;
+    let plan = bc_spread::SpreadPlan { generation: population.generation, policies, resets: args.resets, mutants: args.mutants, mutation, seed: args.seed };
+    tracing::info!("bc-spread: generation {}, {} policies x {} resets + {} mutants each", population.generation, args.policies, args.resets, args.mutants);
+    bc_spread::measure(cfg.run.env.spec(), &plan)
+}
+
 fn print_line(line: &impl serde::Serialize) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(line).context("serialise bench result")?);
     Ok(())

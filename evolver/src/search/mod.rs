@@ -128,7 +128,7 @@ impl PolicyIds {
 
     /// `policies` as individuals of `origin` with fresh ids.
     pub fn individuals(&mut self, policies: impl IntoIterator<Item = shared::policy::Policy>, origin: Origin) -> Vec<Individual> {
-        policies.into_iter().map(|policy| Individual { policy, origin, id: self.take() }).collect()
+        policies.into_iter().map(|policy| Individual::new(policy, origin, self.take())).collect()
     }
 }
 
@@ -227,7 +227,7 @@ impl Generation<'_> {
                     match learn.outcome(r) {
                         None => continue,
                         Some(Some(imp)) => {
-                            let individual = Individual { policy: Policy::from_params(imp.params.clone())?, origin: Origin::RlImproved, id: ids[r] };
+                            let individual = Individual::new(Policy::from_params(imp.params.clone())?, Origin::RlImproved, ids[r]);
                             self.sims.ready(&mut sims, n + r, individual.policy.params());
                             improved[r] = Some(individual);
                         }

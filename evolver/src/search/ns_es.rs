@@ -241,7 +241,7 @@ impl Method for NsEs {
         let theta = self.members[parent].individual.policy.params().to_vec();
         let sigma = es.sigma as f32;
         let perturbations = (0..noise.len())
-            .map(|i| Ok(Individual { policy: Policy::from_params(noise.perturbed(&theta, sigma, i)?)?, origin: Origin::EsPerturbation, id: g.ids.take() }))
+            .map(|i| Ok(Individual::new(Policy::from_params(noise.perturbed(&theta, sigma, i)?)?, Origin::EsPerturbation, g.ids.take())))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let results = g.evaluate(&perturbations, JobKind::Population)?;
         let novelty = novelty_of(&archive, &results, es.distance);
@@ -254,7 +254,7 @@ impl Method for NsEs {
         let mut optimizer = self.members[parent].optimizer.clone();
         es::ascend(&mut updated, &gradient, &mut optimizer, es)?;
         let step_norm = distance_between(&theta, &updated);
-        let individual = Individual { policy: Policy::from_params(updated)?, origin: Origin::EsUpdate, id: g.ids.take() };
+        let individual = Individual::new(Policy::from_params(updated)?, Origin::EsUpdate, g.ids.take());
 
         // S8.
         let after = g.evaluate(std::slice::from_ref(&individual), JobKind::Population)?.remove(0);
@@ -293,7 +293,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         bcs.iter()
             .enumerate()
-            .map(|(id, &bc)| Member { individual: Individual { policy: Policy::random(&mut rng), origin: Origin::Initial, id: id as u64 }, optimizer: OptimizerState::default(), bc })
+            .map(|(id, &bc)| Member { individual: Individual::new(Policy::random(&mut rng), Origin::Initial, id as u64), optimizer: OptimizerState::default(), bc })
             .collect()
     }
 
@@ -376,7 +376,7 @@ mod tests {
         }
         theta[0] = f32::from_bits(1);
         theta[1] = -0.0;
-        m[2].individual = Individual { policy: Policy::from_params(theta).unwrap(), origin: Origin::EsUpdate, id: 41 };
+        m[2].individual = Individual::new(Policy::from_params(theta).unwrap(), Origin::EsUpdate, 41);
         let ns = NsEs { members: m };
 
         // Through checkpoint.json, where the state sits flattened beside the common part.

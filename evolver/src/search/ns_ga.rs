@@ -70,11 +70,31 @@ pub struct Bred {
 /// schedule adds its improved policies to the population): `ga.population` offspring.
 pub fn breed_pool(g: &mut Generation, pool: &[Individual], novelty: &[f64]) -> anyhow::Result<Vec<Bred>> {
     let parents: Vec<Policy> = pool.iter().map(|i| i.policy.clone()).collect();
-    let offspring = ga::next_generation(&parents, novelty, &g.cfg.ga, g.rng)?;
+    let weight = g.cfg.ga.lineage_weight;
+    let scores = lineage_scores(pool, novelty, weight);
+    let offspring = ga::next_generation(&parents, &scores, &g.cfg.ga, g.rng)?;
     Ok(offspring
         .into_iter()
-        .map(|o| Bred { copy_of: (!o.mutated).then_some(o.parent), individual: Individual { policy: o.policy, origin: o.origin, id: g.ids.take() } })
+        .map(|o| {
+            let individual = Individual { lineage_score: (weight > 0.0).then_some(scores[o.parent]), ..Individual::new(o.policy, o.origin, g.ids.take()) };
+            Bred { copy_of: (!o.mutated).then_some(o.parent), individual }
+        })
         .collect())
+}
+
+/// What elites and tournaments compare (docs/reference.md#lineage-score): (1 - w) x
+/// own novelty + w x the parent's score, or the novelty itself where there is no
+/// parent score (and exactly it at w = 0). One episode's BC says little about where a
+/// policy goes: on Ant-Maze another reset draw moves it as far as another policy
+/// would (`sim-pool bc-spread`), so the lineage's episodes are averaged in.
+pub fn lineage_scores(pool: &[Individual], novelty: &[f64], weight: f64) -> Vec<f64> {
+    pool.iter()
+        .zip(novelty)
+        .map(|(ind, &own)| match ind.lineage_score {
+            Some(parent) if weight > 0.0 => (1.0 - weight) * own + weight * parent,
+            _ => own,
+        })
+        .collect()
 }
 
 impl NsGa {
@@ -113,5 +133,24 @@ impl Method for NsGa {
         g.scored(&novelty);
         self.population = breed(g, &self.population, &novelty)?;
         Ok(GaMetrics {})
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn member(lineage_score: Option<f64>) -> Individual {
+        Individual { lineage_score, ..Individual::new(Policy::from_params(vec![0.0; shared::policy::PARAM_COUNT]).unwrap(), Origin::GaChild, 0) }
+    }
+
+    #[test]
+    fn lineage_scores_mix_own_novelty_with_the_parent_s_score() {
+        let pool = [member(Some(4.0)), member(None), member(Some(0.0))];
+        let novelty = [2.0, 3.0, 1.0];
+        // Weight 0 is the sources' selection: novelty exactly, whatever the pool holds.
+        assert_eq!(lineage_scores(&pool, &novelty, 0.0), novelty);
+        // (1 - 0.25) x 2 + 0.25 x 4 = 2.5; no parent score: its own 3; 0.75 x 1 + 0 = 0.75.
+        assert_eq!(lineage_scores(&pool, &novelty, 0.25), [2.5, 3.0, 0.75]);
     }
 }

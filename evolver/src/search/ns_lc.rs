@@ -59,7 +59,6 @@ use super::local_competition;
 use super::nsga2::{self, Ranking};
 use super::{novelty_of, Generation, Method, PolicyIds};
 use crate::checkpoint::{Individual, SavedIndividual};
-use crate::ga;
 use crate::novelty::{mean_distance, Archive, Bc, Origin};
 
 /// What an invalid evaluation scores on both objectives: the lowest either takes
@@ -124,7 +123,7 @@ pub fn offspring<R: Rng>(variation: &Variation, n: usize, parents: &[Member], ra
         Variation::Ga { mutation } => Ok((0..n)
             .map(|_| {
                 let mut child = winner(rng);
-                ga::mutate_genes(child.params_mut(), mutation, rng);
+                mutation.apply(child.params_mut(), rng);
                 child
             })
             .collect()),
@@ -391,7 +390,7 @@ mod tests {
 
     fn member(id: u64, bc: Bc, valid: bool, novelty: f64, lc: f64) -> Member {
         let mut rng = ChaCha8Rng::seed_from_u64(id);
-        Member { individual: Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id }, bc, valid, novelty, lc }
+        Member { individual: Individual::new(Policy::random(&mut rng), Origin::GaChild, id), bc, valid, novelty, lc }
     }
 
     fn archive_of(points: &[Bc], k: usize) -> Archive {

@@ -198,7 +198,9 @@ impl NsRl {
         let mut done: Vec<(usize, Individual)> = Vec::new();
         for (&i, imp) in chosen.iter().zip(improved) {
             if let Some(imp) = imp {
-                done.push((i, Individual { policy: Policy::from_params(imp.params)?, origin: Origin::RlImproved, id: g.ids.take() }));
+                // An improved policy continues its original's line.
+                let improved = Individual::new(Policy::from_params(imp.params)?, Origin::RlImproved, g.ids.take());
+                done.push((i, Individual { lineage_score: population[i].lineage_score, ..improved }));
             }
         }
         if done.is_empty() {
@@ -322,7 +324,7 @@ mod tests {
     /// A hand-made population of 8 with known novelties; index 5 is invalid.
     fn population() -> (Vec<Individual>, Vec<f64>, Vec<bool>) {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let pop = (0..8).map(|id| Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id }).collect();
+        let pop = (0..8).map(|id| Individual::new(Policy::random(&mut rng), Origin::GaChild, id)).collect();
         //            0    1    2    3    4    5(invalid) 6    7
         let novelty = vec![4.0, 0.5, 9.0, 0.5, 2.0, 0.0, 9.0, 1.0];
         let valid = vec![true, true, true, true, true, false, true, true];
@@ -421,7 +423,7 @@ mod tests {
             .enumerate()
             .map(|(n, &(index, novelty, valid))| Candidate {
                 index,
-                individual: Individual { policy: pop[(index + 1) % pop.len()].policy.clone(), origin: Origin::RlImproved, id: 100 + n as u64 },
+                individual: Individual::new(pop[(index + 1) % pop.len()].policy.clone(), Origin::RlImproved, 100 + n as u64),
                 result: result(valid, [n as f64, 0.0]),
                 novelty,
             })

@@ -141,7 +141,11 @@ impl Method for NsRlOverlapped {
         // Lines 4-6 with line 28 of g-1: one batch.
         let (results, improved) = g.evaluate_while_improving(&population, &requests)?;
         g.publish_population(&population)?;
-        let (back, originals): (Vec<ImprovedEval>, Vec<&PendingLearn>) = improved.into_iter().zip(&pending).filter_map(|(i, p)| Some((i?, p))).unzip();
+        let (mut back, originals): (Vec<ImprovedEval>, Vec<&PendingLearn>) = improved.into_iter().zip(&pending).filter_map(|(i, p)| Some((i?, p))).unzip();
+        // An improved policy continues its original's line.
+        for (b, p) in back.iter_mut().zip(&originals) {
+            b.individual.lineage_score = p.original.lineage_score;
+        }
 
         // Line 7: every BC of the batch against the archive as it stood before it.
         let improved_results: Vec<EvalResult> = back.iter().map(|b| b.result).collect();
@@ -228,7 +232,7 @@ mod tests {
     #[test]
     fn pending_requests_survive_a_checkpoint_exactly() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let original = Individual { policy: Policy::random(&mut rng), origin: Origin::GaChild, id: 41 };
+        let original = Individual::new(Policy::random(&mut rng), Origin::GaChild, 41);
         let pending = PendingLearn { original, goal: [0.1 + 0.2, -1.0 / 3.0], steps: 100, replay_through_job: 1234, novelty: std::f64::consts::PI };
         let saved = SavedOverlapped { ga: SavedPopulation { population: Vec::new() }, pending_learn: vec![SavedLearn::of(&pending)] };
         let text = serde_json::to_string(&saved).unwrap();

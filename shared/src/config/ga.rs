@@ -44,6 +44,12 @@ pub struct GaConfig {
     /// directories older than the field: those ran with 1, the sources' genes.
     #[serde(default = "sources_init_position_scale")]
     pub init_position_scale: f64,
+    /// Selection by the lineage (docs/reference.md#lineage-score): elites and
+    /// tournaments compare (1 - w) x an individual's own novelty + w x its parent's
+    /// score, an initial individual's score being its novelty. 0 (both sources, and
+    /// the field's value in run directories older than it): novelty alone.
+    #[serde(default)]
+    pub lineage_weight: f64,
 }
 
 /// Both sources draw initial genes N(0, 0.3^2): `shared::policy::INIT_STD` (a test
@@ -99,6 +105,7 @@ impl GaConfig {
             mutation: Mutation::Additive { sigma: PAPER_MUTATION_SIGMA },
             init_std: SOURCES_INIT_STD,
             init_position_scale: SOURCES_INIT_POSITION_SCALE,
+            lineage_weight: 0.0,
         };
         let authors_code = GaConfig {
             mutation_prob: 1.0,
@@ -172,6 +179,8 @@ impl Section for GaConfig {
             Field::new("ga.init_std", self.init_std, Valid::above(0.0, MAX_MUTATION_SCALE)),
             // 0 would start every policy blind to where it is.
             Field::new("ga.init_position_scale", self.init_position_scale, Valid::above(0.0, 1.0)),
+            // Below 1 (a rule): at 1 a line's score would never see its own episodes.
+            Field::new("ga.lineage_weight", self.lineage_weight, Valid::PROBABILITY),
         ];
         let keys = MutationKeys { sigma: "ga.mutation.sigma", gene_prob: "ga.mutation.gene_prob", std: "ga.mutation.std" };
         fields.extend(keys.fields(Some(&self.mutation)));
@@ -179,9 +188,14 @@ impl Section for GaConfig {
     }
 
     fn rules(&self) -> Vec<Rule> {
-        vec![Rule::new(self.elites < self.population, || {
-            format!("ga.elites = {} must be less than ga.population = {}: elites alone make no new generation", self.elites, self.population)
-        })]
+        vec![
+            Rule::new(self.elites < self.population, || {
+                format!("ga.elites = {} must be less than ga.population = {}: elites alone make no new generation", self.elites, self.population)
+            }),
+            Rule::new(self.lineage_weight < 1.0, || {
+                format!("ga.lineage_weight = {} must be below 1: at 1 a lineage's score never takes in its own episodes", self.lineage_weight)
+            }),
+        ]
     }
 }
 
