@@ -24,11 +24,11 @@ const SMALL: &[&str] = &[
 /// What `wait` in run.sh gives for a process killed by SIGKILL.
 const KILLED_STATUS: i32 = 128 + libc::SIGKILL;
 
-fn args(algo: &str, record: bool) -> Vec<String> {
+fn args(algo: &str, record: bool, extra_sets: &[&str]) -> Vec<String> {
     let mut args: Vec<String> = ["ant-maze", "--algo", algo, "--sims", "1", "--seed", "13", "--generations"].map(String::from).to_vec();
     args.push(GENERATIONS.to_string());
     let every = format!("run.checkpoint_every={CHECKPOINT_EVERY}");
-    for s in SMALL.iter().copied().chain([every.as_str()]) {
+    for s in SMALL.iter().copied().chain([every.as_str()]).chain(extra_sets.iter().copied()) {
         args.extend(["--set".to_string(), s.to_string()]);
     }
     if !record {
@@ -74,8 +74,8 @@ fn kill_evolver_past_a_checkpoint(run_dir: &Path) -> (u64, u64) {
 
 /// Runs the twin, then the run killed and resumed; compares them. Returns the killed
 /// run and the checkpoint it resumed from, for the algorithm's own checks.
-fn kill_and_resume(algo: &str, record: bool) -> (ShRun, serde_json::Value) {
-    let args = args(algo, record);
+fn kill_and_resume(algo: &str, record: bool, extra_sets: &[&str]) -> (ShRun, serde_json::Value) {
+    let args = args(algo, record, extra_sets);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let twin = ShRun::new();
     let (code, log) = twin.run(&args, "run.sh.log", TIMEOUT);
@@ -115,13 +115,17 @@ fn kill_and_resume(algo: &str, record: bool) -> (ShRun, serde_json::Value) {
 #[test]
 fn ns_ga_killed_with_sigkill_and_resumed_by_run_sh_equals_the_uninterrupted_run() {
     let _serial = serial();
-    kill_and_resume("ns-ga", false);
+    // With lineage scores, state the checkpoint must carry for the resumed selection
+    // to be the uninterrupted one's (docs/reference.md#lineage-score).
+    let (_, checkpoint) = kill_and_resume("ns-ga", false, &["ga.lineage_weight=0.5"]);
+    let population = checkpoint["population"].as_array().unwrap();
+    assert!(population.iter().all(|i| i["lineage_score"].as_f64().is_some_and(f64::is_finite)), "{:?}", population.iter().map(|i| &i["lineage_score"]).collect::<Vec<_>>());
 }
 
 #[test]
 fn ns_rl_killed_with_sigkill_and_resumed_by_run_sh_equals_the_uninterrupted_run() {
     let _serial = serial();
-    let (run, checkpoint) = kill_and_resume("ns-rl", true);
+    let (run, checkpoint) = kill_and_resume("ns-rl", true, &[]);
     let first_job = checkpoint["next_learn_job"].as_u64().unwrap();
     let checkpoint_episodes = checkpoint["episodes"].as_u64().unwrap();
     assert!(run.metrics().iter().all(|m| m["rl_step"] == "ran"), "{:?}", run.metrics());
