@@ -38,8 +38,8 @@ fn an_nsrl_plus_run_counts_its_episodes_and_gives_the_same_archive_with_two_sims
     assert_eq!(cfg.run.preset, "nsrl+");
     assert_eq!((cfg.rl.schedule, cfg.rl.goals), (Schedule::Overlapped, Goals::PerPolicy));
     assert_eq!((cfg.ga.init_std, cfg.ddpg.hindsight, cfg.ddpg.tau), (expected.ga.init_std, expected.ddpg.hindsight, expected.ddpg.tau));
-    assert_eq!(cfg.ga.init_position_scale, expected.ga.init_position_scale);
-    assert!(cfg.ga.init_std < 0.3 && cfg.ga.init_position_scale < 1.0 && cfg.ddpg.hindsight > 0.0, "nsrl+ differs from the sources: {cfg:?}");
+    assert_eq!((cfg.ga.init_position_scale, cfg.ga.lineage_weight), (expected.ga.init_position_scale, expected.ga.lineage_weight));
+    assert!(cfg.ga.init_std < 0.3 && cfg.ga.init_position_scale < 1.0 && cfg.ga.lineage_weight > 0.0 && cfg.ddpg.hindsight > 0.0, "nsrl+ differs from the sources: {cfg:?}");
 
     let metrics = one.metrics();
     assert_eq!(generations_in(&metrics), (0..GENERATIONS).collect::<Vec<_>>());

@@ -84,6 +84,12 @@ fn sources_init_position_scale() -> f64 {
 /// the GA keeps the scale (with an additive one it would regrow).
 pub const NSRL_PLUS_INIT_POSITION_SCALE: f64 = 0.125;
 
+/// `nsrl+`'s weight of a lineage's earlier episodes in the selection score
+/// (docs/reference.md#lineage-score): a walking policy's BC moves as far with another
+/// reset draw as with another policy (`sim-pool bc-spread`), so one episode selects
+/// mostly on noise; at 0.5 a line's last few episodes count, the newest most.
+pub const NSRL_PLUS_LINEAGE_WEIGHT: f64 = 0.5;
+
 /// Algorithm 1 names a "mutation rate alpha" but never gives its value, and says the
 /// hyperparameters are in the code. The code's GA has exactly one mutation rate,
 /// `mut_rate = 0.9` (applied per gene there); the paper's text applies alpha per
@@ -115,7 +121,12 @@ impl GaConfig {
         match preset {
             Preset::Paper => shared,
             Preset::AuthorsCode => authors_code,
-            Preset::NsrlPlus => GaConfig { init_std: NSRL_PLUS_INIT_STD, init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE, ..authors_code },
+            Preset::NsrlPlus => GaConfig {
+                init_std: NSRL_PLUS_INIT_STD,
+                init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE,
+                lineage_weight: NSRL_PLUS_LINEAGE_WEIGHT,
+                ..authors_code
+            },
         }
     }
 
@@ -256,7 +267,11 @@ mod tests {
         assert_eq!((paper.init_std, code.init_std), (SOURCES_INIT_STD, SOURCES_INIT_STD));
         assert_eq!(SOURCES_INIT_STD as f32, crate::policy::INIT_STD);
         let plus = GaConfig::for_preset(Preset::NsrlPlus);
-        assert_eq!(plus, GaConfig { init_std: NSRL_PLUS_INIT_STD, init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE, ..code });
+        assert_eq!(
+            plus,
+            GaConfig { init_std: NSRL_PLUS_INIT_STD, init_position_scale: NSRL_PLUS_INIT_POSITION_SCALE, lineage_weight: NSRL_PLUS_LINEAGE_WEIGHT, ..code }
+        );
+        assert_eq!((paper.lineage_weight, code.lineage_weight), (0.0, 0.0));
         assert_eq!((paper.init_position_scale, code.init_position_scale), (1.0, 1.0));
 
         assert_eq!(NoveltyConfig::default().k, 15);
