@@ -11,10 +11,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use shared::config::Mutation;
-use shared::env::EnvSpec;
+use shared::env::{EnvSpec, ACT_DIM, EPISODE_STEPS, OBS_DIM};
 use shared::policy::Policy;
 
-use crate::rollout::{rollout, Controller};
+use crate::env::AntEnv;
 
 /// What to measure.
 pub struct SpreadPlan {
@@ -55,20 +55,24 @@ pub fn measure(spec: EnvSpec, plan: &SpreadPlan) -> anyhow::Result<Spread> {
     anyhow::ensure!(plan.policies.len() >= 2 && plan.resets >= 2, "bc-spread needs at least 2 policies and 2 resets");
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
     let reset_seeds: Vec<u64> = (0..plan.resets).map(|_| rng.gen()).collect();
-    let final_xy = |policy: &Policy, seed: u64| -> anyhow::Result<[f64; 2]> {
-        let end = rollout(spec.clone(), seed, &Controller::Policy(policy.clone()))?.end;
-        Ok([end.torso[0], end.torso[1]])
+    // One env and one pair of buffers for every episode, as a sim keeps them: a reset
+    // from a seed gives that seed's episode exactly, whatever ran before.
+    let mut env = AntEnv::new(spec)?;
+    let (mut obs, mut act) = (vec![[0.0; OBS_DIM]; EPISODE_STEPS + 1], vec![[0.0; ACT_DIM]; EPISODE_STEPS]);
+    let mut final_xy = |policy: &Policy, seed: u64| -> [f64; 2] {
+        let end = env.run_episode(seed, &mut |o, a| policy.act(o, a), &mut obs, &mut act);
+        [end.torso[0], end.torso[1]]
     };
 
     // bcs[policy][reset]
     let mut bcs = Vec::with_capacity(plan.policies.len());
     let mut mutant_distances = Vec::new();
     for policy in &plan.policies {
-        let own: Vec<[f64; 2]> = reset_seeds.iter().map(|&s| final_xy(policy, s)).collect::<anyhow::Result<_>>()?;
+        let own: Vec<[f64; 2]> = reset_seeds.iter().map(|&s| final_xy(policy, s)).collect();
         for _ in 0..plan.mutants {
             let mut mutant = policy.clone();
             plan.mutation.apply(mutant.params_mut(), &mut rng);
-            mutant_distances.push(distance(final_xy(&mutant, reset_seeds[0])?, own[0]));
+            mutant_distances.push(distance(final_xy(&mutant, reset_seeds[0]), own[0]));
         }
         bcs.push(own);
     }

@@ -232,7 +232,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// One JSON line of a benchmark's results.
 fn bc_spread_of(args: &BcSpreadArgs) -> anyhow::Result<bc_spread::Spread> {
     let cfg = RunConfig::load(&args.run_dir)?;
     if !matches!(cfg.run.algo, Algo::NsGa | Algo::NsRl) {
@@ -277,6 +276,7 @@ fn bc_spread_of(args: &BcSpreadArgs) -> anyhow::Result<bc_spread::Spread> {
     bc_spread::measure(cfg.run.env.spec(), &plan)
 }
 
+/// One JSON line of a benchmark's results.
 fn print_line(line: &impl serde::Serialize) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(line).context("serialise bench result")?);
     Ok(())
