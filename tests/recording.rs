@@ -831,4 +831,8 @@ fn bc_spread_separates_reset_noise_from_mutation() {
     assert!(stderr(&out).contains("generation 7's population"), "{}", stderr(&out));
     let out = spread(&["--resets", "1"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // The same range as the config's mutation scale.
+    let out = spread(&["--mutation-std", "11"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--mutation-std = 11.0 is out of range: [0, 10]"), "{}", stderr(&out));
 }

@@ -59,6 +59,12 @@ impl Individual {
     pub fn new(policy: Policy, origin: Origin, id: u64) -> Individual {
         Individual { policy, origin, id, lineage_score: None }
     }
+
+    /// An RL-improved policy continues its original's line: the original's lineage
+    /// score is its parent's (docs/reference.md#lineage-score).
+    pub fn continue_line_of(&mut self, original: &Individual) {
+        self.lineage_score = original.lineage_score;
+    }
 }
 
 /// The RNG as (seed, stream, word position): enough to rebuild it exactly.

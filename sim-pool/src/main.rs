@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use shared::env::{EnvName, DEFAULT_SUCCESS_THRESHOLD};
 use shared::cli::bad_input;
-use shared::config::{Algo, Mutation, RunConfig};
+use shared::config::{Algo, Field, Mutation, RunConfig, MUTATION_SCALE};
 use shared::recording::Recording;
 use shared::policy::Policy;
 use sim_pool::{bc_spread, bench, mjcf, rollout, scene, worker};
@@ -242,9 +242,7 @@ fn bc_spread_of(args: &BcSpreadArgs) -> anyhow::Result<bc_spread::Spread> {
     }
     let mut mutation = cfg.ga.mutation.clone();
     if let Some(x) = args.mutation_std {
-        if !(x.is_finite() && x >= 0.0) {
-            return Err(bad_input(format!("--mutation-std {x}: must be a finite number >= 0")));
-        }
+        Field::new("--mutation-std", x, MUTATION_SCALE).check()?;
         match &mut mutation {
             Mutation::Multiplicative { std, .. } => *std = x,
             Mutation::Additive { sigma } => *sigma = x,

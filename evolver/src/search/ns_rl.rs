@@ -198,9 +198,9 @@ impl NsRl {
         let mut done: Vec<(usize, Individual)> = Vec::new();
         for (&i, imp) in chosen.iter().zip(improved) {
             if let Some(imp) = imp {
-                // An improved policy continues its original's line.
-                let improved = Individual::new(Policy::from_params(imp.params)?, Origin::RlImproved, g.ids.take());
-                done.push((i, Individual { lineage_score: population[i].lineage_score, ..improved }));
+                let mut improved = Individual::new(Policy::from_params(imp.params)?, Origin::RlImproved, g.ids.take());
+                improved.continue_line_of(&population[i]);
+                done.push((i, improved));
             }
         }
         if done.is_empty() {

@@ -142,9 +142,8 @@ impl Method for NsRlOverlapped {
         let (results, improved) = g.evaluate_while_improving(&population, &requests)?;
         g.publish_population(&population)?;
         let (mut back, originals): (Vec<ImprovedEval>, Vec<&PendingLearn>) = improved.into_iter().zip(&pending).filter_map(|(i, p)| Some((i?, p))).unzip();
-        // An improved policy continues its original's line.
         for (b, p) in back.iter_mut().zip(&originals) {
-            b.individual.lineage_score = p.original.lineage_score;
+            b.individual.continue_line_of(&p.original);
         }
 
         // Line 7: every BC of the batch against the archive as it stood before it.

@@ -148,6 +148,8 @@ pub const MAX_POPULATION: u64 = 10_000;
 /// |x W| of a few units, so a scale of 10 already replaces a policy by noise. Far
 /// below f32's range, in which the GA draws.
 pub const MAX_MUTATION_SCALE: f64 = 10.0;
+/// The range of a mutation's scale (sigma, std), wherever one is given.
+pub const MUTATION_SCALE: Valid = Valid::real(0.0, MAX_MUTATION_SCALE);
 
 /// The full keys of a [`Mutation`]'s fields in the section that holds it.
 #[derive(Clone, Copy, Debug)]
@@ -168,9 +170,9 @@ impl MutationKeys {
             None => (None, None, None),
         };
         vec![
-            Field::maybe(self.sigma, sigma, Valid::real(0.0, MAX_MUTATION_SCALE)),
+            Field::maybe(self.sigma, sigma, MUTATION_SCALE),
             Field::maybe(self.gene_prob, gene_prob, Valid::PROBABILITY),
-            Field::maybe(self.std, std, Valid::real(0.0, MAX_MUTATION_SCALE)),
+            Field::maybe(self.std, std, MUTATION_SCALE),
         ]
     }
 }

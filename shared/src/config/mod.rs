@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 pub use ddpg::{DdpgConfig, ReplayKind, RewardBonus, MAX_AWAC_TEMPERATURE, MAX_AWAC_WEIGHT};
 pub use es::{ArchiveJoin, EsConfig, MetaNovelty, NoveltyDistance, Optimizer, Shaping};
-pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig};
+pub use ga::{GaConfig, Mutation, MutationKeys, NoveltyConfig, MUTATION_SCALE};
 pub use lc::{Competition, LcConfig, Variation};
 pub use preset::{Preset, UnknownPreset};
 pub use rl::{Goals, Improve, Replacement, RlStepConfig, Schedule};

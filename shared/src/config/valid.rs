@@ -125,7 +125,8 @@ impl Field {
         format!("{} = {shown} is out of range: {}", self.key, self.valid)
     }
 
-    fn check(&self) -> anyhow::Result<()> {
+    /// Refuses the value as bad input where it is out of range.
+    pub fn check(&self) -> anyhow::Result<()> {
         match self.value {
             Some(v) if !self.valid.admits(v) => Err(bad_input(self.refusal(v))),
             _ => Ok(()),
