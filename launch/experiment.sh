@@ -14,7 +14,9 @@ usage: launch/experiment.sh --envs E1,E2 --algos A1,A2 [--presets P1,P2] --seeds
 
 --envs, --algos, --presets, --seeds   the grid: every combination is a cell, a run
                   directory DIR/runs/ENV-ALGO-PRESET-sSEED (presets default: paper)
---generations G   each cell's generation limit (default 1000; it stops at the goal)
+--generations G   each cell's generation limit (default 1000; it stops at the goal);
+                  the same grid again with a larger G takes on every cell that spent
+                  its budget, from its last checkpoint
 --parallel J      cells at once (default 1); each gets cores / J sims (at least 1)
 --sims N          sims per cell instead
 --shard I/N       only every N-th cell, starting at cell I (I from 0 to N-1): N
@@ -32,7 +34,7 @@ command again to go on: finished cells are skipped and stopped ones resumed, so 
 crash, a reboot or Ctrl-C (which stops every running cell at a checkpoint, exit
 130) loses at most the generations in progress. A cell already running (another
 experiment.sh, or run.sh by hand) is left to it. A cell made with other settings
-(--generations, --set) is refused: give the grid another --out.
+(--set, or a larger --generations) is refused: give the grid another --out.
 
 At the end DIR/results.md, DIR/results.json and Fig. 5 per env are written over
 the grid's cells; launch/results.sh DIR writes them on demand (over DIR/runs).

@@ -12,12 +12,15 @@ bin="$root/target/release"
 usage() {
   cat <<'USAGE'
 usage: launch/run.sh ENV [options]
-       launch/run.sh --resume RUN_DIR [--sims N] [--learners N] [--no-record] [--listen ENDPOINT]
-                     [--remote-learners N]
+       launch/run.sh --resume RUN_DIR [--generations G] [--sims N] [--learners N] [--no-record]
+                     [--listen ENDPOINT] [--remote-learners N]
 
 ENV                  ant-maze, ant-push or ant-fall
 --resume RUN_DIR     continue a stopped run from its last checkpoint, as if it had
-                     never stopped (its config.toml decides env, algorithm, seed...)
+                     never stopped (its config.toml decides env, algorithm, seed...);
+                     with --generations G, under a new budget of G generations (a run
+                     that spent its budget goes on; config.toml records G), as if it
+                     had been started with G
 
 options:
   --algo A           ns-rl (default), ns-ga, ns-es or ns-lc
@@ -69,7 +72,7 @@ case "$env_name" in
   *) die "unknown env '$env_name'; valid choices: ant-maze, ant-push, ant-fall" ;;
 esac
 
-algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 seed=1 run_dir= record=1 listen= remote_learners=0 tls=()
+algo=ns-rl preset=paper sims=$(nproc) learners= generations=1000 generations_given=0 seed=1 run_dir= record=1 listen= remote_learners=0 tls=()
 overrides=() room=() sims_given=0 learners_given=0
 while [ $# -gt 0 ]; do
   opt=$1
@@ -82,7 +85,7 @@ while [ $# -gt 0 ]; do
     *) die "unknown option '$opt'" ;;
   esac
   case "$opt" in
-    --algo|--preset|--generations|--seed|--run-dir|--set)
+    --algo|--preset|--seed|--run-dir|--set)
       [ -z "$resume" ] || die "$opt cannot change a resumed run (edit nothing: it continues as configured)" ;;&
     --algo) case "$val" in ns-ga|ns-rl|ns-es|ns-lc) algo=$val ;; *) die "unknown --algo '$val'; valid choices: ns-ga, ns-rl, ns-es, ns-lc" ;; esac ;;
     --preset) case "$val" in paper|authors-code|nsrl+) preset=$val ;; *) die "unknown --preset '$val'; valid choices: paper, authors-code, nsrl+" ;; esac ;;
@@ -90,7 +93,7 @@ while [ $# -gt 0 ]; do
     --listen) [[ "$val" =~ ^(tcp|tls)/[^/]+:[0-9]+$ ]] || die "--listen takes a Zenoh endpoint like tcp/0.0.0.0:7447, got '$val'"; listen=$val ;;
     --learners) is_count "$val" || die "--learners must be a whole number >= 0, got '$val'"; learners=$val learners_given=1 ;;
     --remote-learners) is_count "$val" || die "--remote-learners must be a whole number >= 0, got '$val'"; remote_learners=$val ;;
-    --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val ;;
+    --generations) is_count "$val" && [ "$val" -ge 1 ] || die "--generations must be a whole number >= 1, got '$val'"; generations=$val generations_given=1 ;;
     --seed) is_count "$val" || die "--seed must be a whole number >= 0, got '$val'"; seed=$val ;;
     --run-dir) run_dir=$val ;;
     --set) overrides+=(--set "$val") ;;
@@ -134,6 +137,8 @@ fi
 "$bin/evolver" cleanup --stale || true
 
 if [ -n "$resume" ]; then
+  # A new budget is checked and recorded before any process starts (exit 2 if refused).
+  [ "$generations_given" = 0 ] || "$bin/evolver" extend --run-dir "$run_dir" --generations "$generations" || exit $?
   run_id=$(sed -n 's/^run_id = "\(.*\)"$/\1/p' "$run_dir/config.toml" | head -n 1)
   resume_flag=--resume
 else

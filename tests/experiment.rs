@@ -201,6 +201,18 @@ fn a_grid_stopped_mid_cell_and_run_again_equals_one_never_stopped() {
         assert_eq!(stopped.archive(cell), twin.archive(cell), "{cell}: stopped and resumed, its archive is not the twin's");
         assert_eq!(generations_in(&metrics_of(&stopped.cell(cell))), [0, 1, 2], "{cell}");
     }
+
+    // A grid whose cells spent a smaller budget, run again with the twin's, takes
+    // them on from their last checkpoint to the twin's archives.
+    let short = GridDir::new();
+    let one = ["--envs", "ant-maze", "--algos", "ns-ga", "--seeds", "2", "--sims", "1"];
+    let (code, log) = short.run(&with(&one, &["--generations", "2"]), "short.log");
+    assert_eq!(code, Some(0), "{log}");
+    let (code, log) = short.run(&with(&one, &["--generations", "3"]), "longer.log");
+    assert_eq!(code, Some(0), "{log}");
+    assert!(log.contains(&format!("start {first} (resumed at generation 2, ")), "{log}");
+    assert_eq!(short.archive(first), twin.archive(first), "{first}: taken on to 3 generations, its archive is not the twin's");
+    assert_eq!(generations_in(&metrics_of(&short.cell(first))), [0, 1, 2]);
 }
 
 #[test]

@@ -12,6 +12,7 @@ mod bridge;
 mod cli;
 mod crafted_mcap;
 mod experiment;
+mod extend;
 mod faults;
 mod foxglove;
 mod harness;

@@ -65,6 +65,15 @@ enum Command {
         #[command(flatten)]
         expect: Expected,
     },
+    /// Give a stopped or finished run another generation budget before it is resumed
+    /// (`launch/run.sh --resume RUN_DIR --generations G`); config.toml records it.
+    Extend {
+        #[arg(long, value_name = "DIR")]
+        run_dir: PathBuf,
+        /// The run's new budget: at least the generations it has run.
+        #[arg(long, value_name = "G")]
+        generations: u32,
+    },
     /// Time novelty queries and archive inserts on random archives; prints JSON lines.
     Bench(BenchArgs),
 }
@@ -319,6 +328,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Init(args) => init(args)?,
         Command::Run { run_dir, resume, expect } => run_search(&run_dir, resume, expect)?,
+        Command::Extend { run_dir, generations } => {
+            let before = evolver::run_dir::set_budget(&run_dir, generations)?;
+            if before != generations {
+                tracing::info!("{}: generation budget {before} -> {generations}", run_dir.display());
+            }
+        }
         Command::Feed { run_dir, seconds, sims } => evolver::feed::run(&run_dir, seconds, sims)?,
         Command::Cleanup { stale: true, .. } => {
             for domain in transport::sweep_stale_runs()? {

@@ -117,6 +117,40 @@ impl RunLock {
     }
 }
 
+/// Sets a stopped or finished run's budget to `generations` (`launch/run.sh --resume
+/// RUN_DIR --generations G`, `evolver extend`) and returns the budget it had. The
+/// budget only bounds the generation loop, and a run's last checkpoint is written as
+/// every other, so the run resumed with it goes on as a run started with that budget
+/// would have. Refused (bad input) while an evolver holds the run, before it has run,
+/// when it stopped at its goal, or below the generations it has already run.
+pub fn set_budget(dir: &Path, generations: u32) -> anyhow::Result<u32> {
+    let _owner = RunLock::acquire(dir)?;
+    let mut cfg = shared::config::RunConfig::load(dir)?;
+    if !crate::checkpoint::LoadedCheckpoint::exists(dir) {
+        return Err(shared::cli::bad_input(format!("{} has not run yet (no checkpoint.json): start it with launch/run.sh", dir.display())));
+    }
+    let progress = crate::checkpoint::LoadedCheckpoint::load(dir)?.progress;
+    if progress.reached && cfg.run.stop_at_goal {
+        return Err(shared::cli::bad_input(format!(
+            "{} reached its goal in generation {} and stopped there: more generations would run nothing",
+            dir.display(),
+            progress.generation.saturating_sub(1)
+        )));
+    }
+    if generations < progress.generation {
+        return Err(shared::cli::bad_input(format!(
+            "--generations {generations} is fewer than the {} generations {} has already run",
+            progress.generation,
+            dir.display()
+        )));
+    }
+    let before = cfg.run.generations;
+    cfg.run.generations = generations;
+    cfg.validate()?;
+    cfg.save(dir)?;
+    Ok(before)
+}
+
 fn open_append(path: &Path) -> anyhow::Result<File> {
     OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("cannot open {}", path.display()))
 }

@@ -48,6 +48,13 @@ fn replace(path: &Path, bytes: &[u8], previous: Option<&Path>) -> anyhow::Result
         let _ = std::fs::remove_file(&aside);
         return Err(e).with_context(|| format!("cannot write {}", aside.display()));
     }
+    // A replaced file keeps who may read it (the temp file is created 0600).
+    if let Ok(meta) = std::fs::metadata(path) {
+        if let Err(e) = file.set_permissions(meta.permissions()) {
+            let _ = std::fs::remove_file(&aside);
+            return Err(e).with_context(|| format!("cannot set the mode of {}", aside.display()));
+        }
+    }
     drop(file);
     if let Some(previous) = previous {
         // A hard link keeps `path` in place throughout: no moment without it.
@@ -84,6 +91,18 @@ mod tests {
         // No temp file is left behind.
         let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names.len(), 2, "{names:?}");
+    }
+
+    #[test]
+    fn a_replaced_file_keeps_its_mode() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        std::fs::write(&path, b"old").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        write(&path, b"new").unwrap();
+        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o644);
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
     }
 
     #[test]

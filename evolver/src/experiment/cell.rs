@@ -142,7 +142,10 @@ fn read_files(dir: &Path, expected: &RunConfig) -> anyhow::Result<CellState> {
     if !dir.join(CONFIG_FILE).exists() {
         return Ok(CellState::ToDo);
     }
-    let found = RunConfig::load(dir)?;
+    let mut found = RunConfig::load(dir)?;
+    // The grid run again with a larger --generations takes its cells on to it
+    // (`launch/run.sh --resume --generations`); a smaller one is another grid.
+    found.run.generations = found.run.generations.max(expected.run.generations);
     let differences = differences(expected, &found);
     if !differences.is_empty() {
         anyhow::bail!(
@@ -360,6 +363,16 @@ mod tests {
         let mut same = want.clone();
         same.run.run_id = "0000beef".into();
         assert!(differences(&want, &same).is_empty());
+    }
+
+    #[test]
+    fn a_larger_budget_takes_a_spent_cell_on_and_a_smaller_one_is_refused() {
+        let spent = cell_dir(&config(3), Some(progress(3, false)));
+        assert_eq!(look(spent.path(), &config(5)), CellState::Stopped(progress(3, false)));
+        let reached = cell_dir(&config(3), Some(progress(2, true)));
+        assert!(look(reached.path(), &config(5)).finished(), "a cell at its goal stays there");
+        let state = look(spent.path(), &config(2));
+        assert!(matches!(&state, CellState::Refused(why) if why.contains("run.generations = 3 (the grid's: 2)")), "{state:?}");
     }
 
     #[test]

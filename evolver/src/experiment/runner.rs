@@ -205,7 +205,8 @@ impl Runner<'_> {
                 "new".to_string()
             }
             CellState::Stopped(progress) => {
-                command.arg("--resume").arg(&dir);
+                // The grid's budget, which may be larger than the one the cell ran with.
+                command.arg("--resume").arg(&dir).args(["--generations", &self.cells[index].config.run.generations.to_string()]);
                 format!("resumed at generation {}", progress.generation)
             }
             other => anyhow::bail!("it is {}", other.describe()),

@@ -229,10 +229,17 @@ impl RunConfig {
         self.check()
     }
 
+    /// Writes config.toml. One that exists (a stopped run's budget changed by
+    /// `evolver extend`) is replaced whole or not at all, keeping its mode: a crash
+    /// then must not leave a run with half a config.
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
         let path = run_dir.join(CONFIG_FILE);
         let text = toml::to_string_pretty(self).context("serialise config")?;
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+        if path.exists() {
+            crate::atomic_file::write(&path, text.as_bytes())
+        } else {
+            std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+        }
     }
 
     /// Reads and checks a run directory's config.toml. Everything wrong with it
