@@ -9,6 +9,7 @@ usage() {
   cat <<'USAGE'
 usage: launch/results.sh RUN [RUN ...] [--out DIR]
        launch/results.sh GRID
+       launch/results.sh RUN [RUN ...] --corridor-at EPISODES,...
 
 RUN          a run directory (runs/NAME), or a folder of them (runs/): its
              subfolders that hold a config.toml are taken
@@ -16,6 +17,10 @@ RUN          a run directory (runs/NAME), or a folder of them (runs/): its
              archive_ENV.png go (default: results/)
 GRID         a grid's folder (launch/experiment.sh --out GRID): its cells in
              GRID/runs that have run a generation, the results into GRID
+--corridor-at EPISODES,...  instead: a row per run (Ant-Maze) with the furthest any
+             BC of its archive got along the U corridor (the goal is 48) by each
+             budget, e.g. 2500,5000 ("goal" once reached, "-" not run that far);
+             writes nothing
 
 Prints Table 1 as Markdown: per env, method and preset, how many runs reached the
 goal and their mean episodes (generations) and wall seconds to it, beside the

@@ -150,6 +150,22 @@ fn results_sh_tables_and_draws_runs_as_their_own_files_say_and_refuses_what_is_n
     // is only the legend's 10 x 10 swatch.
     assert_eq!(pixels_of(&px, POPULATION) - in_panels, 100);
 
+    // --corridor-at: the furthest along the U (x in the first corridor, y < 4; 16 + y
+    // in the second, y < 12; 32 + 16 - x in the last) of the BCs of the generations
+    // within each budget, worked out here from archive.csv; "-" past what was run.
+    let episodes: Vec<u64> = runs[0].metrics().iter().map(|m| m["episodes"].as_u64().unwrap()).collect();
+    let along = |x: f64, y: f64| if y < 4.0 { x } else if y < 12.0 { 16.0 + y } else { 48.0 - x };
+    let furthest = |upto: u64| {
+        let rows = runs[0].archive().lines().skip(1).map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap_or(0.0)).collect::<Vec<_>>()).collect::<Vec<_>>();
+        rows.iter().filter(|r| r[2] as u64 <= upto).map(|r| along(r[0], r[1])).fold(f64::NEG_INFINITY, f64::max)
+    };
+    let budgets = format!("{},{},{}", episodes[0], episodes[1], episodes[1] + 1);
+    let out = results_sh(&[runs[0].path(), Path::new("--corridor-at"), Path::new(&budgets)]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let want = format!("| {} | 3 | not reached | 2 | {} | {:.0} | {:.0} | - |", runs[0].path_str(), episodes[1], furthest(0), furthest(1));
+    assert_eq!(text.lines().nth(2), Some(want.as_str()), "{text}");
+
     // Refused, and nothing written: an empty folder, a folder of no run (a run's
     // logs/), a file, a run directory with no finished generation.
     let refused_out = out_dir.path().join("never");

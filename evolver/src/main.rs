@@ -71,7 +71,7 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         run_dir: PathBuf,
         /// The run's new budget: at least the generations it has run.
-        #[arg(long, value_name = "G")]
+        #[arg(long, value_name = "G", value_parser = shared::cli::count_u32)]
         generations: u32,
     },
     /// Time novelty queries and archive inserts on random archives; prints JSON lines.

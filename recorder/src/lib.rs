@@ -6,7 +6,9 @@
 //! directory's contract and the recording format, both in `shared`.
 //!
 //! - [`results`]: Table 1 and the figures' data from run directories.
+//! - [`corridor`]: how far along Ant-Maze's corridor runs got by episode budgets.
 //! - [`figures`]: the paper's figures as PNGs (`replay --report`, `results`).
 
+pub mod corridor;
 pub mod figures;
 pub mod results;

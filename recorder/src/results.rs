@@ -82,6 +82,9 @@ pub struct RunOutcome {
     /// The run's env as its config has it (its success radius), for its figures.
     #[serde(skip)]
     pub spec: EnvSpec,
+    /// The episodes run by the end of each generation read, in order.
+    #[serde(skip)]
+    pub episodes_by_generation: Vec<u64>,
 }
 
 impl RunOutcome {
@@ -99,7 +102,7 @@ impl RunOutcome {
         let unfinished = if text.ends_with('\n') { None } else { lines.last().map(|&(i, _)| i) };
         let mut last: Option<AnyGenerationMetrics> = None;
         let mut torn_line = None;
-        let (mut learner_s, mut sims) = (0.0, [usize::MAX, 0]);
+        let (mut learner_s, mut sims, mut episodes_by_generation) = (0.0, [usize::MAX, 0], Vec::new());
         for (i, line) in lines {
             let m = match AnyGenerationMetrics::parse(line.as_bytes()) {
                 Ok(m) => m,
@@ -110,6 +113,7 @@ impl RunOutcome {
                 Err(e) => return Err(bad_input(format!("{} line {}: not a generation's metrics ({e})", path.display(), i + 1))),
             };
             learner_s += m.learner_s;
+            episodes_by_generation.push(m.episodes);
             sims = [sims[0].min(m.sims), sims[1].max(m.sims)];
             let reached = m.reached;
             last = Some(m);
@@ -135,6 +139,7 @@ impl RunOutcome {
             rl_step_share: (algo == Algo::NsRl && last.wall_s > 0.0).then(|| learner_s / last.wall_s),
             torn_line,
             spec: cfg.run.env_spec(),
+            episodes_by_generation,
         })
     }
 
@@ -498,7 +503,28 @@ mod tests {
             rl_step_share: None,
             torn_line: None,
             spec: EnvName::AntMaze.spec(),
+            episodes_by_generation: (1..=episodes / 50).map(|g| 50 * g).collect(),
         }
+    }
+
+    #[test]
+    fn the_furthest_along_the_corridor_counts_the_generations_within_each_budget() {
+        use crate::corridor::{at_budgets, table, AtBudget};
+        let root = tempfile::tempdir().unwrap();
+        // Generation g's BCs are (g, 0) and (g, 1): g along the first corridor; 50
+        // episodes a generation; the archive also holds a generation in progress.
+        let going = RunOutcome::read(&run_dir(root.path(), "going", Algo::NsGa, "paper", &[(false, 1); 3])).unwrap();
+        let at = at_budgets(&going, &[40, 50, 120, 150, 200]).unwrap();
+        assert_eq!(at, [AtBudget::NotRun, AtBudget::Furthest(0.0), AtBudget::Furthest(1.0), AtBudget::Furthest(2.0), AtBudget::NotRun]);
+        let reached = RunOutcome::read(&run_dir(root.path(), "reached", Algo::NsGa, "paper", &[(false, 1), (true, 1)])).unwrap();
+        assert_eq!(at_budgets(&reached, &[50, 100, 5000]).unwrap(), [AtBudget::Furthest(0.0), AtBudget::Goal, AtBudget::Goal]);
+        let text = table(&[going, reached], &[100, 5000]).unwrap();
+        assert!(text.lines().nth(2).unwrap().ends_with("| 1 | not reached yet | 3 | 150 | 1 | - |"), "{text}");
+        assert!(text.lines().nth(3).unwrap().ends_with("| 1 | reached | 2 | 100 | goal | goal |"), "{text}");
+
+        let mut push = RunOutcome::read(&root.path().join("going")).unwrap();
+        push.spec = EnvName::AntPush.spec();
+        assert!(shared::cli::is_bad_input(&at_budgets(&push, &[50]).unwrap_err()));
     }
 
     /// (seed, episodes) of the median run of these.

@@ -7,6 +7,9 @@
 //! cross) and archive_<env>.png (Figs. 6-8: a row per method and preset, its median
 //! run's archive over the maze after 20/40/60/80/100% of that run's generations).
 //!
+//! With `--corridor-at 2500,5000` it prints instead how far along the corridor each
+//! run had got by those episodes (Ant-Maze; recorder::corridor) and writes nothing.
+//!
 //! The median run of a group (docs/reference.md#median-run): its runs ranked, those
 //! that reached the goal by episodes to it, then those that did not by best goal
 //! distance (worse than any that reached), ties by seed; the middle one, the lower of
@@ -41,6 +44,10 @@ struct Cli {
     /// Where results.md, results.json and the figures go.
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
+    /// Instead: print how far along the corridor (Ant-Maze; the goal is 48) each run
+    /// had got by these episode budgets, e.g. 2500,5000, and write nothing.
+    #[arg(long, value_name = "EPISODES,...", value_delimiter = ',', value_parser = shared::cli::count)]
+    corridor_at: Vec<usize>,
 }
 
 #[derive(Serialize)]
@@ -67,6 +74,11 @@ fn results(cli: &Cli) -> anyhow::Result<()> {
     let runs = dirs.iter().map(|d| RunOutcome::read(d)).collect::<anyhow::Result<Vec<_>>>()?;
     for (run, line) in runs.iter().filter_map(|r| Some((r, r.torn_line?))) {
         tracing::warn!("results: {}: line {line}, the last, is torn (the run stopped while writing it): left out", run.dir.join(METRICS_FILE).display());
+    }
+    if !cli.corridor_at.is_empty() {
+        let budgets: Vec<u64> = cli.corridor_at.iter().map(|&b| b as u64).collect();
+        print!("{}", recorder::corridor::table(&runs, &budgets)?);
+        return Ok(());
     }
     let groups = group(&runs);
     // Every input is read before anything is written: bad input leaves no output.

@@ -13,6 +13,11 @@ const BLOCK_HEIGHT: f64 = 4.0;
 impl EnvName {
     /// The env's full spec with the default success threshold.
     pub fn spec(self) -> EnvSpec {
+        let corridor = match self {
+            // Right along row 1, up the right-hand column, back left along row 3.
+            EnvName::AntMaze => Some(vec![(1, 1), (1, 3), (3, 3), (3, 1)]),
+            EnvName::AntPush | EnvName::AntFall => None,
+        };
         let (layout, goal, goal_z, elevated, block) = match self {
             // U-shaped corridor: right, down, back left.
             EnvName::AntMaze => ("11111 / 1r001 / 11101 / 10001 / 11111", [0.0, 16.0], None, false, None),
@@ -51,6 +56,7 @@ impl EnvName {
             goal_z,
             block,
             success_threshold: DEFAULT_SUCCESS_THRESHOLD,
+            corridor,
         }
     }
 }
@@ -90,6 +96,18 @@ mod tests {
         assert_eq!(inner, vec![[-8.0, 8.0, 2.0], [0.0, 8.0, 2.0], [8.0, 8.0, 2.0], [24.0, 8.0, 2.0]]);
         assert!(s.platforms().is_empty() && s.movable_blocks().is_empty() && s.chasms().is_empty());
         assert_eq!(s.torso_start_z(), 0.75);
+    }
+
+    #[test]
+    fn ant_maze_corridor_progress_runs_along_the_u() {
+        let s = EnvName::AntMaze.spec();
+        let at = |x: f64, y: f64| s.corridor_progress(x, y).unwrap();
+        // The first corridor (y below 4) counts x, the right-hand one 16 + y, the top
+        // one 32 + (16 - x): the goal (0, 16) is 48, the path's length.
+        for (x, y, want) in [(0.0, 0.0, 0.0), (-3.0, 1.0, -3.0), (10.0, -2.0, 10.0), (19.0, 3.9, 19.0), (17.0, 4.0, 20.0), (15.0, 11.0, 27.0), (16.0, 12.0, 32.0), (8.0, 18.0, 40.0), (0.0, 16.0, 48.0), (-2.0, 30.0, 50.0)] {
+            assert!((at(x, y) - want).abs() < 1e-12, "({x}, {y}): {} not {want}", at(x, y));
+        }
+        assert!(EnvName::AntPush.spec().corridor_progress(0.0, 0.0).is_none() && EnvName::AntFall.spec().corridor.is_none());
     }
 
     #[test]

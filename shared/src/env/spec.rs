@@ -72,6 +72,10 @@ pub struct EnvSpec {
     pub block: Option<MovableBlock>,
     /// An episode succeeds when its final distance to the goal is below this.
     pub success_threshold: f64,
+    /// The route from the start cell to the goal's as the layout cells its legs run
+    /// between, where every leg either runs along one row or joins two rows (Ant-Maze's
+    /// U); None where the route is not such a chain (a block must be pushed first).
+    pub corridor: Option<Vec<(usize, usize)>>,
 }
 
 impl EnvSpec {
@@ -153,6 +157,34 @@ impl EnvSpec {
 
     pub fn is_success(&self, torso: [f64; 3]) -> bool {
         self.goal_distance(torso) < self.success_threshold
+    }
+
+    /// How far along [`EnvSpec::corridor`] a final (x, y) is: the length of the legs
+    /// before the leg that owns the point's row, plus the point's offset along that
+    /// leg from its first cell (not clamped: a point past a corner counts on). A leg
+    /// along a row owns that row; a leg between two rows owns the rows strictly
+    /// between; a row outside the corridor's counts as the nearest corridor row.
+    /// README's "furthest along the corridor" figures (`results --corridor-at`): the
+    /// goal is 48 on Ant-Maze, where the distance to the goal says little until the
+    /// last leg.
+    pub fn corridor_progress(&self, x: f64, y: f64) -> Option<f64> {
+        let cells = self.corridor.as_ref()?;
+        let (ri, _) = self.layout.start();
+        let (lo, hi) = cells.iter().fold((usize::MAX, 0), |(lo, hi), &(r, _)| (lo.min(r), hi.max(r)));
+        let row = (y / self.cell_size + ri as f64).round().clamp(lo as f64, hi as f64) as usize;
+        let mut before = 0.0;
+        for leg in cells.windows(2) {
+            let (a, b) = (self.cell_center(leg[0].0, leg[0].1), self.cell_center(leg[1].0, leg[1].1));
+            let length = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+            let (r0, r1) = (leg[0].0.min(leg[1].0), leg[0].0.max(leg[1].0));
+            let owns = if r0 == r1 { row == r0 } else { r0 < row && row < r1 };
+            if owns {
+                let along = ((x - a[0]) * (b[0] - a[0]) + (y - a[1]) * (b[1] - a[1])) / length;
+                return Some(before + along);
+            }
+            before += length;
+        }
+        None
     }
 
     /// The same env with another success threshold.
