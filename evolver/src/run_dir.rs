@@ -130,7 +130,7 @@ pub fn set_budget(dir: &Path, generations: u32) -> anyhow::Result<u32> {
         return Err(shared::cli::bad_input(format!("{} has not run yet (no checkpoint.json): start it with launch/run.sh", dir.display())));
     }
     let progress = crate::checkpoint::LoadedCheckpoint::load(dir)?.progress;
-    if progress.reached && cfg.run.stop_at_goal {
+    if progress.stopped_at_goal(&cfg.run) {
         return Err(shared::cli::bad_input(format!(
             "{} reached its goal in generation {} and stopped there: more generations would run nothing",
             dir.display(),

@@ -38,13 +38,12 @@ pub fn at_budgets(run: &RunOutcome, budgets: &[u64]) -> anyhow::Result<Vec<AtBud
             .filter_map(|e| run.spec.corridor_progress(e.bc[0], e.bc[1]))
             .fold(f64::NEG_INFINITY, f64::max)
     };
-    let ran = run.episodes_by_generation.last().copied().unwrap_or(0);
     Ok(budgets
         .iter()
         .map(|&budget| {
             if run.reached && run.episodes <= budget {
                 AtBudget::Goal
-            } else if ran < budget {
+            } else if run.episodes < budget {
                 AtBudget::NotRun
             } else {
                 match run.episodes_by_generation.iter().rposition(|&episodes| episodes <= budget) {

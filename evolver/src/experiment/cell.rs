@@ -164,7 +164,7 @@ fn read_files(dir: &Path, expected: &RunConfig) -> anyhow::Result<CellState> {
     let progress = LoadedCheckpoint::load(dir)?.progress;
     Ok(if !progress.finished(&found.run) {
         CellState::Stopped(progress)
-    } else if progress.reached && found.run.stop_at_goal {
+    } else if progress.stopped_at_goal(&found.run) {
         CellState::Reached(progress)
     } else {
         CellState::BudgetSpent(progress)
