@@ -3,7 +3,8 @@
 //! for byte, metrics.jsonl but for the timings), NS-RL `nsrl+` with its overlapped
 //! improvement step and one learner; config.toml records the new budget; a budget below
 //! what has run, or more generations for a run that stopped at its goal, is refused
-//! (exit 2) and changes nothing.
+//! (exit 2) and changes nothing; the budget it already has leaves config.toml alone,
+//! and a run resumed at its goal runs no generation.
 
 use std::time::Duration;
 
@@ -72,4 +73,16 @@ fn more_generations_for_a_run_at_its_goal_are_refused() {
     assert_eq!(code, Some(EXIT_BAD_INPUT), "{log}");
     assert!(log.contains("reached its goal in generation 0 and stopped there"), "{log}");
     assert_eq!(run.config().run.generations, 5);
+
+    // The budget it has (as a grid passes its --generations to every cell it resumes):
+    // config.toml untouched, not even rewritten, and the resumed run, at its goal,
+    // runs no generation.
+    let config = run.path().join("config.toml");
+    let written = std::fs::metadata(&config).unwrap().modified().unwrap();
+    let archive = run.archive();
+    let (code, log) = run.run(&["--resume", run.path_str(), "--generations", "5", "--no-record"], "same.log", TIMEOUT);
+    assert_eq!(code, Some(0), "{log}");
+    assert_eq!(std::fs::metadata(&config).unwrap().modified().unwrap(), written, "config.toml was rewritten");
+    assert_eq!(generations_in(&run.metrics()), [0], "a run resumed at its goal ran on");
+    assert!(run.archive() == archive, "archive.csv changed");
 }

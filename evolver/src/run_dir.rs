@@ -121,13 +121,18 @@ impl RunLock {
 /// RUN_DIR --generations G`, `evolver extend`) and returns the budget it had. The
 /// budget only bounds the generation loop, and a run's last checkpoint is written as
 /// every other, so the run resumed with it goes on as a run started with that budget
-/// would have. Refused (bad input) while an evolver holds the run, before it has run,
-/// when it stopped at its goal, or below the generations it has already run.
+/// would have. The budget it already has changes nothing, not even config.toml's
+/// mtime. Refused (bad input) while an evolver holds the run, before it has run, when
+/// it stopped at its goal, or below the generations it has already run.
 pub fn set_budget(dir: &Path, generations: u32) -> anyhow::Result<u32> {
     let _owner = RunLock::acquire(dir)?;
     let mut cfg = shared::config::RunConfig::load(dir)?;
     if !crate::checkpoint::LoadedCheckpoint::exists(dir) {
         return Err(shared::cli::bad_input(format!("{} has not run yet (no checkpoint.json): start it with launch/run.sh", dir.display())));
+    }
+    if generations == cfg.run.generations {
+        // Nothing to record: a grid resumes every stopped cell with its --generations.
+        return Ok(generations);
     }
     let progress = crate::checkpoint::LoadedCheckpoint::load(dir)?.progress;
     if progress.stopped_at_goal(&cfg.run) {

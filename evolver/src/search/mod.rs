@@ -385,7 +385,9 @@ impl Search<'_> {
         before_first(self.hub)?;
         let session = Session { started: Instant::now(), first_generation: common.generation };
         let wall = |c: &Common| c.wall_s_before + session.started.elapsed().as_secs_f64();
-        while common.generation < cfg.run.generations {
+        // Checked before each generation: a run resumed after it stopped at its goal runs none.
+        let stopped_at_goal = |c: &Common| c.reached && cfg.run.stop_at_goal;
+        while common.generation < cfg.run.generations && !stopped_at_goal(&common) {
             let at_start = (self.counters(), common.ids, method.save(), common.rng.clone());
             match self.generation(&mut common, &mut method, &session) {
                 Ok(()) => {}
@@ -403,9 +405,6 @@ impl Search<'_> {
             common.generation += 1;
             if common.generation.is_multiple_of(cfg.run.checkpoint_every) {
                 self.checkpoint(&common, &method.save(), wall(&common), &self.counters())?;
-            }
-            if common.reached && cfg.run.stop_at_goal {
-                break;
             }
         }
         self.checkpoint(&common, &method.save(), wall(&common), &self.counters())?;

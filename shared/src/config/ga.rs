@@ -76,14 +76,15 @@ fn sources_init_position_scale() -> f64 {
 }
 
 /// `nsrl+`'s scale of the initial weights from the torso's (x, y)
-/// (docs/reference.md#nsrl-plus): two cells (16) of position then move a hidden unit
-/// as much as one unit of another input does (0.125, one cell, until December 25, 2026:
-/// 0.0625 went further on 4 of 5 Ant-Maze seeds). x and y reach ±20 in an episode, where
+/// (docs/reference.md#nsrl-plus): four cells (32) of position then move a hidden unit
+/// as much as one unit of another input does. x and y reach ±20 in an episode, where
 /// angles, heights and the time stay within about ±1.5, so at the sources' scale a
 /// policy's gait changes with every cell it walks, and walking far means finding a
-/// gait that keeps working as it goes. The multiplicative mutation is scale-free, so
-/// the GA keeps the scale (with an additive one it would regrow).
-pub const NSRL_PLUS_INIT_POSITION_SCALE: f64 = 0.0625;
+/// gait that keeps working as it goes. Halved twice on December 25, 2026, from 0.125:
+/// Ant-Maze seeds 1-5 reached the goal within 5,000 episodes on 1, 2 (0.0625) and 3
+/// (0.03125). The multiplicative mutation is scale-free, so the GA keeps the scale
+/// (with an additive one it would regrow).
+pub const NSRL_PLUS_INIT_POSITION_SCALE: f64 = 0.03125;
 
 /// `nsrl+`'s weight of a lineage's earlier episodes in the selection score
 /// (docs/reference.md#lineage-score): a walking policy's BC moves as far with another
