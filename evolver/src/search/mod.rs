@@ -386,8 +386,7 @@ impl Search<'_> {
         let session = Session { started: Instant::now(), first_generation: common.generation };
         let wall = |c: &Common| c.wall_s_before + session.started.elapsed().as_secs_f64();
         // Checked before each generation: a run resumed after it stopped at its goal runs none.
-        let stopped_at_goal = |c: &Common| c.reached && cfg.run.stop_at_goal;
-        while common.generation < cfg.run.generations && !stopped_at_goal(&common) {
+        while !cfg.run.finished(common.generation, common.reached) {
             let at_start = (self.counters(), common.ids, method.save(), common.rng.clone());
             match self.generation(&mut common, &mut method, &session) {
                 Ok(()) => {}

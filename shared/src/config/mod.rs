@@ -144,6 +144,18 @@ impl RunSection {
     pub fn env_spec(&self) -> EnvSpec {
         self.env.spec().with_success_threshold(self.success_threshold)
     }
+
+    /// Whether a run that has reached the goal (or not) is stopped there: no budget
+    /// takes it further.
+    pub fn stopped_at_goal(&self, reached: bool) -> bool {
+        reached && self.stop_at_goal
+    }
+
+    /// Whether a run at `generation` (generations done) has ended: it stopped at its
+    /// goal or has run its budget. One that has not can be resumed or run on.
+    pub fn finished(&self, generation: u32, reached: bool) -> bool {
+        self.stopped_at_goal(reached) || generation >= self.generations
+    }
 }
 
 /// The most generations a run may ask for: a million are 50 M episodes at the

@@ -96,13 +96,13 @@ impl Progress {
     /// Whether the run has ended: it reached the goal (and `run.stop_at_goal` stops
     /// it there) or it has run its `run.generations`. A run that has not can be resumed.
     pub fn finished(&self, run: &crate::config::RunSection) -> bool {
-        self.stopped_at_goal(run) || self.generation >= run.generations
+        run.finished(self.generation, self.reached)
     }
 
     /// Whether the run reached the goal and `run.stop_at_goal` ended it there: no
     /// budget takes it further.
     pub fn stopped_at_goal(&self, run: &crate::config::RunSection) -> bool {
-        self.reached && run.stop_at_goal
+        run.stopped_at_goal(self.reached)
     }
 }
 
