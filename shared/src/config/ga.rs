@@ -80,9 +80,9 @@ fn sources_init_position_scale() -> f64 {
 /// as much as one unit of another input does. x and y reach ±20 in an episode, where
 /// angles, heights and the time stay within about ±1.5, so at the sources' scale a
 /// policy's gait changes with every cell it walks, and walking far means finding a
-/// gait that keeps working as it goes. Halved twice on December 25, 2026, from 0.125:
-/// Ant-Maze seeds 1-5 reached the goal within 5,000 episodes on 1, 2 (0.0625) and 3
-/// (0.03125). The multiplicative mutation is scale-free, so the GA keeps the scale
+/// gait that keeps working as it goes. Halved twice on December 25, 2026: of Ant-Maze
+/// seeds 1-5, 1 reached the goal within 5,000 episodes at 0.125, 2 at 0.0625 and 3 at
+/// 0.03125 (held-out seeds 6-10: 2 of 5). The multiplicative mutation is scale-free, so the GA keeps the scale
 /// (with an additive one it would regrow).
 pub const NSRL_PLUS_INIT_POSITION_SCALE: f64 = 0.03125;
 
