@@ -5,31 +5,24 @@
 
 use shared::env::ACTION_BOUND;
 use shared::policy::{LAYERS, PARAM_COUNT, TENSOR_NAMES};
-use tch::nn::{self, Init};
 use tch::{Device, Tensor};
 
-use crate::params;
+use crate::params::Layers;
 
+/// The policy's layers (W1, b1, W2, b2, W3, b3: the flat layout's order) and its forward pass.
 pub struct TchActor {
-    vs: nn::VarStore,
-    /// W1, b1, W2, b2, W3, b3: the flat layout's order.
-    params: Vec<Tensor>,
+    layers: Layers,
 }
 
 impl TchActor {
-    /// An all-zero actor; [`TchActor::load_flat`] gives it a policy. (NS-RL never
+    /// An all-zero actor; [`Layers::load_flat`] gives it a policy. (NS-RL never
     /// trains an actor from its own initialisation: every improvement starts by
     /// copying an individual in.)
     pub fn new(device: Device) -> TchActor {
-        let vs = nn::VarStore::new(device);
-        let root = vs.root();
-        let mut params = Vec::with_capacity(2 * LAYERS.len());
-        for (k, &(fan_in, fan_out)) in LAYERS.iter().enumerate() {
-            params.push(root.var(TENSOR_NAMES[2 * k], &[fan_in as i64, fan_out as i64], Init::Const(0.0)));
-            params.push(root.var(TENSOR_NAMES[2 * k + 1], &[fan_out as i64], Init::Const(0.0)));
-        }
-        debug_assert_eq!(params.iter().map(Tensor::numel).sum::<usize>(), PARAM_COUNT);
-        TchActor { vs, params }
+        let layers = Layers::zeros(device, &LAYERS);
+        debug_assert_eq!(layers.params().iter().map(Tensor::numel).sum::<usize>(), PARAM_COUNT);
+        debug_assert!(layers.var_store().variables().keys().all(|name| TENSOR_NAMES.contains(&name.as_str())));
+        TchActor { layers }
     }
 
     pub fn from_flat(flat: &[f32], device: Device) -> anyhow::Result<TchActor> {
@@ -38,40 +31,17 @@ impl TchActor {
         Ok(actor)
     }
 
-    /// Overwrites the weights with a flat policy (PARAM_COUNT floats), in place,
-    /// so an optimiser built over this actor keeps pointing at its tensors.
-    pub fn load_flat(&self, flat: &[f32]) -> anyhow::Result<()> {
-        params::load_flat(&self.params, flat)
-    }
-
-    /// The weights as a flat policy, bit for bit.
-    pub fn to_flat(&self) -> anyhow::Result<Vec<f32>> {
-        params::to_flat(&self.params)
-    }
-
     /// Actions for a batch of observations [B, OBS_DIM] -> [B, ACT_DIM].
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        let [w1, b1, w2, b2, w3, b3] = &self.params[..] else { unreachable!("three layers") };
+        let [w1, b1, w2, b2, w3, b3] = self.params() else { unreachable!("three layers") };
         // addmm(b, x, W) = b + x W in one op; the cost here is per-op overhead.
         let h1 = b1.addmm(obs, w1).relu();
         let h2 = b2.addmm(&h1, w2).relu();
         b3.addmm(&h2, w3).tanh() * f64::from(ACTION_BOUND)
     }
-
-    /// The tensors in layout order.
-    pub fn params(&self) -> &[Tensor] {
-        &self.params
-    }
-
-    pub fn var_store(&self) -> &nn::VarStore {
-        &self.vs
-    }
-
-    /// Stops gradient tracking (for a target network).
-    pub fn freeze(&mut self) {
-        self.vs.freeze();
-    }
 }
+
+crate::params::deref_to_layers!(TchActor);
 
 #[cfg(test)]
 mod tests {

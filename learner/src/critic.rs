@@ -6,10 +6,9 @@
 
 use rand::Rng;
 use shared::env::{ACT_DIM, OBS_DIM};
-use tch::nn::{self, Init};
 use tch::{Device, Tensor};
 
-use crate::params;
+use crate::params::{self, Layers};
 
 /// A goal is a target BC: the final torso (x, y).
 pub const GOAL_DIM: usize = 2;
@@ -24,10 +23,9 @@ pub fn goal_rows(goal: [f32; GOAL_DIM], rows: usize, device: Device) -> Tensor {
     Tensor::from_slice(&goal).to_device(device).view([1, GOAL_DIM as i64]).expand([rows as i64, GOAL_DIM as i64], false)
 }
 
+/// The critic's layers (W1, b1, W2, b2, W3, b3) and its forward pass.
 pub struct Critic {
-    vs: nn::VarStore,
-    /// W1, b1, W2, b2, W3, b3; each W is [inputs x outputs] (y = x W + b).
-    params: Vec<Tensor>,
+    layers: Layers,
 }
 
 impl Critic {
@@ -39,26 +37,19 @@ impl Critic {
                 let limit = (6.0 / (fan_in + fan_out) as f64).sqrt() as f32;
                 let values: Vec<f32> = (0..fan_in * fan_out).map(|_| rng.gen_range(-limit..=limit)).collect();
                 let w = Tensor::from_slice(&values).view([fan_in as i64, fan_out as i64]).to_device(device);
-                critic.params[2 * k].shallow_clone().copy_(&w);
+                critic.params()[2 * k].shallow_clone().copy_(&w);
             }
         });
         critic
     }
 
     fn zeros(device: Device) -> Critic {
-        let vs = nn::VarStore::new(device);
-        let root = vs.root();
-        let mut params = Vec::with_capacity(2 * CRITIC_LAYERS.len());
-        for (k, &(fan_in, fan_out)) in CRITIC_LAYERS.iter().enumerate() {
-            params.push(root.var(&format!("w{}", k + 1), &[fan_in as i64, fan_out as i64], Init::Const(0.0)));
-            params.push(root.var(&format!("b{}", k + 1), &[fan_out as i64], Init::Const(0.0)));
-        }
-        Critic { vs, params }
+        Critic { layers: Layers::zeros(device, &CRITIC_LAYERS) }
     }
 
     /// Q values [B, 1] for obs [B, OBS_DIM], actions [B, ACT_DIM], goals [B, GOAL_DIM].
     pub fn forward(&self, obs: &Tensor, act: &Tensor, goal: &Tensor) -> Tensor {
-        let [w1, b1, w2, b2, w3, b3] = &self.params[..] else { unreachable!("three layers") };
+        let [w1, b1, w2, b2, w3, b3] = self.params() else { unreachable!("three layers") };
         let x = Tensor::cat(&[obs, act, goal], 1);
         let h1 = b1.addmm(&x, w1).relu();
         let h2 = b2.addmm(&h1, w2).relu();
@@ -67,29 +58,13 @@ impl Critic {
 
     /// A copy with the same weights (the target critic starts as one).
     pub fn duplicate(&self) -> Critic {
-        let copy = Critic::zeros(self.vs.device());
-        params::hard_copy(&copy.params, &self.params);
+        let copy = Critic::zeros(self.device());
+        params::hard_copy(copy.params(), self.params());
         copy
     }
-
-    pub fn params(&self) -> &[Tensor] {
-        &self.params
-    }
-
-    pub fn var_store(&self) -> &nn::VarStore {
-        &self.vs
-    }
-
-    /// Stops gradient tracking (for a target network).
-    pub fn freeze(&mut self) {
-        self.vs.freeze();
-    }
-
-    /// All weights as one flat vector (for tests and checkpoints).
-    pub fn to_flat(&self) -> anyhow::Result<Vec<f32>> {
-        params::to_flat(&self.params)
-    }
 }
+
+crate::params::deref_to_layers!(Critic);
 
 #[cfg(test)]
 mod tests {

@@ -213,8 +213,8 @@ impl Ddpg {
             None => self.actor_opt.reset(),
         }
         self.critic_opt.set_state(&state.critic_adam)?;
-        params::load_flat(self.critic.params(), &state.critic)?;
-        params::load_flat(self.target_critic.params(), &state.target_critic)?;
+        self.critic.load_flat(&state.critic)?;
+        self.target_critic.load_flat(&state.target_critic)?;
         Ok(())
     }
 
