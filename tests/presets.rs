@@ -57,7 +57,11 @@ fn authors_code_replaces_every_improved_policy_and_gives_the_same_archive_with_o
     for m in &metrics {
         assert_eq!((m["rl_step"].as_str(), m["learner_jobs"]["0"].as_u64()), (Some("ran"), Some(K)), "{m}");
         assert_eq!(m["replaced"], K, "an improved policy did not replace its original: {m}");
+        // The k improved policies' own evaluations descend from an improvement.
+        assert!(m["rl_descended"].as_f64().unwrap() >= K as f64 / (POPULATION + K) as f64, "{m}");
     }
+    // Generation 0's population is the initial one: only the improved are descended.
+    assert_eq!(metrics[0]["rl_descended"].as_f64(), Some(K as f64 / (POPULATION + K) as f64), "{}", metrics[0]);
     assert_eq!(metrics[0]["k_novelty_before"].as_f64(), Some(0.0), "{}", metrics[0]);
     assert!(metrics[0]["k_novelty_after"].as_f64().is_some_and(|n| n > 0.0), "{}", metrics[0]);
     let episodes = GENERATIONS * (POPULATION + K);

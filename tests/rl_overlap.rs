@@ -58,7 +58,10 @@ fn overlapped_episodes_add_up_and_the_archive_is_the_same_with_two_sims_and_acro
     // one evaluates its population and the k policies improved meanwhile.
     assert!(metrics[0]["rl_step"].as_str().unwrap().contains("generation 0"), "{}", metrics[0]);
     assert_eq!(metrics[0]["episodes"], POPULATION);
+    assert_eq!((metrics[0]["rl_descended"].as_f64(), metrics[0]["closest_rl_improvements"].as_u64()), (Some(0.0), Some(0)), "{}", metrics[0]);
     for (g, m) in metrics.iter().enumerate().skip(1) {
+        // From generation 1 on, the k improved policies' evaluations are in the batch.
+        assert!(m["rl_descended"].as_f64().unwrap() >= K as f64 / (POPULATION + K) as f64, "{m}");
         assert_eq!((m["rl_step"].as_str(), m["learner_jobs"]["0"].as_u64()), (Some("ran"), Some(K)), "{m}");
         assert_eq!(m["episodes"], POPULATION + g as u64 * (POPULATION + K), "{m}");
         assert_eq!(m["updates"], K * 20, "{m}");

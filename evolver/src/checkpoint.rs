@@ -52,18 +52,24 @@ pub struct Individual {
     /// Its parent's selection score, where `ga.lineage_weight` > 0 and it has a parent
     /// (docs/reference.md#lineage-score); None: selected by its own novelty.
     pub lineage_score: Option<f64>,
+    /// RL improvements in its line of descent, back to the initial policy: a GA
+    /// child has its parent's count, an improved policy its original's plus one
+    /// (the `rl_descended` and `closest_rl_improvements` metrics).
+    pub rl_improvements: u32,
 }
 
 impl Individual {
     /// A member with no parent line yet (an initial policy, an ES or LC member).
     pub fn new(policy: Policy, origin: Origin, id: u64) -> Individual {
-        Individual { policy, origin, id, lineage_score: None }
+        Individual { policy, origin, id, lineage_score: None, rl_improvements: 0 }
     }
 
     /// An RL-improved policy continues its original's line: the original's lineage
-    /// score is its parent's (docs/reference.md#lineage-score).
+    /// score is its parent's (docs/reference.md#lineage-score), and the line has one
+    /// improvement more.
     pub fn continue_line_of(&mut self, original: &Individual) {
         self.lineage_score = original.lineage_score;
+        self.rl_improvements = original.rl_improvements + 1;
     }
 }
 
@@ -99,16 +105,23 @@ pub struct SavedIndividual {
     /// Absent where None: checkpoints without lineage scores stay as they were.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     lineage_score: Option<f64>,
+    /// Absent where 0: the checkpoints of lines the learners never touched stay as they were.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    rl_improvements: u32,
+}
+
+fn is_zero(count: &u32) -> bool {
+    *count == 0
 }
 
 impl SavedIndividual {
     pub fn of(i: &Individual) -> SavedIndividual {
-        SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect(), lineage_score: i.lineage_score }
+        SavedIndividual { id: i.id, origin: i.origin, params: i.policy.params().iter().map(|&p| JsonF32(p)).collect(), lineage_score: i.lineage_score, rl_improvements: i.rl_improvements }
     }
 
     pub fn restore(&self) -> anyhow::Result<Individual> {
         let policy = Policy::from_params(self.params.iter().map(|p| p.0).collect())?;
-        Ok(Individual { policy, origin: self.origin, id: self.id, lineage_score: self.lineage_score })
+        Ok(Individual { policy, origin: self.origin, id: self.id, lineage_score: self.lineage_score, rl_improvements: self.rl_improvements })
     }
 
     pub fn all(population: &[Individual]) -> Vec<SavedIndividual> {
@@ -201,7 +214,8 @@ mod tests {
     fn checkpoint_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let population: Vec<Individual> = (0..3).map(|i| Individual::new(Policy::random(&mut rng), Origin::GaChild, i)).collect();
+        let mut population: Vec<Individual> = (0..3).map(|i| Individual::new(Policy::random(&mut rng), Origin::GaChild, i)).collect();
+        population[1].rl_improvements = 4;
         let archive = vec![ArchiveEntry { bc: [0.1, -2.5], generation: 0, origin: Origin::Initial }];
         let c = Checkpoint::new(progress(4, 3.5, 12.0), &archive, &rng, Population { population: SavedIndividual::all(&population) });
         c.save(dir.path()).unwrap();
@@ -210,8 +224,11 @@ mod tests {
         let back: Checkpoint<Population> = loaded.typed().unwrap();
         assert_eq!(back, c);
         assert_eq!(SavedIndividual::restore_all(&back.method.population).unwrap(), population);
-        // The method's part sits beside the common one, as one object.
+        // The method's part sits beside the common one, as one object; a count of 0
+        // is left out, so checkpoints of lines without improvements are as before.
         assert!(loaded.json.get("population").is_some() && loaded.json.get("generation").is_some());
+        let counts: Vec<Option<u64>> = loaded.json["population"].as_array().unwrap().iter().map(|i| i.get("rl_improvements").and_then(|v| v.as_u64())).collect();
+        assert_eq!(counts, [None, Some(4), None]);
         std::fs::write(dir.path().join(CHECKPOINT_FILE), b"{").unwrap();
         assert!(LoadedCheckpoint::load(dir.path()).unwrap_err().to_string().contains("corrupt"));
     }

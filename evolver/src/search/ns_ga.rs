@@ -76,10 +76,18 @@ pub fn breed_pool(g: &mut Generation, pool: &[Individual], novelty: &[f64]) -> a
     Ok(offspring
         .into_iter()
         .map(|o| {
-            let individual = Individual { lineage_score: (weight > 0.0).then_some(scores[o.parent]), ..Individual::new(o.policy, o.origin, g.ids.take()) };
-            Bred { copy_of: (!o.mutated).then_some(o.parent), individual }
+            let copy_of = (!o.mutated).then_some(o.parent);
+            let lineage_score = (weight > 0.0).then_some(scores[o.parent]);
+            Bred { copy_of, individual: child_of(&pool[o.parent], lineage_score, o.policy, o.origin, g.ids.take()) }
         })
         .collect())
+}
+
+/// A member of the next population bred from `parent` (an elite's copy or a
+/// tournament winner's child): it carries its parent's score where selection uses
+/// the lineage, and its parent's count of RL improvements.
+fn child_of(parent: &Individual, lineage_score: Option<f64>, policy: Policy, origin: Origin, id: u64) -> Individual {
+    Individual { lineage_score, rl_improvements: parent.rl_improvements, ..Individual::new(policy, origin, id) }
 }
 
 /// What elites and tournaments compare (docs/reference.md#lineage-score): (1 - w) x
@@ -142,6 +150,21 @@ mod tests {
 
     fn member(lineage_score: Option<f64>) -> Individual {
         Individual { lineage_score, ..Individual::new(Policy::from_params(vec![0.0; shared::policy::PARAM_COUNT]).unwrap(), Origin::GaChild, 0) }
+    }
+
+    #[test]
+    fn a_child_carries_its_parent_s_rl_improvements_and_an_improved_policy_one_more() {
+        let mut original = member(None);
+        let mut improved = member(None);
+        improved.continue_line_of(&original);
+        assert_eq!(improved.rl_improvements, 1);
+        let child = child_of(&improved, None, improved.policy.clone(), Origin::GaChild, 7);
+        assert_eq!((child.rl_improvements, child.id, child.origin), (1, 7, Origin::GaChild));
+        let mut again = member(Some(2.0));
+        again.continue_line_of(&child);
+        assert_eq!((again.rl_improvements, again.lineage_score), (2, None), "the original's lineage score, not its own");
+        original.rl_improvements = 0;
+        assert_eq!(child_of(&original, Some(1.5), original.policy.clone(), Origin::Elite, 8).rl_improvements, 0);
     }
 
     #[test]

@@ -170,7 +170,7 @@ pub fn apply_replacements(rl: &RlStepConfig, population: &mut [Individual], nove
 
 impl NsRl {
     /// Lines 13-31 for one generation.
-    fn improvement_step(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64]) -> anyhow::Result<RlMetrics> {
+    fn improvement_step(&mut self, g: &mut Generation, scored: &Scored, novelty: &mut [f64], descent: &mut Descent) -> anyhow::Result<RlMetrics> {
         let cfg = g.cfg;
         let valid: Vec<bool> = scored.results.iter().map(|r| r.valid).collect();
         let bcs: Vec<Bc> = scored.results.iter().map(|r| r.bc).collect();
@@ -211,6 +211,7 @@ impl NsRl {
         // its BC joins the archive.
         let individuals: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();
         let results = g.evaluate(&individuals, JobKind::Improved)?;
+        descent.add(individuals.iter().zip(&results));
         let new_novelty = score_improved(g.archive, g.number, &scored.results, &results)?;
         for (r, &n) in results.iter().zip(&new_novelty) {
             if r.valid {
@@ -234,7 +235,7 @@ impl NsRl {
 
 /// The metrics of a step that did not run, and why.
 pub fn skipped(why: &str) -> RlMetrics {
-    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into(), learner: Default::default() }
+    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into(), ..Default::default() }
 }
 
 /// The metrics of a step none of whose jobs came back with a policy: the learners'
@@ -256,6 +257,39 @@ pub fn ran(before: &[f64], after: &[f64], replaced: usize, all: bool, learner: L
         replaced,
         rl_step: if all { "ran" } else { "ran for some: a learner left mid-job" }.into(),
         learner,
+        ..Default::default()
+    }
+}
+
+/// How much of a generation's evaluations descend from the learners' work: its
+/// `rl_descended` and `closest_rl_improvements` metrics, over the population's
+/// evaluations and the improved policies'.
+#[derive(Default)]
+pub struct Descent {
+    evaluated: usize,
+    descended: usize,
+    /// The goal distance and RL improvements of the evaluation nearest the goal so far.
+    closest: Option<(f64, u32)>,
+}
+
+impl Descent {
+    pub fn add<'a>(&mut self, evaluations: impl IntoIterator<Item = (&'a Individual, &'a EvalResult)>) {
+        for (individual, result) in evaluations {
+            self.evaluated += 1;
+            self.descended += usize::from(individual.rl_improvements > 0);
+            if self.closest.is_none_or(|(distance, _)| result.goal_distance < distance) {
+                self.closest = Some((result.goal_distance, individual.rl_improvements));
+            }
+        }
+    }
+
+    /// The step's metrics with these two filled in.
+    pub fn into_metrics(self, step: RlMetrics) -> RlMetrics {
+        RlMetrics {
+            rl_descended: if self.evaluated == 0 { 0.0 } else { self.descended as f64 / self.evaluated as f64 },
+            closest_rl_improvements: self.closest.map_or(0, |(_, improvements)| improvements),
+            ..step
+        }
     }
 }
 
@@ -285,7 +319,7 @@ impl Method for NsRl {
     fn progress_note(m: &RlMetrics) -> String {
         match (m.k_novelty_before, m.k_novelty_after) {
             (Some(b), Some(a)) => {
-                let mut note = format!(" | k novelty {b:.2} -> {a:.2}, {} replaced", m.replaced);
+                let mut note = format!(" | k novelty {b:.2} -> {a:.2}, {} replaced, {:.0}% RL-descended", m.replaced, 100.0 * m.rl_descended);
                 if let (Some(loss), Some(q)) = (m.learner.critic_loss, m.learner.mean_q) {
                     note += &format!(", critic loss {loss:.3} Q {q:.2}");
                 }
@@ -298,17 +332,19 @@ impl Method for NsRl {
     fn generation(&mut self, g: &mut Generation) -> anyhow::Result<RlMetrics> {
         // Lines 4-7.
         let scored = ns_ga::score_population(g, &self.ga.population)?;
+        let mut descent = Descent::default();
+        descent.add(self.ga.population.iter().zip(&scored.results));
         let mut novelty = scored.novelty.clone();
         // Lines 13-31.
         let metrics = if g.learners_attached() == 0 {
             skipped(NO_LEARNER)
         } else {
-            self.improvement_step(g, &scored, &mut novelty)?
+            self.improvement_step(g, &scored, &mut novelty, &mut descent)?
         };
         g.scored(&novelty);
         // Lines 8-12.
         self.ga.population = ns_ga::breed(g, &self.ga.population, &novelty)?;
-        Ok(metrics)
+        Ok(descent.into_metrics(metrics))
     }
 }
 
@@ -488,6 +524,31 @@ mod tests {
         let n = score_improved(&archive, 1, &population, &improved).unwrap();
         assert_eq!(n, [1.0, 1.0, 0.0]);
         assert_eq!(archive.len(), 1, "the generation's archive is not changed: its points join with the generation");
+    }
+
+
+    #[test]
+    fn descent_counts_the_share_descended_and_the_line_nearest_the_goal() {
+        let (mut pop, _, _) = population();
+        pop[1].rl_improvements = 2;
+        pop[4].rl_improvements = 1;
+        let mut results: Vec<EvalResult> = (0..pop.len()).map(|_| result(true, [0.0, 0.0])).collect();
+        results[4].goal_distance = 3.0;
+        results[6].goal_distance = 3.0;
+        let mut descent = Descent::default();
+        descent.add(pop.iter().zip(&results));
+        let m = descent.into_metrics(skipped("why"));
+        assert_eq!((m.rl_descended, m.closest_rl_improvements, m.rl_step.as_str()), (0.25, 1, "why"), "ties keep the first");
+
+        // The improved policies count as evaluations too, and the nearest wins.
+        let mut descent = Descent::default();
+        descent.add(pop.iter().zip(&results));
+        let improved = Individual { rl_improvements: 3, ..pop[0].clone() };
+        let near = EvalResult { goal_distance: 0.5, ..results[0] };
+        descent.add([(&improved, &near)]);
+        let m = descent.into_metrics(RlMetrics::default());
+        assert_eq!((m.rl_descended, m.closest_rl_improvements), (3.0 / 9.0, 3));
+        assert_eq!(Descent::default().into_metrics(RlMetrics::default()).rl_descended, 0.0, "nothing evaluated");
     }
 
 }

@@ -145,6 +145,9 @@ impl Method for NsRlOverlapped {
         for (b, p) in back.iter_mut().zip(&originals) {
             b.individual.continue_line_of(&p.original);
         }
+        let mut descent = ns_rl::Descent::default();
+        descent.add(population.iter().zip(&results));
+        descent.add(back.iter().map(|b| (&b.individual, &b.result)));
 
         // Line 7: every BC of the batch against the archive as it stood before it.
         let improved_results: Vec<EvalResult> = back.iter().map(|b| b.result).collect();
@@ -186,14 +189,14 @@ impl Method for NsRlOverlapped {
         let replaced = improved_kept(bred.iter().map(|b| b.copy_of), n);
         self.ga.population = bred.into_iter().map(|b| b.individual).collect();
 
-        Ok(match skip {
+        Ok(descent.into_metrics(match skip {
             Some(why) => ns_rl::skipped(why),
             None if originals.is_empty() => ns_rl::none_back(g.refused_results() > refused_before),
             None => {
                 let before: Vec<f64> = originals.iter().map(|p| p.novelty).collect();
                 ns_rl::ran(&before, &improved_novelty, replaced, all_came_back, diagnostics)
             }
-        })
+        }))
     }
 }
 

@@ -286,8 +286,21 @@ pub struct RlMetrics {
     /// Per generation, novelty: the mean novelty of the improved policies that came
     /// back, as scored for replacement (Fig. 4); null when the step did not run.
     pub k_novelty_after: Option<f64>,
-    /// Per generation, policies: improved policies that replaced their originals.
+    /// Per generation, policies: improved policies that replaced their originals
+    /// (`rl.schedule = overlapped`: that the next population kept unchanged, as an
+    /// elite or an unmutated child).
     pub replaced: usize,
+    /// Per generation, share: the fraction of the generation's evaluations (its
+    /// population's and the improved policies') whose policy is an RL-improved one or
+    /// descends from one.
+    #[serde(default)]
+    pub rl_descended: f64,
+    /// Per generation, improvements: how many RL improvements the line of descent of
+    /// the generation's evaluation nearest the goal has (parent to child, back to
+    /// the initial policy); in the generation that reaches the goal, the line of the
+    /// policy that got nearest it. 0: the GA alone made that policy.
+    #[serde(default)]
+    pub closest_rl_improvements: u32,
     /// Per generation, text: "ran", or why the step did not run (or ran for some).
     pub rl_step: String,
     #[serde(flatten)]
@@ -388,6 +401,8 @@ mod tests {
                 k_novelty_after: None,
                 replaced: 2,
                 rl_step: "ran".into(),
+                rl_descended: 0.25,
+                closest_rl_improvements: 1,
                 learner: LearnerDiagnostics { critic_loss: Some(0.5), replay_size: Some(4000), ..Default::default() },
             },
             ..Default::default()
