@@ -57,6 +57,7 @@ fn authors_code_replaces_every_improved_policy_and_gives_the_same_archive_with_o
     for m in &metrics {
         assert_eq!((m["rl_step"].as_str(), m["learner_jobs"]["0"].as_u64()), (Some("ran"), Some(K)), "{m}");
         assert_eq!(m["replaced"], K, "an improved policy did not replace its original: {m}");
+        assert!(m["k_weight_change"].as_f64().is_some_and(|c| c > 0.0), "the learners moved no policy: {m}");
         // The k improved policies' own evaluations descend from an improvement.
         assert!(m["rl_descended"].as_f64().unwrap() >= K as f64 / (POPULATION + K) as f64, "{m}");
     }

@@ -66,6 +66,7 @@ fn overlapped_episodes_add_up_and_the_archive_is_the_same_with_two_sims_and_acro
         assert_eq!(m["episodes"], POPULATION + g as u64 * (POPULATION + K), "{m}");
         assert_eq!(m["updates"], K * 20, "{m}");
         assert!(m["k_novelty_before"].is_number() && m["k_novelty_after"].is_number(), "{m}");
+        assert!(m["k_weight_change"].as_f64().is_some_and(|c| c > 0.0), "the learners moved no policy: {m}");
         assert!(m["replaced"].as_u64().unwrap() <= K, "{m}");
     }
     let episodes = POPULATION + (GENERATIONS - 1) * (POPULATION + K);

@@ -207,6 +207,8 @@ impl NsRl {
             return Ok(none_back(g.refused_results() > refused_before));
         }
 
+        let change: Vec<f64> = done.iter().map(|(i, improved)| relative_change(&population[*i].policy, &improved.policy)).collect();
+
         // Line 28: each improved policy evaluated once; its slab feeds the replay too,
         // its BC joins the archive.
         let individuals: Vec<Individual> = done.iter().map(|(_, ind)| ind.clone()).collect();
@@ -229,7 +231,7 @@ impl NsRl {
             .map(|(((index, individual), result), &novelty)| Candidate { index, individual, result, novelty })
             .collect();
         let replaced = apply_replacements(&cfg.rl, &mut self.ga.population, novelty, candidates);
-        Ok(ran(&before, &new_novelty, replaced, all_came_back, diagnostics))
+        Ok(ran(&before, &new_novelty, &change, replaced, all_came_back, diagnostics))
     }
 }
 
@@ -249,15 +251,31 @@ pub fn none_back(refused: bool) -> RlMetrics {
 }
 
 /// The metrics of a step whose improved policies came back (`all` of them, or some)
-/// and were evaluated: the originals' novelty `before`, the improved ones' `after`.
-pub fn ran(before: &[f64], after: &[f64], replaced: usize, all: bool, learner: LearnerDiagnostics) -> RlMetrics {
+/// and were evaluated: the originals' novelty `before`, the improved ones' `after`,
+/// and each one's [`relative_change`].
+pub fn ran(before: &[f64], after: &[f64], change: &[f64], replaced: usize, all: bool, learner: LearnerDiagnostics) -> RlMetrics {
     RlMetrics {
         k_novelty_before: Some(mean(before)),
         k_novelty_after: Some(mean(after)),
+        k_weight_change: Some(mean(change)),
         replaced,
         rl_step: if all { "ran" } else { "ran for some: a learner left mid-job" }.into(),
         learner,
         ..Default::default()
+    }
+}
+
+/// How far the learners moved a policy: |theta' - theta| / |theta| over all its
+/// weights, to set beside what one mutation does (the `k_weight_change` metric).
+pub fn relative_change(original: &Policy, improved: &Policy) -> f64 {
+    let (moved, size) = original.params().iter().zip(improved.params()).fold((0.0, 0.0), |(moved, size), (&a, &b)| {
+        let (a, b) = (f64::from(a), f64::from(b));
+        (moved + (b - a) * (b - a), size + a * a)
+    });
+    if size == 0.0 {
+        0.0
+    } else {
+        (moved / size).sqrt()
     }
 }
 
@@ -526,6 +544,19 @@ mod tests {
         assert_eq!(archive.len(), 1, "the generation's archive is not changed: its points join with the generation");
     }
 
+
+    #[test]
+    fn relative_change_is_the_norm_of_the_step_over_the_norm_of_the_weights() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let original = Policy::random(&mut rng);
+        assert_eq!(relative_change(&original, &original), 0.0);
+        let scaled = Policy::from_params(original.params().iter().map(|p| p * 1.1).collect()).unwrap();
+        assert!((relative_change(&original, &scaled) - 0.1).abs() < 1e-6);
+        let mut one = vec![0.0; shared::policy::PARAM_COUNT];
+        one[0] = 2.0;
+        let (from, to) = (Policy::from_params(one.clone()).unwrap(), Policy::from_params({ one[1] = 1.5; one }).unwrap());
+        assert_eq!(relative_change(&from, &to), 0.75);
+    }
 
     #[test]
     fn descent_counts_the_share_descended_and_the_line_nearest_the_goal() {

@@ -145,6 +145,7 @@ impl Method for NsRlOverlapped {
         for (b, p) in back.iter_mut().zip(&originals) {
             b.individual.continue_line_of(&p.original);
         }
+        let change: Vec<f64> = back.iter().zip(&originals).map(|(b, p)| ns_rl::relative_change(&p.original.policy, &b.individual.policy)).collect();
         let mut descent = ns_rl::Descent::default();
         descent.add(population.iter().zip(&results));
         descent.add(back.iter().map(|b| (&b.individual, &b.result)));
@@ -194,7 +195,7 @@ impl Method for NsRlOverlapped {
             None if originals.is_empty() => ns_rl::none_back(g.refused_results() > refused_before),
             None => {
                 let before: Vec<f64> = originals.iter().map(|p| p.novelty).collect();
-                ns_rl::ran(&before, &improved_novelty, replaced, all_came_back, diagnostics)
+                ns_rl::ran(&before, &improved_novelty, &change, replaced, all_came_back, diagnostics)
             }
         }))
     }

@@ -286,6 +286,12 @@ pub struct RlMetrics {
     /// Per generation, novelty: the mean novelty of the improved policies that came
     /// back, as scored for replacement (Fig. 4); null when the step did not run.
     pub k_novelty_after: Option<f64>,
+    /// Per generation, ratio: how far the learners moved the improved policies that
+    /// came back, the mean of |theta' - theta| / |theta| over their weights (one
+    /// mutation of `authors-code` and `nsrl+` moves a policy about 0.095); null when
+    /// the step did not run.
+    #[serde(default)]
+    pub k_weight_change: Option<f64>,
     /// Per generation, policies: improved policies that replaced their originals
     /// (`rl.schedule = overlapped`: that the next population kept unchanged, as an
     /// elite or an unmutated child).
@@ -399,6 +405,7 @@ mod tests {
             method: RlMetrics {
                 k_novelty_before: Some(1.5),
                 k_novelty_after: None,
+                k_weight_change: Some(0.1),
                 replaced: 2,
                 rl_step: "ran".into(),
                 rl_descended: 0.25,
