@@ -154,7 +154,7 @@ mod tests {
 
     #[test]
     fn a_child_carries_its_parent_s_rl_improvements_and_an_improved_policy_one_more() {
-        let mut original = member(None);
+        let original = member(None);
         let mut improved = member(None);
         improved.continue_line_of(&original);
         assert_eq!(improved.rl_improvements, 1);
@@ -163,7 +163,6 @@ mod tests {
         let mut again = member(Some(2.0));
         again.continue_line_of(&child);
         assert_eq!((again.rl_improvements, again.lineage_score), (2, None), "the original's lineage score, not its own");
-        original.rl_improvements = 0;
         assert_eq!(child_of(&original, Some(1.5), original.policy.clone(), Origin::Elite, 8).rl_improvements, 0);
     }
 
