@@ -237,7 +237,7 @@ impl NsRl {
 
 /// The metrics of a step that did not run, and why.
 pub fn skipped(why: &str) -> RlMetrics {
-    RlMetrics { k_novelty_before: None, k_novelty_after: None, replaced: 0, rl_step: why.into(), ..Default::default() }
+    RlMetrics { rl_step: why.into(), ..Default::default() }
 }
 
 /// The metrics of a step none of whose jobs came back with a policy: the learners'
@@ -581,5 +581,4 @@ mod tests {
         assert_eq!((m.rl_descended, m.closest_rl_improvements), (3.0 / 9.0, 3));
         assert_eq!(Descent::default().into_metrics(RlMetrics::default()).rl_descended, 0.0, "nothing evaluated");
     }
-
 }
